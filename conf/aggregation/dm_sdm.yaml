@@ -1,0 +1,13 @@
+# The full MVSMamba: DM module at scale 0 (encoder, 1/8), SDM module at scale 1 (decoder, 1/4). 1.31 M parameters.
+_target_: mvsmamba.models.aggregation.MambaAggregation
+_partial_: true
+dm_scales: [0]
+sdm_scales: [1]
+mlp: true
+shared: false
+reference_first: true
+dynamic: true
+# "paper": true (token, channel) sequences in the SDM; "authors": the released code's reinterpreted layout
+sdm_token_layout: paper
+# auto | chunked | reference | cuda (mamba-ssm's kernel, when installed and on a GPU)
+scan_backend: auto

@@ -1,0 +1,16 @@
+depth_metrics:
+  _target_: mvsmamba.callbacks.DepthMetricsCallback
+  thresholds: [1.0, 2.0, 4.0]
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: "epoch_{epoch:03d}"
+  monitor: val/mae
+  mode: min
+  save_last: true
+  auto_insert_metric_name: false
+rich_progress_bar:
+  _target_: lightning.pytorch.callbacks.RichProgressBar
+lr_monitor:
+  _target_: lightning.pytorch.callbacks.LearningRateMonitor
+  logging_interval: step

@@ -1,0 +1,5 @@
+depth_metrics:
+  _target_: mvsmamba.callbacks.DepthMetricsCallback
+  thresholds: [1.0, 2.0, 4.0]
+rich_progress_bar:
+  _target_: lightning.pytorch.callbacks.RichProgressBar

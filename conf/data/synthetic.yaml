@@ -1,0 +1,26 @@
+# The embedded default: procedural scenes written in the DTU training layout on first use, read by the DTU reader.
+_target_: mvsmamba.data.datamodule.MVSDataModule
+root: ${paths.data_dir}/synthetic_dtu
+dataset: dtu
+train_scans: [scan1, scan2, scan3, scan4, scan5, scan6]
+val_scans: [scan7]
+test_scans: [scan8, scan9]
+n_views: 5
+batch_size: 2
+eval_batch_size: 2
+num_workers: 0
+seed: ${seed}
+options:
+  lights: [0, 1, 2, 3, 4, 5, 6]
+train_options:
+  robust_training: true
+  color_jitter: false
+eval_options:
+  lights: [3]
+generator:
+  _target_: mvsmamba.data.synthetic.ensure_synthetic_dtu
+  _partial_: true
+  image_size: [128, 192]
+  n_views: 49
+  lights: 7
+  seed: 0

@@ -1,0 +1,22 @@
+# Training: `python src/train.py [group=option ...] [key=value ...]`. The defaults are the CPU quickstart:
+# the full MVSMamba network (aggregation=dm_sdm) on the embedded synthetic DTU-layout data set.
+defaults:
+  - _self_
+  - model: mvsmamba
+  - aggregation: dm_sdm
+  - loss: ce
+  - data: synthetic
+  - trainer: cpu
+  - logger: csv
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - experiment: null
+
+task_name: train
+# seeds initialisation, data order, view sampling and augmentation
+seed: 0
+# resume from this checkpoint
+ckpt_path: null
+# after fitting, evaluate the final weights on the data set's test scans and print the depth metrics
+test: true

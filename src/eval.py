@@ -1,0 +1,15 @@
+"""Evaluate a checkpoint: `python src/eval.py ckpt_path=... [data=...]`."""
+import hydra
+from omegaconf import DictConfig
+
+import mvsmamba.config  # noqa: F401  (registers the config resolvers)
+from mvsmamba.tasks import evaluate
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="eval")
+def main(cfg: DictConfig) -> None:
+    evaluate(cfg)
+
+
+if __name__ == "__main__":
+    main()

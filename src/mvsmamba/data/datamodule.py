@@ -1,0 +1,99 @@
+"""LightningDataModule over any registered data-set layout; generates the synthetic set on first use."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from mvsmamba.data.registry import get_dataset
+
+SPLITS = ("train", "val", "test")
+
+
+def read_scan_list(scans: Sequence[str] | str | None) -> list[str]:
+    """A list of scan names, or the path of a text file with one name per line."""
+    if scans is None:
+        return []
+    if isinstance(scans, (str, Path)):
+        path = Path(scans)
+        if not path.is_file():
+            raise FileNotFoundError(f"scan list {path} does not exist")
+        return [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    return [str(s) for s in scans]
+
+
+class MVSDataModule(L.LightningDataModule):
+    """Train/val/test data sets of one layout (``dataset``, a registry name) under ``root``.
+
+    options: keyword arguments for every split's data set; train_options/eval_options add to them per split (e.g.
+    robust training for train only). generator: optional callable ``(root, scans=[...]) -> path`` run in prepare_data
+    (the synthetic set). Each sample is a dict as documented in DESIGN.md (imgs, proj_matrices, depth_values, depth,
+    mask, metadata).
+    """
+
+    def __init__(self, root: str, dataset: str = "dtu", train_scans: Sequence[str] | str | None = None,
+                 val_scans: Sequence[str] | str | None = None, test_scans: Sequence[str] | str | None = None,
+                 n_views: int = 5, batch_size: int = 1, eval_batch_size: int = 1, num_workers: int = 0,
+                 options: dict[str, Any] | None = None, train_options: dict[str, Any] | None = None,
+                 eval_options: dict[str, Any] | None = None, generator: Callable[..., Any] | None = None,
+                 seed: int = 0):
+        super().__init__()
+        self.root = Path(root)
+        self.dataset = dataset
+        self.scans = {"train": read_scan_list(train_scans), "val": read_scan_list(val_scans),
+                      "test": read_scan_list(test_scans)}
+        self.n_views = int(n_views)
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size)
+        self.num_workers = int(num_workers)
+        self.options = dict(options or {})
+        self.split_options = {"train": dict(train_options or {}), "val": dict(eval_options or {}),
+                              "test": dict(eval_options or {})}
+        self.generator = generator
+        self.seed = int(seed)
+        self.datasets: dict[str, Dataset] = {}
+        get_dataset(dataset)  # fail early on an unknown layout name
+
+    def prepare_data(self) -> None:
+        if self.generator is not None:
+            all_scans = list(dict.fromkeys(s for split in SPLITS for s in self.scans[split]))
+            self.generator(self.root, scans=all_scans)
+
+    def build(self, split: str) -> Dataset:
+        """The data set of one split (validated at construction)."""
+        if not self.root.exists():
+            raise FileNotFoundError(f"data root {self.root} does not exist (set data.root=...)")
+        if not self.scans[split]:
+            raise ValueError(f"no {split} scans configured (data.{split}_scans)")
+        options = {**self.options, **self.split_options[split]}
+        return get_dataset(self.dataset)(root=self.root, scans=self.scans[split], split=split,
+                                         n_views=self.n_views, seed=self.seed, **options)
+
+    def setup(self, stage: str | None = None) -> None:
+        wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for split in wanted.get(stage, SPLITS) if stage else SPLITS:
+            if split not in self.datasets and self.scans[split]:
+                self.datasets[split] = self.build(split)
+
+    def _loader(self, split: str, shuffle: bool) -> DataLoader:
+        if split not in self.datasets:
+            self.datasets[split] = self.build(split)
+        generator = torch.Generator().manual_seed(self.seed)
+        return DataLoader(self.datasets[split], batch_size=self.batch_size if split == "train" else self.eval_batch_size,
+                          shuffle=shuffle, num_workers=self.num_workers, generator=generator,
+                          persistent_workers=self.num_workers > 0, drop_last=split == "train")
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)

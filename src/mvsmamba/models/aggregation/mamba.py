@@ -1,0 +1,148 @@
+"""The DM-module (pair scan of reference and source) and SDM-module (single-view skip scan) of MVSMamba."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
+from mvsmamba.models.aggregation.scans import SINGLE_DIRECTIONS, ScanDirection, merge, pair_directions, scan, scan_indices
+from mvsmamba.ssm import MambaBlock, rescale_prenorm_residual_
+
+NUM_DIRECTIONS = 4
+
+
+class DirectionalMamba(nn.Module):
+    """Four Mamba blocks (one per scan direction, or one shared) followed by ``S + LayerNorm(MLP(S))``.
+
+    Submodule names follow the authors' release (``layers.i.mixer``, ``layers.i.norm``, ``mlp``, ``norm``).
+    """
+
+    def __init__(self, channels: int, *, mlp: bool = True, shared: bool = False, mlp_ratio: int = 4,
+                 d_state: int = 16, d_conv: int = 4, expand: int = 2, scan_backend: str = "auto"):
+        super().__init__()
+        blocks = 1 if shared else NUM_DIRECTIONS
+        self.layers = nn.ModuleList(
+            MambaBlock(channels, norm="rms", d_state=d_state, d_conv=d_conv, expand=expand, scan_backend=scan_backend)
+            for _ in range(blocks)
+        )
+        rescale_prenorm_residual_(self.layers, n_layer=NUM_DIRECTIONS)
+        self.mlp = (
+            nn.Sequential(nn.Linear(channels, channels * mlp_ratio, bias=False), nn.GELU(),
+                          nn.Linear(channels * mlp_ratio, channels, bias=False))
+            if mlp else None
+        )
+        self.norm = nn.LayerNorm(channels) if mlp else None
+
+    def forward(self, sequences: torch.Tensor) -> torch.Tensor:
+        """(B, 4, L, C) -> (B, 4, L, C)."""
+        outputs = torch.stack(
+            [self.layers[k % len(self.layers)](sequences[:, k]) for k in range(sequences.shape[1])], dim=1
+        )
+        if self.mlp is not None:
+            outputs = outputs + self.norm(self.mlp(outputs))
+        return outputs
+
+
+def _tokens(feature: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) -> (B, H*W, C)."""
+    return feature.flatten(2).transpose(1, 2)
+
+
+def _image(tokens: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(B, H*W, C) -> (B, C, H, W)."""
+    return tokens.transpose(1, 2).reshape(tokens.shape[0], -1, h, w)
+
+
+class DMModule(DirectionalMamba):
+    """Dynamic Mamba module: reference-centred dynamic scan of one reference-source pair.
+
+    reference_first / dynamic select the concatenation ablation; see :func:`pair_directions`.
+    """
+
+    def __init__(self, channels: int, *, reference_first: bool = True, dynamic: bool = True, **kwargs):
+        super().__init__(channels, **kwargs)
+        self.reference_first = reference_first
+        self.dynamic = dynamic
+
+    def directions(self, source_index: int) -> tuple[ScanDirection, ...]:
+        return pair_directions(source_index, reference_first=self.reference_first, dynamic=self.dynamic)
+
+    def forward(self, reference: torch.Tensor, source: torch.Tensor, source_index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """reference, source (B, C, H, W) with H, W even -> enhanced (reference, source), same shapes."""
+        _, _, h, w = reference.shape
+        if h % 2 or w % 2:
+            raise ValueError(f"the DM skip scan needs an even feature size, got {h}x{w}")
+        indices = scan_indices(h, w, self.directions(source_index))
+        tokens = torch.cat([_tokens(reference), _tokens(source)], dim=1)
+        merged = merge(super().forward(scan(tokens, indices)), indices, tokens.shape[1])
+        return _image(merged[:, : h * w], h, w), _image(merged[:, h * w:], h, w)
+
+
+class SDMModule(DirectionalMamba):
+    """Simplified DM module: single-view skip scan in four directions.
+
+    token_layout="paper" feeds the blocks true (token, channel) sequences. "authors" reproduces the released code,
+    which reinterprets the (4, C, L) scan as (4, L, C) with ``view`` (each token then holds consecutive positions of one
+    channel); it is needed to run the authors' weights exactly.
+    """
+
+    def __init__(self, channels: int, *, token_layout: str = "paper", **kwargs):
+        super().__init__(channels, **kwargs)
+        if token_layout not in ("paper", "authors"):
+            raise ValueError(f"token_layout must be 'paper' or 'authors', got {token_layout!r}")
+        self.token_layout = token_layout
+
+    def forward(self, feature: torch.Tensor) -> torch.Tensor:
+        """(N, C, H, W) -> (N, C, H, W)."""
+        _, channels, h, w = feature.shape
+        padded = F.pad(feature, (0, w % 2, 0, h % 2))
+        hp, wp = padded.shape[-2:]
+        indices = scan_indices(hp, wp, SINGLE_DIRECTIONS)
+        sequences = scan(_tokens(padded), indices)  # (N, 4, L, C)
+        if self.token_layout == "authors":
+            sequences = sequences.transpose(2, 3).reshape(sequences.shape)
+        outputs = super().forward(sequences)
+        if self.token_layout == "authors":
+            n, k, length, _ = outputs.shape
+            outputs = outputs.reshape(n, k, channels, length).transpose(2, 3)
+        return _image(merge(outputs, indices, hp * wp), hp, wp)[:, :, :h, :w]
+
+
+@register_aggregation("mamba")
+class MambaAggregation(FeatureAggregation):
+    """MVSMamba's aggregation: DM modules on encoder scales, one SDM module shared by the decoder scales.
+
+    encoder_channels[s] is the FPN encoder width at scale s (64, 32, 16, 8 for base 8); decoder_channels the decoder
+    width (64). The full model is dm_scales=(0,), sdm_scales=(1,).
+    """
+
+    def __init__(self, encoder_channels: Sequence[int], decoder_channels: int, *, dm_scales: Sequence[int] = (0,),
+                 sdm_scales: Sequence[int] = (1,), mlp: bool = True, shared: bool = False, reference_first: bool = True,
+                 dynamic: bool = True, sdm_token_layout: str = "paper", scan_backend: str = "auto"):
+        super().__init__()
+        common = dict(mlp=mlp, scan_backend=scan_backend)
+        self.dm_scales = tuple(int(s) for s in dm_scales)
+        self.sdm_scales = tuple(int(s) for s in sdm_scales)
+        self.dm = nn.ModuleDict({
+            str(s): DMModule(encoder_channels[s], shared=shared, reference_first=reference_first, dynamic=dynamic, **common)
+            for s in self.dm_scales
+        })
+        self.sdm = SDMModule(decoder_channels, token_layout=sdm_token_layout, **common) if self.sdm_scales else None
+
+    def encoder(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
+        features = list(features)
+        for s in self.dm_scales:
+            views = features[s].unbind(1)
+            reference, sources = views[0], []
+            # The reference is refined source after source: the output of pair k is the input of pair k+1.
+            for index, source in enumerate(views[1:]):
+                reference, source = self.dm[str(s)](reference, source, index)
+                sources.append(source)
+            features[s] = torch.stack([reference, *sources], dim=1)
+        return features
+
+    def decoder(self, scale: int, features: torch.Tensor) -> torch.Tensor:
+        return self.sdm(features) if scale in self.sdm_scales else features

@@ -1,0 +1,74 @@
+"""What the entry points run: build everything from the composed config, train or evaluate, report the metrics."""
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import hydra
+import lightning as L
+from omegaconf import DictConfig
+from rich.console import Console
+from rich.table import Table
+
+log = logging.getLogger(__name__)
+
+
+def _instantiate_dict(cfg: DictConfig | None) -> list[Any]:
+    """Instantiate every entry of a group like callbacks/logger that holds named ``_target_`` nodes."""
+    if not cfg:
+        return []
+    return [hydra.utils.instantiate(node) for node in cfg.values() if node is not None and "_target_" in node]
+
+
+def build(cfg: DictConfig) -> tuple[L.LightningDataModule, L.LightningModule, L.Trainer]:
+    """Data module, LightningModule and Trainer from a config composed from conf/train.yaml or conf/eval.yaml."""
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule = hydra.utils.instantiate(cfg.data)
+    model = hydra.utils.instantiate(cfg.model)
+    callbacks = _instantiate_dict(cfg.get("callbacks"))
+    loggers = _instantiate_dict(cfg.get("logger"))
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    return datamodule, model, trainer
+
+
+def _depth_metrics(trainer: L.Trainer) -> dict[str, dict[str, float]]:
+    for callback in trainer.callbacks:
+        if hasattr(callback, "results"):
+            return callback.results
+    return {}
+
+
+def print_metrics(results: dict[str, dict[str, float]], title: str) -> None:
+    """A table of depth metrics per split (MAE/RMSE mm, precision %)."""
+    if not results:
+        return
+    names = list(next(iter(results.values())))
+    table = Table(title=title)
+    table.add_column("split")
+    for name in names:
+        table.add_column(name.replace("_", " "), justify="right")
+    for split, values in results.items():
+        table.add_row(split, *(f"{values[n]:.3f}" for n in names))
+    Console().print(table)
+
+
+def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
+    """Fit (validating every epoch), then evaluate the final weights on the test scans when cfg.test."""
+    datamodule, model, trainer = build(cfg)
+    n_params = sum(p.numel() for p in model.net.parameters())
+    log.info("network: %s parameters", f"{n_params:,}")
+    trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    if cfg.get("test"):
+        trainer.test(model, datamodule=datamodule)
+    results = _depth_metrics(trainer)
+    print_metrics(results, f"depth metrics ({n_params:,} parameters)")
+    return results
+
+
+def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
+    """Test a checkpoint on the data set's test scans."""
+    datamodule, model, trainer = build(cfg)
+    trainer.test(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+    results = _depth_metrics(trainer)
+    print_metrics(results, "depth metrics")
+    return results

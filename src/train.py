@@ -1,0 +1,15 @@
+"""Train MVSMamba: `python src/train.py [aggregation=dm_sdm] [data=synthetic] [trainer=cpu] [key=value ...]`."""
+import hydra
+from omegaconf import DictConfig
+
+import mvsmamba.config  # noqa: F401  (registers the config resolvers)
+from mvsmamba.tasks import train
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+def main(cfg: DictConfig) -> None:
+    train(cfg)
+
+
+if __name__ == "__main__":
+    main()
