@@ -1,0 +1,214 @@
+"""Reader of the MVSNet-preprocessed DTU training layout (the real data set and the synthetic one alike).
+
+Layout under ``root``::
+
+    Cameras/pair.txt
+    Cameras/train/{vid:08d}_cam.txt                      K for 1/4 of the rectified size, depth line "425 2.5"
+    Rectified/{scan}_train/rect_{vid+1:03d}_{light}_r5000.png   file ids 1-based, lights 0..6 (real: 640x512)
+    Depths_raw/{scan}/depth_map_{vid:04d}.pfm            raw size (real: 1600x1200), mm, 0 = no depth
+    Depths_raw/{scan}/depth_visual_{vid:04d}.png         mask = png > 10
+
+Preparation as in the MVSTER/MVSMamba family: raw depth and mask are nearest-downsampled by 2 and centre-cropped
+to the rectified size (:func:`raw_to_image`); the rectified image is used as is; K_full = 4 K_file (first two rows).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset, get_worker_info
+from torchvision.transforms import functional as TF
+
+from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_mask, read_pair_file, read_pfm
+from mvsmamba.data.registry import register_dataset
+from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale
+
+__all__ = ["DTUTrainDataset", "raw_to_image", "dtu_paths", "cam_path"]
+
+SPLITS = ("train", "val", "test")
+CAM_TO_IMAGE = 4.0  # the cam files' K is for 1/4 of the rectified image size
+
+
+def cam_path(root: Path, vid: int) -> Path:
+    """The camera file of view ``vid`` (0-based); DTU's cameras are shared by all scans."""
+    return root / "Cameras" / "train" / f"{vid:08d}_cam.txt"
+
+
+def dtu_paths(root: Path, scan: str, vid: int, light: int) -> dict[str, Path]:
+    """The image, raw depth and raw mask files of view ``vid`` (0-based) of ``scan`` under light ``light``."""
+    return {
+        "image": root / "Rectified" / f"{scan}_train" / f"rect_{vid + 1:03d}_{light}_r5000.png",
+        "depth": root / "Depths_raw" / scan / f"depth_map_{vid:04d}.pfm",
+        "mask": root / "Depths_raw" / scan / f"depth_visual_{vid:04d}.png",
+    }
+
+
+def raw_to_image(raw: np.ndarray, height: int, width: int, source: str = "raw map") -> np.ndarray:
+    """Raw-size depth or mask (h, w) -> (height, width): nearest downsample to (h // 2, w // 2), then centre crop
+    starting at ((h // 2 - height) // 2, (w // 2 - width) // 2). Real DTU: 1200x1600 -> 600x800 -> 512x640."""
+    h, w = raw.shape[:2]
+    half = cv2.resize(raw, (w // 2, h // 2), interpolation=cv2.INTER_NEAREST)
+    if half.shape[0] < height or half.shape[1] < width:
+        raise MVSDataError(f"{source}: raw size {w}x{h} halved is {w // 2}x{h // 2}, smaller than the "
+                           f"image size {width}x{height}")
+    top, left = (half.shape[0] - height) // 2, (half.shape[1] - width) // 2
+    return half[top:top + height, left:left + width]
+
+
+def _stage_tensors(x: np.ndarray) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in multiscale(x).items()}
+
+
+@register_dataset("dtu")
+class DTUTrainDataset(Dataset):
+    """DTU training samples: every (scan, ref view from pair.txt, light).
+
+    Robust training (``split="train"`` only): the ``n_views - 1`` sources are drawn at random from the
+    ``n_candidates`` best-scored ones and a scale s ~ U(depth_scale_range) multiplies the extrinsic translations,
+    the depth maps and the depth range. ``color_jitter`` (train only) applies brightness/contrast jitter (0.5, 0.5)
+    to each view independently.
+
+    Randomness: sample ``idx`` draws from ``numpy.random.default_rng(SeedSequence([seed, idx, visit, base]))`` where
+    ``visit`` counts earlier draws of ``idx`` by this dataset object and ``base`` is the DataLoader's per-epoch
+    base seed inside a worker (``worker_info.seed - worker_info.id``, the same for all workers of an epoch) or 0 in
+    the main process. Thus draws change every epoch, do not depend on which worker loads ``idx``, and repeat
+    exactly for the same ``seed`` (and, with workers, the same torch seed, e.g. Lightning's ``seed_everything``).
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        scans: list[str],
+        split: str = "train",
+        n_views: int = 5,
+        lights: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6),
+        robust_training: bool = False,
+        n_candidates: int = 10,
+        depth_scale_range: tuple[float, float] = (0.8, 1.25),
+        color_jitter: bool = False,
+        interval_scale: float = 1.06,
+        num_depths: int = 192,
+        seed: int = 0,
+    ) -> None:
+        self.root = Path(root)
+        self.scans = list(scans)
+        self.split = split
+        self.n_views = int(n_views)
+        self.lights = tuple(int(i) for i in lights)
+        self.train = split == "train"
+        self.robust_training = bool(robust_training) and self.train
+        self.color_jitter = bool(color_jitter) and self.train
+        self.n_candidates = int(n_candidates)
+        self.depth_scale_range = (float(depth_scale_range[0]), float(depth_scale_range[1]))
+        self.interval_scale = float(interval_scale)
+        self.num_depths = int(num_depths)
+        self.seed = int(seed)
+        self._visits: dict[int, int] = {}
+
+        if split not in SPLITS:
+            raise MVSDataError(f"DTU split must be one of {', '.join(SPLITS)}, got {split!r}")
+        if self.n_views < 2:
+            raise MVSDataError(f"DTU n_views must be >= 2 (a reference and at least one source), got {self.n_views}")
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"{self.root}: DTU root does not exist")
+        if not self.scans or not self.lights:
+            raise MVSDataError(f"{self.root}: DTU needs at least one scan and one light, got scans={self.scans} "
+                               f"lights={self.lights}")
+        for scan in self.scans:
+            for folder in (self.root / "Rectified" / f"{scan}_train", self.root / "Depths_raw" / scan):
+                if not folder.is_dir():
+                    raise FileNotFoundError(f"{folder}: folder of scan {scan!r} not found")
+
+        pair_path = self.root / "Cameras" / "pair.txt"
+        self.pairs = read_pair_file(pair_path)
+        needed = self.n_views - 1
+        if self.robust_training and self.n_candidates < needed:
+            raise MVSDataError(f"DTU n_candidates={self.n_candidates} is fewer than the n_views-1={needed} sources")
+        for ref, sources in self.pairs:
+            if len(sources) < needed:
+                raise MVSDataError(f"{pair_path}: pair.txt lists {len(sources)} source views for ref {ref} but "
+                                   f"n_views={self.n_views} needs {needed}")
+
+        view_ids = sorted({ref for ref, _ in self.pairs} | {s for _, srcs in self.pairs for s, _ in srcs})
+        self.cameras = {vid: read_cam_file(cam_path(self.root, vid)) for vid in view_ids}
+        self.samples = [(scan, light, ref, [s for s, _ in srcs])
+                        for scan in self.scans for ref, srcs in self.pairs for light in self.lights]
+        # Sources ordered best score first; candidate pools for robust training.
+        self._ranked = {ref: [s for s, _ in sorted(srcs, key=lambda p: -p[1])] for ref, srcs in self.pairs}
+
+        first = dtu_paths(self.root, self.scans[0], self.pairs[0][0], self.lights[0])
+        height, width = read_image(first["image"]).shape[:2]
+        check_image_size(height, width, str(first["image"]))
+        self.image_size = (height, width)
+        raw_to_image(read_pfm(first["depth"]), height, width, str(first["depth"]))
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def _rng(self, idx: int) -> np.random.Generator:
+        visit = self._visits.get(idx, 0)
+        self._visits[idx] = visit + 1
+        info = get_worker_info()
+        base = 0 if info is None else (info.seed - info.id) % 2**64
+        return np.random.default_rng(np.random.SeedSequence([self.seed, idx, visit, base]))
+
+    def _choose(self, ref: int, sources: list[int], rng: np.random.Generator) -> tuple[list[int], float]:
+        needed = self.n_views - 1
+        if not self.robust_training:
+            return sources[:needed], 1.0
+        pool = self._ranked[ref][: self.n_candidates]
+        picked = rng.choice(len(pool), size=needed, replace=False)
+        return [pool[i] for i in picked], float(rng.uniform(*self.depth_scale_range))
+
+    def _jitter(self, img: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+        # Factors ~ U(0.5, 1.5) and a random order, as torchvision's ColorJitter(brightness=0.5, contrast=0.5),
+        # but drawn from our generator so that samples are reproducible.
+        brightness, contrast = rng.uniform(0.5, 1.5, size=2)
+        ops = (lambda x: TF.adjust_brightness(x, float(brightness)), lambda x: TF.adjust_contrast(x, float(contrast)))
+        for i in rng.permutation(2):
+            img = ops[i](img)
+        return img
+
+    def __getitem__(self, idx: int) -> dict:
+        scan, light, ref, sources = self.samples[idx]
+        rng = self._rng(idx)
+        src_views, scale = self._choose(ref, sources, rng)
+        view_ids = [ref, *src_views]
+        height, width = self.image_size
+
+        imgs, extrinsics, intrinsics = [], [], []
+        for vid in view_ids:
+            path = dtu_paths(self.root, scan, vid, light)["image"]
+            img = torch.from_numpy(read_image(path)).permute(2, 0, 1)
+            if img.shape[1:] != (height, width):
+                raise MVSDataError(f"{path}: image size {img.shape[2]}x{img.shape[1]} differs from the data set's "
+                                   f"{width}x{height}")
+            imgs.append(self._jitter(img, rng) if self.color_jitter else img)
+            cam = self.cameras[vid]
+            E = cam.extrinsic.copy()
+            E[:3, 3] *= scale
+            K = cam.intrinsic.copy()
+            K[:2] *= CAM_TO_IMAGE
+            extrinsics.append(E)
+            intrinsics.append(K)
+
+        ref_paths = dtu_paths(self.root, scan, ref, light)
+        depth = raw_to_image(read_pfm(ref_paths["depth"]), height, width, str(ref_paths["depth"])) * np.float32(scale)
+        mask = raw_to_image(read_mask(ref_paths["mask"]).astype(np.float32), height, width, str(ref_paths["mask"]))
+        cam = self.cameras[ref]
+        depth_max = cam.depth_min + cam.depth_interval * self.interval_scale * self.num_depths
+        return {
+            "imgs": torch.stack(imgs).contiguous(),
+            "proj_matrices": build_proj_matrices(np.stack(extrinsics), np.stack(intrinsics)),
+            "depth_values": torch.tensor([cam.depth_min * scale, depth_max * scale], dtype=torch.float32),
+            "depth": _stage_tensors(depth),
+            "mask": _stage_tensors(mask),
+            "scan": scan,
+            "light": light,
+            "ref_view": ref,
+            "src_views": torch.tensor(src_views, dtype=torch.long),
+            "filename": f"{scan}/{ref:08d}",
+        }
