@@ -17,3 +17,4 @@ train_options:
   color_jitter: true
 eval_options: {}
 generator: null
+train_samples_per_epoch: null

@@ -184,3 +184,23 @@ def test_rescale_prenorm_residual():
         assert torch.equal(after[f"{i}.norm.weight"], before[f"{i}.norm.weight"])
     with pytest.raises(ValueError):
         rescale_prenorm_residual_(layers, n_layer=0)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_parallel_blocks_equal_running_each_block_on_its_sequence(shared):
+    from mvsmamba.ssm import MambaBlock, parallel_blocks
+
+    torch.manual_seed(0)
+    unique = [MambaBlock(16, scan_backend="chunked") for _ in range(1 if shared else 4)]
+    blocks = [unique[k % len(unique)] for k in range(4)]
+    for block in unique:  # non-trivial norm weights and biases
+        with torch.no_grad():
+            block.norm.weight.uniform_(0.5, 1.5)
+    x = torch.randn(2, 4, 37, 16, requires_grad=True)
+    fused = parallel_blocks(blocks, x)
+    looped = torch.stack([blocks[k](x[:, k]) for k in range(4)], dim=1)
+    torch.testing.assert_close(fused, looped, rtol=1e-5, atol=1e-5)
+    grads_fused = torch.autograd.grad(fused.square().sum(), [x, *unique[0].parameters()])
+    grads_looped = torch.autograd.grad(looped.square().sum(), [x, *unique[0].parameters()])
+    for a, b in zip(grads_fused, grads_looped):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)

@@ -17,9 +17,13 @@ class DepthMetricsCallback(L.Callback):
         #: the last computed values per split, as floats (for printing)
         self.results: dict[str, dict[str, float]] = {}
 
+    def setup(self, trainer, pl_module, stage=None) -> None:
+        # created here, outside the evaluation loops' inference mode, so their states stay ordinary tensors
+        for split in ("val", "test"):
+            if split not in self.metrics:
+                self.metrics[split] = DepthMetrics(self.thresholds)
+
     def _metric(self, split: str, pl_module: L.LightningModule) -> DepthMetrics:
-        if split not in self.metrics:
-            self.metrics[split] = DepthMetrics(self.thresholds)
         return self.metrics[split].to(pl_module.device)
 
     def _update(self, split, trainer, pl_module, outputs) -> None:
@@ -28,9 +32,9 @@ class DepthMetricsCallback(L.Callback):
         self._metric(split, pl_module).update(outputs["depth"].detach(), outputs["depth_gt"], outputs["mask"])
 
     def _log(self, split, trainer, pl_module) -> None:
-        if trainer.sanity_checking or split not in self.metrics:
+        metric = self.metrics.get(split)
+        if trainer.sanity_checking or metric is None or not metric.update_called:
             return
-        metric = self.metrics[split]
         values = metric.compute()
         metric.reset()
         pl_module.log_dict({f"{split}/{k}": v for k, v in values.items()}, sync_dist=False, rank_zero_only=False)

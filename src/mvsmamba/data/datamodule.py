@@ -6,7 +6,7 @@ from typing import Any, Callable, Sequence
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, RandomSampler
 
 from mvsmamba.data.registry import get_dataset
 
@@ -30,7 +30,8 @@ class MVSDataModule(L.LightningDataModule):
 
     options: keyword arguments for every split's data set; train_options/eval_options add to them per split (e.g.
     robust training for train only). generator: optional callable ``(root, scans=[...]) -> path`` run in prepare_data
-    (the synthetic set). Each sample is a dict as documented in DESIGN.md (imgs, proj_matrices, depth_values, depth,
+    (the synthetic set). train_samples_per_epoch: draw that many training samples per epoch (a fresh random subset
+    each epoch) instead of all of them, for generated data sets whose epochs would otherwise be arbitrary. Each sample is a dict as documented in DESIGN.md (imgs, proj_matrices, depth_values, depth,
     mask, metadata).
     """
 
@@ -39,7 +40,7 @@ class MVSDataModule(L.LightningDataModule):
                  n_views: int = 5, batch_size: int = 1, eval_batch_size: int = 1, num_workers: int = 0,
                  options: dict[str, Any] | None = None, train_options: dict[str, Any] | None = None,
                  eval_options: dict[str, Any] | None = None, generator: Callable[..., Any] | None = None,
-                 seed: int = 0):
+                 train_samples_per_epoch: int | None = None, seed: int = 0):
         super().__init__()
         self.root = Path(root)
         self.dataset = dataset
@@ -53,6 +54,7 @@ class MVSDataModule(L.LightningDataModule):
         self.split_options = {"train": dict(train_options or {}), "val": dict(eval_options or {}),
                               "test": dict(eval_options or {})}
         self.generator = generator
+        self.train_samples_per_epoch = train_samples_per_epoch
         self.seed = int(seed)
         self.datasets: dict[str, Dataset] = {}
         get_dataset(dataset)  # fail early on an unknown layout name
@@ -81,9 +83,15 @@ class MVSDataModule(L.LightningDataModule):
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         if split not in self.datasets:
             self.datasets[split] = self.build(split)
+        dataset = self.datasets[split]
         generator = torch.Generator().manual_seed(self.seed)
-        return DataLoader(self.datasets[split], batch_size=self.batch_size if split == "train" else self.eval_batch_size,
-                          shuffle=shuffle, num_workers=self.num_workers, generator=generator,
+        sampler = None
+        if shuffle and self.train_samples_per_epoch:
+            sampler = RandomSampler(dataset, num_samples=min(int(self.train_samples_per_epoch), len(dataset)),
+                                    generator=generator)
+            shuffle = False
+        return DataLoader(dataset, batch_size=self.batch_size if split == "train" else self.eval_batch_size,
+                          shuffle=shuffle, sampler=sampler, num_workers=self.num_workers, generator=generator,
                           persistent_workers=self.num_workers > 0, drop_last=split == "train")
 
     def train_dataloader(self) -> DataLoader:

@@ -30,10 +30,12 @@ class DepthMetrics(Metric):
             raise ValueError(f"depth {tuple(depth.shape)}, depth_gt {tuple(depth_gt.shape)} and mask "
                              f"{tuple(mask.shape)} must have one shape")
         error = (depth - depth_gt)[mask > 0.5].double().abs()
-        self.abs_error += error.sum()
-        self.sq_error += (error * error).sum()
-        self.count += error.numel()
-        self.within += torch.stack([(error < t).sum() for t in self.thresholds]) if self.thresholds else self.within
+        # out of place: Lightning's evaluation loops run in inference mode, other hooks do not
+        self.abs_error = self.abs_error + error.sum()
+        self.sq_error = self.sq_error + (error * error).sum()
+        self.count = self.count + error.numel()
+        if self.thresholds:
+            self.within = self.within + torch.stack([(error < t).sum() for t in self.thresholds])
 
     def compute(self) -> dict[str, torch.Tensor]:
         count = self.count.clamp(min=1).double()

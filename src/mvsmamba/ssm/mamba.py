@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from mvsmamba.ssm.selective_scan import BACKENDS, selective_scan
 
-__all__ = ["Mamba", "MambaBlock", "RMSNorm", "rescale_prenorm_residual_"]
+__all__ = ["Mamba", "MambaBlock", "RMSNorm", "parallel_blocks", "rescale_prenorm_residual_"]
 
 
 class Mamba(nn.Module):
@@ -180,3 +180,46 @@ def rescale_prenorm_residual_(module: nn.Module, n_layer: int) -> nn.Module:
 
     module.apply(init_one)
     return module
+
+
+def parallel_blocks(blocks: "list[MambaBlock] | tuple[MambaBlock, ...]", x: Tensor) -> Tensor:
+    """Run block k on sequence k, all in one selective scan: x (batch, K, L, dim) -> (batch, K, L, dim).
+
+    Equal to ``torch.stack([blocks[k](x[:, k]) for k in range(K)], 1)`` (blocks may repeat, for shared weights), but
+    the K mixers' channels are stacked into one scan with K groups of B and C, and the projections run as batched
+    matrix products: one scan call instead of K, which is what small feature maps spend their time on.
+    """
+    batch, k, length, _ = x.shape
+    if len(blocks) != k:
+        raise ValueError(f"parallel_blocks: {len(blocks)} blocks for {k} sequences")
+    mixers = [block.mixer for block in blocks]
+    first = mixers[0]
+    inner, rank, state = first.d_inner, first.dt_rank, first.d_state
+
+    def stacked(get) -> Tensor | None:
+        values = [get(m) for m in mixers]
+        return None if values[0] is None else torch.stack(values)
+
+    normed = torch.stack([block.norm(x[:, i]) for i, block in enumerate(blocks)], dim=1)
+    xz = torch.einsum("bklc,kec->bkel", normed, stacked(lambda m: m.in_proj.weight))  # (batch, K, 2 inner, L)
+    in_bias = stacked(lambda m: m.in_proj.bias)
+    if in_bias is not None:
+        xz = xz + in_bias[None, :, :, None]
+    xs, z = xz.chunk(2, dim=2)
+    conv_bias = stacked(lambda m: m.conv1d.bias)
+    xs = F.conv1d(xs.reshape(batch, k * inner, length), stacked(lambda m: m.conv1d.weight).flatten(0, 1),
+                  None if conv_bias is None else conv_bias.flatten(), padding=first.d_conv - 1, groups=k * inner)
+    xs = F.silu(xs[..., :length])
+    projected = torch.einsum("bkel,kre->bkrl", xs.view(batch, k, inner, length), stacked(lambda m: m.x_proj.weight))
+    dt, B, C = projected.split([rank, state, state], dim=2)
+    delta = torch.einsum("bkrl,ker->bkel", dt, stacked(lambda m: m.dt_proj.weight)).reshape(batch, k * inner, length)
+    y = selective_scan(
+        xs, delta, -torch.exp(stacked(lambda m: m.A_log).flatten(0, 1).float()), B.contiguous(), C.contiguous(),
+        stacked(lambda m: m.D).flatten().float(), z=z.reshape(batch, k * inner, length),
+        delta_bias=stacked(lambda m: m.dt_proj.bias).flatten().float(), delta_softplus=True, backend=first.scan_backend,
+    )
+    out = torch.einsum("bkel,kce->bklc", y.view(batch, k, inner, length), stacked(lambda m: m.out_proj.weight))
+    out_bias = stacked(lambda m: m.out_proj.bias)
+    if out_bias is not None:
+        out = out + out_bias[None, :, None, :]
+    return x + out

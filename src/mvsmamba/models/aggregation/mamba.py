@@ -9,7 +9,7 @@ from torch import nn
 
 from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
 from mvsmamba.models.aggregation.scans import SINGLE_DIRECTIONS, ScanDirection, merge, pair_directions, scan, scan_indices
-from mvsmamba.ssm import MambaBlock, rescale_prenorm_residual_
+from mvsmamba.ssm import MambaBlock, parallel_blocks, rescale_prenorm_residual_
 
 NUM_DIRECTIONS = 4
 
@@ -38,9 +38,8 @@ class DirectionalMamba(nn.Module):
 
     def forward(self, sequences: torch.Tensor) -> torch.Tensor:
         """(B, 4, L, C) -> (B, 4, L, C)."""
-        outputs = torch.stack(
-            [self.layers[k % len(self.layers)](sequences[:, k]) for k in range(sequences.shape[1])], dim=1
-        )
+        blocks = [self.layers[k % len(self.layers)] for k in range(sequences.shape[1])]
+        outputs = parallel_blocks(blocks, sequences)
         if self.mlp is not None:
             outputs = outputs + self.norm(self.mlp(outputs))
         return outputs

@@ -86,6 +86,12 @@ def _canvas_token_ids(h: int, w: int, direction: ScanDirection) -> torch.Tensor:
 @lru_cache(maxsize=256)
 def scan_indices(h: int, w: int, directions: tuple[ScanDirection, ...]) -> torch.Tensor:
     """Indices (K, L) into the flattened tokens, one row per direction (CPU int64; cached per size)."""
+    # cached tensors outlive the call: never make them inference tensors, whatever mode the first caller is in
+    with torch.inference_mode(False):
+        return _build_indices(h, w, directions)
+
+
+def _build_indices(h: int, w: int, directions: tuple[ScanDirection, ...]) -> torch.Tensor:
     rows = []
     for direction in directions:
         canvas = _canvas_token_ids(h, w, direction)
