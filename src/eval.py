@@ -3,12 +3,12 @@ import hydra
 from omegaconf import DictConfig
 
 import mvsmamba.config  # noqa: F401  (registers the config resolvers)
-from mvsmamba.tasks import evaluate
+from mvsmamba.tasks import evaluate, run
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    evaluate(cfg)
+    run(evaluate, cfg)
 
 
 if __name__ == "__main__":

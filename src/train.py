@@ -3,12 +3,12 @@ import hydra
 from omegaconf import DictConfig
 
 import mvsmamba.config  # noqa: F401  (registers the config resolvers)
-from mvsmamba.tasks import train
+from mvsmamba.tasks import run, train
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> None:
-    train(cfg)
+    run(train, cfg)
 
 
 if __name__ == "__main__":

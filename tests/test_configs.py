@@ -52,3 +52,11 @@ def test_bad_overrides_fail_before_any_work_with_hydras_message(tmp_path, overri
     assert result.returncode != 0
     assert message in result.stderr
     assert not (tmp_path / "data").exists() and not (tmp_path / "logs").exists()
+
+
+def test_missing_data_root_is_one_line_before_training(tmp_path):
+    result = subprocess.run([sys.executable, str(ROOT / "src" / "train.py"), "data=dtu", f"data.root={tmp_path}/nope"],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines()[-1] == f"error: data root {tmp_path}/nope does not exist (set data.root=...)"
+    assert "Traceback" not in result.stderr

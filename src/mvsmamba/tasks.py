@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import Any, Callable
 
 import hydra
 import lightning as L
@@ -10,7 +10,20 @@ from omegaconf import DictConfig
 from rich.console import Console
 from rich.table import Table
 
+from mvsmamba.data import MVSDataError
+
 log = logging.getLogger(__name__)
+
+#: errors caused by what the user gave (paths, files, sizes): reported as one line, without a traceback
+INPUT_ERRORS = (FileNotFoundError, MVSDataError)
+
+
+def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
+    """Run an entry point's task; bad input ends the process with a one-line message and exit status 1."""
+    try:
+        return task(cfg)
+    except INPUT_ERRORS as error:
+        raise SystemExit(f"error: {error}") from None
 
 
 def _instantiate_dict(cfg: DictConfig | None) -> list[Any]:

@@ -121,11 +121,13 @@ def test_sdm_token_layouts_differ_only_in_how_tokens_are_formed():
     with torch.no_grad():
         assert paper(x).shape == x.shape == authors(x).shape
         assert not torch.allclose(paper(x), authors(x))
-    # with identity blocks and no MLP, both layouts are exact round trips
+    # with blocks reduced to their residual (zero output projection) and no MLP, both layouts are exact round trips
     for layout in ("paper", "authors"):
         m = SDMModule(8, token_layout=layout, mlp=False, scan_backend="reference")
-        m.layers = torch.nn.ModuleList(torch.nn.Identity() for _ in range(4))
-        torch.testing.assert_close(m(x), x, rtol=0, atol=0)
+        for block in m.layers:
+            torch.nn.init.zeros_(block.mixer.out_proj.weight)
+        with torch.no_grad():
+            torch.testing.assert_close(m(x), x, rtol=0, atol=0)
     odd = torch.randn(1, 8, 5, 7)
     with torch.no_grad():
         assert paper(odd).shape == odd.shape

@@ -1,0 +1,69 @@
+"""The data module: synthetic generation on first use, split building, batches in the network's contract."""
+import pytest
+import torch
+
+from mvsmamba.data import MVSDataError, ensure_synthetic_dtu
+from mvsmamba.data.datamodule import MVSDataModule, read_scan_list
+from mvsmamba.models import MVSMambaNet
+
+
+@pytest.fixture
+def datamodule(tmp_path):
+    def make(**kwargs):
+        params = dict(root=tmp_path / "synthetic", train_scans=["scan1"], val_scans=["scan2"], n_views=3,
+                      batch_size=2, options={"lights": [3]},
+                      generator=lambda root, scans: ensure_synthetic_dtu(root, scans=scans, image_size=(64, 64),
+                                                                         n_views=12))
+        params.update(kwargs)
+        return MVSDataModule(**params)
+
+    return make
+
+
+def test_generates_on_first_use_and_batches_fit_the_network(datamodule):
+    dm = datamodule(train_samples_per_epoch=4)
+    dm.prepare_data()
+    dm.setup("fit")
+    batches = list(dm.train_dataloader())
+    assert len(batches) == 2  # 4 samples per epoch at batch 2
+    batch = batches[0]
+    assert batch["imgs"].shape == (2, 3, 3, 64, 64)
+    assert batch["proj_matrices"]["stage1"].shape == (2, 3, 2, 4, 4)
+    assert batch["depth"]["stage1"].shape == (2, 8, 8) and batch["mask"]["stage4"].shape == (2, 64, 64)
+    out = MVSMambaNet().eval()(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
+    assert out["depth"].shape == (2, 64, 64)
+
+
+def test_epochs_draw_fresh_subsets_reproducibly(datamodule):
+    def draws(dm):
+        dm.prepare_data()
+        dm.setup("fit")
+        loader = dm.train_dataloader()
+        return [tuple(int(v) for b in loader for v in b["ref_view"]) for _ in range(2)]
+
+    first = draws(datamodule(train_samples_per_epoch=6, batch_size=1))
+    second = draws(datamodule(train_samples_per_epoch=6, batch_size=1))
+    assert first == second and first[0] != first[1]
+
+
+def test_bad_input_fails_at_setup_naming_the_value(datamodule, tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        datamodule(root=tmp_path / "nowhere", generator=None).setup("fit")
+    dm = datamodule(n_views=12)  # the generated pair file lists 10 sources
+    dm.prepare_data()
+    with pytest.raises(MVSDataError, match="n_views"):
+        dm.setup("fit")
+    with pytest.raises(KeyError, match="known"):
+        datamodule(dataset="no_such_layout")
+    with pytest.raises(FileNotFoundError, match="scan list"):
+        read_scan_list(str(tmp_path / "missing.txt"))
+
+
+def test_standard_dtu_lists_ship_with_the_package():
+    from mvsmamba.config import package_path
+
+    assert len(read_scan_list(package_path("data/lists/dtu/train.txt"))) == 79
+    assert len(read_scan_list(package_path("data/lists/dtu/val.txt"))) == 18
+    test = read_scan_list(package_path("data/lists/dtu/test.txt"))
+    assert [int(s[4:]) for s in test] == [1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 62, 75, 77,
+                                           110, 114, 118]
