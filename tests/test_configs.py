@@ -60,3 +60,21 @@ def test_missing_data_root_is_one_line_before_training(tmp_path):
     assert result.returncode == 1
     assert result.stderr.strip().splitlines()[-1] == f"error: data root {tmp_path}/nope does not exist (set data.root=...)"
     assert "Traceback" not in result.stderr
+
+
+def test_config_groups_mirror_the_registries(compose_config):
+    from mvsmamba.data.registry import DATASETS
+    from mvsmamba.losses import LOSSES
+    from mvsmamba.models.aggregation import AGGREGATIONS
+
+    conf = ROOT / "conf"
+    assert {p.stem for p in (conf / "loss").glob("*.yaml")} == set(LOSSES)
+    for path in (conf / "loss").glob("*.yaml"):
+        loss = hydra.utils.instantiate(compose_config("train", [f"loss={path.stem}"]).loss)
+        assert type(loss) is LOSSES[path.stem]
+    registered = tuple(AGGREGATIONS.values())
+    for path in (conf / "aggregation").glob("*.yaml"):
+        factory = hydra.utils.instantiate(compose_config("train", [f"aggregation={path.stem}"]).aggregation)
+        assert isinstance(factory(encoder_channels=(64, 32, 16, 8), decoder_channels=64), registered)
+    for path in (conf / "data").glob("*.yaml"):
+        assert compose_config("train", [f"data={path.stem}", "data.root=/x"]).data.dataset in DATASETS

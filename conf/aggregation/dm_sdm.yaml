@@ -7,6 +7,9 @@ mlp: true
 shared: false
 reference_first: true
 dynamic: true
+# sub-grid of each direction per source: "released" (the authors' code and weights) or "equation" (the paper's
+# starting-coordinate equation read literally; a different Latin square)
+subgrid_table: released
 # "paper": true (token, channel) sequences in the SDM; "authors": the released code's reinterpreted layout
 sdm_token_layout: paper
 # auto | chunked | reference | cuda (mamba-ssm's kernel, when installed and on a GPU)

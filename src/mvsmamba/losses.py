@@ -63,3 +63,7 @@ class L1Loss(StageLoss):
     """The ablation alternative: L1 on the regressed depth at every stage."""
 
     per_stage = staticmethod(stage_l1)
+
+
+#: losses by the name of their config in conf/loss/
+LOSSES: dict[str, type[StageLoss]] = {"ce": CrossEntropyLoss, "l1": L1Loss}

@@ -79,3 +79,17 @@ def test_single_view_skip_scan_orders():
     assert torch.equal(indices[2], image[0::2, 1::2].reshape(-1))
     assert torch.equal(indices[3], image[1::2, 1::2].t().reshape(-1))
     assert torch.equal(indices.flatten().sort().values, torch.arange(h * w))
+
+
+def test_paper_equation_table_is_a_latin_square_that_agrees_with_the_release_on_direction_one():
+    from mvsmamba.models.aggregation.scans import SUBGRID_TABLES
+
+    equation = SUBGRID_TABLES["equation"]
+    cells = {(0, 0), (0, 1), (1, 0), (1, 1)}
+    assert all(set(row) == cells for row in equation) and all(set(col) == cells for col in zip(*equation))
+    assert [row[0] for row in equation] == [row[0] for row in DYNAMIC_SUBGRIDS]
+    assert equation[0] == ((1, 0), (1, 1), (0, 0), (0, 1))
+    indices = scan_indices(4, 6, pair_directions(2, subgrid_table="equation"))
+    assert torch.equal(indices.flatten().sort().values, torch.arange(48))
+    with pytest.raises(ValueError, match="subgrid_table"):
+        pair_directions(0, subgrid_table="nope")

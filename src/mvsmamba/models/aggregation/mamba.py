@@ -61,13 +61,17 @@ class DMModule(DirectionalMamba):
     reference_first / dynamic select the concatenation ablation; see :func:`pair_directions`.
     """
 
-    def __init__(self, channels: int, *, reference_first: bool = True, dynamic: bool = True, **kwargs):
+    def __init__(self, channels: int, *, reference_first: bool = True, dynamic: bool = True,
+                 subgrid_table: str = "released", **kwargs):
         super().__init__(channels, **kwargs)
         self.reference_first = reference_first
         self.dynamic = dynamic
+        self.subgrid_table = subgrid_table
+        self.directions(0)  # validate the table name now
 
     def directions(self, source_index: int) -> tuple[ScanDirection, ...]:
-        return pair_directions(source_index, reference_first=self.reference_first, dynamic=self.dynamic)
+        return pair_directions(source_index, reference_first=self.reference_first, dynamic=self.dynamic,
+                               subgrid_table=self.subgrid_table)
 
     def forward(self, reference: torch.Tensor, source: torch.Tensor, source_index: int) -> tuple[torch.Tensor, torch.Tensor]:
         """reference, source (B, C, H, W) with H, W even -> enhanced (reference, source), same shapes."""
@@ -120,13 +124,15 @@ class MambaAggregation(FeatureAggregation):
 
     def __init__(self, encoder_channels: Sequence[int], decoder_channels: int, *, dm_scales: Sequence[int] = (0,),
                  sdm_scales: Sequence[int] = (1,), mlp: bool = True, shared: bool = False, reference_first: bool = True,
-                 dynamic: bool = True, sdm_token_layout: str = "paper", scan_backend: str = "auto"):
+                 dynamic: bool = True, subgrid_table: str = "released", sdm_token_layout: str = "paper",
+                 scan_backend: str = "auto"):
         super().__init__()
         common = dict(mlp=mlp, scan_backend=scan_backend)
         self.dm_scales = tuple(int(s) for s in dm_scales)
         self.sdm_scales = tuple(int(s) for s in sdm_scales)
         self.dm = nn.ModuleDict({
-            str(s): DMModule(encoder_channels[s], shared=shared, reference_first=reference_first, dynamic=dynamic, **common)
+            str(s): DMModule(encoder_channels[s], shared=shared, reference_first=reference_first, dynamic=dynamic,
+                             subgrid_table=subgrid_table, **common)
             for s in self.dm_scales
         })
         self.sdm = SDMModule(decoder_channels, token_layout=sdm_token_layout, **common) if self.sdm_scales else None

@@ -35,13 +35,30 @@ class ScanDirection:
 
 # Sub-grids of the reference-centred dynamic scan, indexed [source index mod 4][direction]. A Latin square: each row
 # covers the four sub-grids (every pixel once per source), each column meets every sub-grid over four sources. These are
-# the offsets of the authors' released code; the paper's starting-coordinate equation describes the same rotation.
+# the offsets of the authors' released code (and of their weights).
 DYNAMIC_SUBGRIDS: tuple[tuple[tuple[int, int], ...], ...] = (
     ((1, 0), (0, 0), (0, 1), (1, 1)),
     ((0, 0), (1, 0), (1, 1), (0, 1)),
     ((0, 1), (1, 1), (1, 0), (0, 0)),
     ((1, 1), (0, 1), (0, 0), (1, 0)),
 )
+
+# (h_j, w_j) of the paper's starting-coordinate equation, indexed by j = (k - 1) mod 4.
+_EQUATION_BASE = ((1, 0), (0, 0), (0, 1), (1, 1))
+
+
+def equation_subgrids(j: int) -> tuple[tuple[int, int], ...]:
+    """The paper's equation read literally, direction d = 1..4: h = (floor((d-1)/2) + h_j) mod 2,
+    w = ((d-1) mod 2 + w_j) mod 2. Also a Latin square, but not the released code's assignment for directions 2-4."""
+    h_j, w_j = _EQUATION_BASE[j % 4]
+    return tuple((((d - 1) // 2 + h_j) % 2, ((d - 1) % 2 + w_j) % 2) for d in range(1, 5))
+
+
+#: where the sub-grid of each direction comes from: the released code (default) or the paper's equation
+SUBGRID_TABLES = {
+    "released": DYNAMIC_SUBGRIDS,
+    "equation": tuple(equation_subgrids(j) for j in range(4)),
+}
 
 # The four pair canvases of the DM module: [R|S] N-order, [S|R] reversed N-order, [R;S] Z-order, [S;R] reversed Z-order.
 # With the reference first, every direction reads all reference tokens before any source token.
@@ -61,13 +78,16 @@ SINGLE_DIRECTIONS: tuple[ScanDirection, ...] = (
 )
 
 
-def pair_directions(source_index: int, *, reference_first: bool = True, dynamic: bool = True) -> tuple[ScanDirection, ...]:
+def pair_directions(source_index: int, *, reference_first: bool = True, dynamic: bool = True,
+                    subgrid_table: str = "released") -> tuple[ScanDirection, ...]:
     """Directions of the DM module for the source with 0-based index ``source_index`` (the paper's k - 1).
 
     reference_first=False gives the source-centred ablation (canvases mirrored); dynamic=False the static one
-    (the sub-grids of source 0 for every source).
+    (the sub-grids of source 0 for every source); subgrid_table a key of :data:`SUBGRID_TABLES`.
     """
-    subgrids = DYNAMIC_SUBGRIDS[source_index % 4 if dynamic else 0]
+    if subgrid_table not in SUBGRID_TABLES:
+        raise ValueError(f"subgrid_table must be one of {sorted(SUBGRID_TABLES)}, got {subgrid_table!r}")
+    subgrids = SUBGRID_TABLES[subgrid_table][source_index % 4 if dynamic else 0]
     return tuple(
         ScanDirection(axis, ref_first == reference_first, order, reverse, subgrid)
         for (axis, ref_first, order, reverse), subgrid in zip(PAIR_CANVASES, subgrids)
