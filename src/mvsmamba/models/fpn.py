@@ -58,8 +58,8 @@ class FeatureNet(nn.Module):
             aggregation = aggregation(encoder_channels=self.encoder_channels, decoder_channels=width)
         self.aggregation = aggregation
 
-    def forward(self, imgs: torch.Tensor) -> dict[str, torch.Tensor]:
-        """imgs (B, V, 3, H, W) -> dict stage1..stage4 of (B, V, C_s, H/8..H, W/8..W)."""
+    def forward(self, imgs: torch.Tensor, proj_matrices: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+        """imgs (B, V, 3, H, W) -> dict stage1..stage4 of (B, V, C_s, H/8..H, W/8..W); cameras go to the aggregation."""
         batch, views = imgs.shape[:2]
         x = imgs.flatten(0, 1)
         conv0 = self.conv0(x)
@@ -67,7 +67,7 @@ class FeatureNet(nn.Module):
         conv2 = self.conv2(conv1)
         conv3 = self.conv3(conv2)
         encoder = [f.unflatten(0, (batch, views)) for f in (conv3, conv2, conv1, conv0)]
-        encoder = [f.flatten(0, 1) for f in self.aggregation.encoder(encoder)]
+        encoder = [f.flatten(0, 1) for f in self.aggregation.encoder(encoder, proj_matrices)]
 
         intra = self.aggregation.decoder(0, encoder[0])
         outputs = {"stage1": self.out1(intra)}

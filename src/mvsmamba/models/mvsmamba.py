@@ -71,7 +71,7 @@ class MVSMambaNet(nn.Module):
         (B, H, W) upsampled to full size, and the next range ``inverse_min_depth``/``inverse_max_depth``.
         """
         self.check_inputs(imgs, proj_matrices, depth_values)
-        features = self.feature(imgs)
+        features = self.feature(imgs, proj_matrices)
         outputs: dict = {}
         previous = None
         for index, stage in enumerate(STAGES):

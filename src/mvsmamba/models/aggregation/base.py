@@ -39,8 +39,13 @@ class FeatureAggregation(nn.Module):
     def __init__(self, encoder_channels=None, decoder_channels=None):
         super().__init__()
 
-    def encoder(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
-        """Cross-view aggregation of encoder features; features[s] is (B, V, C_s, H_s, W_s), view 0 the reference."""
+    def encoder(self, features: list[torch.Tensor],
+                proj_matrices: dict[str, torch.Tensor] | None = None) -> list[torch.Tensor]:
+        """Cross-view aggregation of encoder features; features[s] is (B, V, C_s, H_s, W_s), view 0 the reference.
+
+        proj_matrices: the batch's cameras, ``stage1..stage4`` (B, V, 2, 4, 4) (see the network's contract), for
+        variants that need geometry (e.g. epipolar attention); None when the FPN runs without cameras.
+        """
         return features
 
     def decoder(self, scale: int, features: torch.Tensor) -> torch.Tensor:

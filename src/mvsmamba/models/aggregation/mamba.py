@@ -137,7 +137,8 @@ class MambaAggregation(FeatureAggregation):
         })
         self.sdm = SDMModule(decoder_channels, token_layout=sdm_token_layout, **common) if self.sdm_scales else None
 
-    def encoder(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
+    def encoder(self, features: list[torch.Tensor],
+                proj_matrices: dict[str, torch.Tensor] | None = None) -> list[torch.Tensor]:
         features = list(features)
         for s in self.dm_scales:
             views = features[s].unbind(1)
