@@ -8,7 +8,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
-from mvsmamba.models.aggregation.scans import SINGLE_DIRECTIONS, ScanDirection, merge, pair_directions, scan, scan_indices
+from mvsmamba.models.aggregation.scans import (PAIR_SCANS, PEER_PAIR_SCANS, SINGLE_DIRECTIONS, ScanDirection, merge,
+                                               pair_directions, scan, scan_indices)
 from mvsmamba.ssm import MambaBlock, parallel_blocks, rescale_prenorm_residual_
 
 NUM_DIRECTIONS = 4
@@ -58,18 +59,24 @@ def _image(tokens: torch.Tensor, h: int, w: int) -> torch.Tensor:
 class DMModule(DirectionalMamba):
     """Dynamic Mamba module: reference-centred dynamic scan of one reference-source pair.
 
-    reference_first / dynamic select the concatenation ablation; see :func:`pair_directions`.
+    scan: "mvsmamba" (the paper's) or a peer's pair scan in the same blocks ("vmamba", "evmamba", "jamma").
+    reference_first / dynamic select the concatenation ablation of the "mvsmamba" scan; see :func:`pair_directions`.
     """
 
-    def __init__(self, channels: int, *, reference_first: bool = True, dynamic: bool = True,
+    def __init__(self, channels: int, *, scan: str = "mvsmamba", reference_first: bool = True, dynamic: bool = True,
                  subgrid_table: str = "released", **kwargs):
         super().__init__(channels, **kwargs)
+        if scan not in PAIR_SCANS:
+            raise ValueError(f"scan must be one of {PAIR_SCANS}, got {scan!r}")
+        self.scan = scan
         self.reference_first = reference_first
         self.dynamic = dynamic
         self.subgrid_table = subgrid_table
         self.directions(0)  # validate the table name now
 
     def directions(self, source_index: int) -> tuple[ScanDirection, ...]:
+        if self.scan in PEER_PAIR_SCANS:
+            return PEER_PAIR_SCANS[self.scan]
         return pair_directions(source_index, reference_first=self.reference_first, dynamic=self.dynamic,
                                subgrid_table=self.subgrid_table)
 
@@ -80,6 +87,7 @@ class DMModule(DirectionalMamba):
             raise ValueError(f"the DM skip scan needs an even feature size, got {h}x{w}")
         indices = scan_indices(h, w, self.directions(source_index))
         tokens = torch.cat([_tokens(reference), _tokens(source)], dim=1)
+        # merge sums the directions; a full-resolution scan (VMamba) visits each token in all of them
         merged = merge(super().forward(scan(tokens, indices)), indices, tokens.shape[1])
         return _image(merged[:, : h * w], h, w), _image(merged[:, h * w:], h, w)
 
@@ -123,16 +131,16 @@ class MambaAggregation(FeatureAggregation):
     """
 
     def __init__(self, encoder_channels: Sequence[int], decoder_channels: int, *, dm_scales: Sequence[int] = (0,),
-                 sdm_scales: Sequence[int] = (1,), mlp: bool = True, shared: bool = False, reference_first: bool = True,
-                 dynamic: bool = True, subgrid_table: str = "released", sdm_token_layout: str = "paper",
-                 scan_backend: str = "auto"):
+                 sdm_scales: Sequence[int] = (1,), mlp: bool = True, shared: bool = False, scan: str = "mvsmamba",
+                 reference_first: bool = True, dynamic: bool = True, subgrid_table: str = "released",
+                 sdm_token_layout: str = "paper", scan_backend: str = "auto"):
         super().__init__()
         common = dict(mlp=mlp, scan_backend=scan_backend)
         self.dm_scales = tuple(int(s) for s in dm_scales)
         self.sdm_scales = tuple(int(s) for s in sdm_scales)
         self.dm = nn.ModuleDict({
-            str(s): DMModule(encoder_channels[s], shared=shared, reference_first=reference_first, dynamic=dynamic,
-                             subgrid_table=subgrid_table, **common)
+            str(s): DMModule(encoder_channels[s], shared=shared, scan=scan, reference_first=reference_first,
+                             dynamic=dynamic, subgrid_table=subgrid_table, **common)
             for s in self.dm_scales
         })
         self.sdm = SDMModule(decoder_channels, token_layout=sdm_token_layout, **common) if self.sdm_scales else None

@@ -94,6 +94,36 @@ def pair_directions(source_index: int, *, reference_first: bool = True, dynamic:
     )
 
 
+# Scans of the peers, applied to the same pair canvases (reference first); none depends on the source index.
+# VMamba: cross scan at full resolution, [R|S] row-major (a row of R, then that row of S) and reversed, [R;S]
+# column-major and reversed; every pixel four times, merged by summing. EVMamba: skip scan, [R|S] row-major on
+# sub-grids (0,0) and (0,1), [R;S] column-major on (1,1) and (1,0), no reversal. JamMa: EVMamba's with its last two
+# directions reversed.
+PEER_PAIR_SCANS: dict[str, tuple[ScanDirection, ...]] = {
+    "vmamba": (
+        ScanDirection("w", True, "row", False, None),
+        ScanDirection("w", True, "row", True, None),
+        ScanDirection("h", True, "col", False, None),
+        ScanDirection("h", True, "col", True, None),
+    ),
+    "evmamba": (
+        ScanDirection("w", True, "row", False, (0, 0)),
+        ScanDirection("h", True, "col", False, (1, 1)),
+        ScanDirection("w", True, "row", False, (0, 1)),
+        ScanDirection("h", True, "col", False, (1, 0)),
+    ),
+    "jamma": (
+        ScanDirection("w", True, "row", False, (0, 0)),
+        ScanDirection("h", True, "col", False, (1, 1)),
+        ScanDirection("w", True, "row", True, (0, 1)),
+        ScanDirection("h", True, "col", True, (1, 0)),
+    ),
+}
+
+#: every pair scan by name; "mvsmamba" is the reference-centred dynamic scan of :func:`pair_directions`
+PAIR_SCANS = ("mvsmamba", *PEER_PAIR_SCANS)
+
+
 def _canvas_token_ids(h: int, w: int, direction: ScanDirection) -> torch.Tensor:
     """Token id of every canvas pixel, (h_c, w_c) int64."""
     image = torch.arange(h * w).view(h, w)

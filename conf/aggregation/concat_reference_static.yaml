@@ -1,0 +1,4 @@
+# concatenation ablation: reference-centred static scan
+defaults:
+  - dm_sdm
+dynamic: false

@@ -1,0 +1,4 @@
+# concatenation ablation: source-centred dynamic scan
+defaults:
+  - dm_sdm
+reference_first: false

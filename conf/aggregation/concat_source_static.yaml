@@ -1,0 +1,5 @@
+# concatenation ablation: source-centred static scan
+defaults:
+  - dm_sdm
+reference_first: false
+dynamic: false

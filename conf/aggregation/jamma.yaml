@@ -1,0 +1,4 @@
+# JamMa's joint scan inside the DM module (paper: 1.31 M)
+defaults:
+  - dm_sdm
+scan: jamma
