@@ -1,11 +1,14 @@
 """What the entry points run: build everything from the composed config, train or evaluate, report the metrics."""
 from __future__ import annotations
 
+import json
 import logging
+from pathlib import Path
 from typing import Any, Callable
 
 import hydra
 import lightning as L
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from rich.console import Console
 from rich.table import Table
@@ -65,6 +68,20 @@ def print_metrics(results: dict[str, dict[str, float]], title: str) -> None:
     Console().print(table)
 
 
+def write_results(cfg: DictConfig, results: dict, n_params: int) -> Path:
+    """``results.json`` in the run's output folder: the overrides that define the run, its size and its metrics
+    (what :mod:`mvsmamba.report` reads back from a multirun)."""
+    overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    record = {"task": cfg.get("task_name"), "overrides": overrides,
+              "choices": {k: v for k, v in (HydraConfig.get().runtime.choices.items() if HydraConfig.initialized()
+                                            else {}) if not k.startswith("hydra")},
+              "seed": cfg.get("seed"), "params": n_params, "metrics": results}
+    path = Path(cfg.paths.output_dir) / "results.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2, default=str))
+    return path
+
+
 def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Fit (validating every epoch), then evaluate the final weights on the test scans when cfg.test."""
     datamodule, model, trainer = build(cfg)
@@ -75,6 +92,7 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
         trainer.test(model, datamodule=datamodule)
     results = _depth_metrics(trainer)
     print_metrics(results, f"depth metrics ({n_params:,} parameters)")
+    write_results(cfg, results, n_params)
     return results
 
 
