@@ -1,8 +1,14 @@
 """LightningDataModule over any registered data-set layout; generates the synthetic set on first use."""
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
+
+try:
+    import fcntl
+except ImportError:  # Windows
+    fcntl = None
 
 import lightning as L
 import torch
@@ -11,6 +17,20 @@ from torch.utils.data import DataLoader, Dataset, RandomSampler
 from mvsmamba.data.registry import get_dataset
 
 SPLITS = ("train", "val", "test")
+
+
+@contextmanager
+def _exclusive(lock_path: Path) -> Iterator[None]:
+    """An inter-process lock on ``lock_path`` (POSIX flock; no locking where fcntl does not exist)."""
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "w") as handle:
+        if fcntl is not None:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            if fcntl is not None:
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def read_scan_list(scans: Sequence[str] | str | None) -> list[str]:
@@ -62,7 +82,9 @@ class MVSDataModule(L.LightningDataModule):
     def prepare_data(self) -> None:
         if self.generator is not None:
             all_scans = list(dict.fromkeys(s for split in SPLITS for s in self.scans[split]))
-            self.generator(self.root, scans=all_scans)
+            # parallel sweep jobs share one data folder: the first generates, the others wait and reuse it
+            with _exclusive(self.root.parent / f".{self.root.name}.lock"):
+                self.generator(self.root, scans=all_scans)
 
     def build(self, split: str) -> Dataset:
         """The data set of one split (validated at construction)."""

@@ -1,6 +1,7 @@
 """Feature-aggregation variants, registered by name (see :data:`AGGREGATIONS`)."""
 from mvsmamba.models.aggregation.base import AGGREGATIONS, FeatureAggregation, get_aggregation, register_aggregation
+from mvsmamba.models.aggregation.et import EpipolarAggregation
 from mvsmamba.models.aggregation.mamba import DMModule, MambaAggregation, SDMModule
 
 __all__ = ["AGGREGATIONS", "FeatureAggregation", "get_aggregation", "register_aggregation", "DMModule", "SDMModule",
-           "MambaAggregation"]
+           "MambaAggregation", "EpipolarAggregation"]
