@@ -23,8 +23,13 @@ PAPER_PARAMS = {
 CONFIGS = sorted(p.stem for p in (CONF / "aggregation").glob("*.yaml"))
 
 
-def build(compose_config, name) -> MVSMambaNet:
-    cfg = compose_config("train", [f"aggregation={name}"])
+# ET's line pairs come in 10-pixel bands at 1/8 resolution; the 8-row test feature would hold a single band, which
+# ET skips by design, so the forward test asks for 1-pixel bands
+TEST_OVERRIDES = {"et": ["aggregation.intercept_step=1"]}
+
+
+def build(compose_config, name, overrides=()) -> MVSMambaNet:
+    cfg = compose_config("train", [f"aggregation={name}", *overrides])
     return hydra.utils.instantiate(cfg.model.net)
 
 
@@ -40,7 +45,7 @@ def test_parameter_count_matches_the_paper_to_two_decimals(compose_config, name)
 
 @pytest.mark.parametrize("name", CONFIGS)
 def test_forward_and_backward(compose_config, name):
-    net = build(compose_config, name).train()
+    net = build(compose_config, name, TEST_OVERRIDES.get(name, ())).train()
     imgs, proj, depth_values = make_inputs(views=3)
     out = net(imgs, proj, depth_values)
     assert out["depth"].shape == (1, 64, 128)

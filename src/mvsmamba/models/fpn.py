@@ -57,6 +57,10 @@ class FeatureNet(nn.Module):
         elif not isinstance(aggregation, nn.Module):
             aggregation = aggregation(encoder_channels=self.encoder_channels, decoder_channels=width)
         self.aggregation = aggregation
+        if getattr(aggregation, "replaces_output_convs", False):
+            # variants with their own output heads (TransMVSNet's deformable heads) read the 64-channel decoder
+            # features instead of these convolutions
+            self.out1 = self.out2 = self.out3 = self.out4 = nn.Identity()
 
     def forward(self, imgs: torch.Tensor, proj_matrices: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         """imgs (B, V, 3, H, W) -> dict stage1..stage4 of (B, V, C_s, H/8..H, W/8..W); cameras go to the aggregation."""
