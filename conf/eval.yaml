@@ -14,4 +14,7 @@ defaults:
 
 task_name: eval
 seed: 0
+# views at validation/test time (null: data.n_views), e.g. 5 on DTU, 21 on Tanks-and-Temples
+eval:
+  n_views: null
 ckpt_path: ???

@@ -16,6 +16,9 @@ defaults:
 task_name: train
 # seeds initialisation, data order, view sampling and augmentation
 seed: 0
+# views at validation/test time (null: data.n_views), e.g. 5 on DTU, 21 on Tanks-and-Temples
+eval:
+  n_views: null
 # resume from this checkpoint
 ckpt_path: null
 # after fitting, evaluate the final weights on the data set's test scans and print the depth metrics

@@ -1,7 +1,6 @@
-"""Ablation sweeps: every table's rows are valid configs, and a real multirun produces the side-by-side report."""
+"""Ablation sweeps: every table's rows are valid configs, and every table's multirun ends in the side-by-side report."""
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
@@ -12,33 +11,67 @@ from mvsmamba.evaluation.paper_tables import TABLES
 from conftest import ROOT
 
 ABLATIONS = sorted(p.stem for p in (ROOT / "conf" / "experiment" / "ablation").glob("*.yaml"))
+TINY = ["data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
+        "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=1",
+        "data.batch_size=1", "trainer.max_epochs=1", "+trainer.limit_val_batches=1", "+trainer.limit_test_batches=2",
+        "data.generator.n_views=24", "data.generator.n_sources=20", "+data.options.n_candidates=20",
+        "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false"]
+
+
+def sweep_rows(name):
+    cfg = OmegaConf.load(ROOT / "conf" / "experiment" / "ablation" / f"{name}.yaml")
+    return dict(cfg.hydra.sweeper.params)
+
+
+def test_every_paper_table_has_a_sweep():
+    assert set(ABLATIONS) == set(TABLES) == {"components", "aggregation", "scales", "concatenation", "sharing",
+                                             "loss", "views"}
 
 
 @pytest.mark.parametrize("name", ABLATIONS)
-def test_every_row_of_every_table_is_a_config_and_a_paper_row(name):
-    cfg = OmegaConf.load(ROOT / "conf" / "experiment" / "ablation" / f"{name}.yaml")
-    ((axis, options),) = cfg.hydra.sweeper.params.items()
-    assert TABLES[name]["axis"] == axis
-    for option in options.split(","):
-        assert (ROOT / "conf" / axis / f"{option}.yaml").exists(), option
-        assert option in TABLES[name]["point"]
+def test_every_row_is_a_config_and_every_paper_row_is_swept(name):
+    params = sweep_rows(name)
+    assert ",".join(params) == TABLES[name]["axis"]
+    if len(params) == 1:
+        ((axis, options),) = params.items()
+        for option in options.split(","):
+            assert (ROOT / "conf" / axis / f"{option}.yaml").exists(), option
+        assert options.split(",") == list(TABLES[name]["point"])
+    else:  # a product of keys: each paper row must be one of its combinations
+        values = [str(v).split(",") for v in params.values()]
+        for row in TABLES[name]["point"]:
+            assert all(v in choices for v, choices in zip(row.split(","), values)), row
 
 
-@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=parallel"]], ids=["basic", "joblib"])
-def test_a_multirun_sweep_ends_in_the_report(tmp_path, launcher):
-    tiny = ["data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
-            "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=2",
-            "trainer.max_epochs=1", "+trainer.limit_val_batches=2", "+trainer.limit_test_batches=2",
-            "data.generator.n_views=12", f"paths.root_dir={tmp_path}", "hydra.sweep.dir=" + str(tmp_path / "sweep")]
-    result = subprocess.run([sys.executable, str(ROOT / "src" / "train.py"), "-m", "experiment=ablation/sharing", *tiny, *launcher],
-                            cwd=tmp_path, capture_output=True, text=True, timeout=600)
+def run_sweep(tmp_path, name, *extra):
+    swept = set(sweep_rows(name))
+    tiny = [o for o in TINY if o.split("=")[0] not in swept]  # the sweep's own keys are the rows
+    result = subprocess.run([sys.executable, str(ROOT / "src" / "train.py"), "-m", f"experiment=ablation/{name}", *tiny,
+                             f"paths.root_dir={tmp_path}", f"hydra.sweep.dir={tmp_path / 'sweep'}", *extra],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-3000:]
-    rows = report.main([str(tmp_path / "sweep")])
-    assert sorted(r["row"] for r in rows) == ["dm_sdm", "dm_sdm_shared"]
-    by_row = {r["row"]: r for r in rows}
-    assert round(by_row["dm_sdm_shared"]["ours_params_m"], 2) == by_row["dm_sdm_shared"]["paper_params_m"] == 1.21
-    assert by_row["dm_sdm"]["paper_depth_mae"] == 9.59 and by_row["dm_sdm"]["ours_mae"] > 0
+    return report.main([str(tmp_path / "sweep")])
+
+
+@pytest.mark.parametrize("name", ABLATIONS)
+def test_every_table_runs_end_to_end_into_the_report(tmp_path, name):
+    rows = run_sweep(tmp_path, name)
+    table = TABLES[name]
+    paper_rows = [r["row"] for r in rows if r["row"] in table["point"]]
+    assert paper_rows == list(table["point"])  # every paper row ran, reported in the paper's order
+    for row in rows:
+        assert row["ours_mae"] is not None and row["ours_mae"] > 0
+        assert row["ours_time_per_sample_s"] > 0 and row["ours_peak_memory_gb"] > 0
+        if row.get("paper_params_m") is not None:
+            assert round(row["ours_params_m"], 2) == row["paper_params_m"], row["row"]
+    markdown = (tmp_path / "sweep" / "report.md").read_text()
+    assert markdown.count("\n| ") == len(rows) + 1
     assert (tmp_path / "sweep" / "report.csv").read_text().startswith("row,ours_params_m")
+
+
+def test_parallel_local_sweep_with_joblib(tmp_path):
+    rows = run_sweep(tmp_path, "sharing", "hydra/launcher=parallel")
+    assert [r["row"] for r in rows] == ["dm_sdm_shared", "dm_sdm"]
 
 
 @pytest.mark.parametrize("launcher,target", [("parallel", "JoblibLauncher"), ("slurm", "SlurmLauncher")])

@@ -9,6 +9,9 @@ model_checkpoint:
   mode: min
   save_last: true
   auto_insert_metric_name: false
+efficiency:
+  _target_: mvsmamba.callbacks.EfficiencyCallback
+  warmup: 1
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
 lr_monitor:

@@ -1,5 +1,8 @@
 depth_metrics:
   _target_: mvsmamba.callbacks.DepthMetricsCallback
   thresholds: [1.0, 2.0, 4.0]
+efficiency:
+  _target_: mvsmamba.callbacks.EfficiencyCallback
+  warmup: 1
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar

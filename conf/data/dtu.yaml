@@ -6,6 +6,7 @@ train_scans: ${pkg_path:data/lists/dtu/train.txt}
 val_scans: ${pkg_path:data/lists/dtu/val.txt}
 test_scans: ${pkg_path:data/lists/dtu/val.txt}
 n_views: 5
+eval_n_views: ${eval.n_views}
 batch_size: 4
 eval_batch_size: 1
 num_workers: 4

@@ -6,6 +6,7 @@ train_scans: [scan1, scan2, scan3, scan4, scan5, scan6]
 val_scans: [scan7]
 test_scans: [scan8, scan9]
 n_views: 5
+eval_n_views: ${eval.n_views}
 batch_size: 2
 eval_batch_size: 2
 num_workers: 0
@@ -25,4 +26,6 @@ generator:
   image_size: [128, 192]
   n_views: 49
   lights: 7
+  # sources listed per reference in pair.txt (DTU lists 10)
+  n_sources: 10
   seed: 0

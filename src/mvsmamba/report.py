@@ -1,8 +1,8 @@
 """Ablation report: read a multirun's ``results.json`` files and print the paper's table beside our measurements.
 
 ``python -m mvsmamba.report logs/ablation_components/multiruns/<date>_<time> [--split test]`` prints one row per run
-and writes ``report.csv`` into that folder. Our columns: parameters (M) and depth metrics on the chosen split;
-the paper's: its Params, point-cloud and depth columns for the same configuration.
+in the paper's row order and writes ``report.md`` and ``report.csv`` into that folder. Our columns: parameters (M),
+depth metrics on the chosen split, time per sample and peak memory; the paper's: its columns for the same row.
 """
 from __future__ import annotations
 
@@ -11,13 +11,9 @@ import csv
 import json
 from pathlib import Path
 
-from rich.console import Console
-from rich.table import Table
-
 from mvsmamba.evaluation.paper_tables import DEPTH_COLUMNS, TABLES
 
-OURS = ("params_m", *DEPTH_COLUMNS)
-PAPER = ("params_m", "overall", "acc", "comp", "mae", *(f"depth_{c}" for c in DEPTH_COLUMNS))
+OURS = ("params_m", *DEPTH_COLUMNS, "time_per_sample_s", "peak_memory_gb")
 
 
 def load_runs(sweep_dir: Path) -> list[dict]:
@@ -27,37 +23,47 @@ def load_runs(sweep_dir: Path) -> list[dict]:
     return runs
 
 
+def row_key(run: dict, axis: str) -> str:
+    """The run's value of the table's axis: a group choice, or the values of dotted override keys joined by ','."""
+    if axis in run.get("choices", {}):
+        return str(run["choices"][axis])
+    overrides = dict(o.lstrip("+~").split("=", 1) for o in run.get("overrides", []) if "=" in o)
+    return ",".join(overrides.get(key, "?") for key in axis.split(","))
+
+
 def report_rows(runs: list[dict], split: str = "test") -> tuple[str | None, list[dict]]:
-    """(table name or None, one dict per run with ``row``, ``ours_*`` and ``paper_*`` entries)."""
-    task = runs[0].get("task") or ""
-    table_name = task.removeprefix("ablation_") if task.removeprefix("ablation_") in TABLES else None
+    """(table name or None, one dict per run with ``row``, ``ours_*`` and ``paper_*`` entries, in the paper's order)."""
+    task = (runs[0].get("task") or "").removeprefix("ablation_")
+    table_name = task if task in TABLES else None
     table = TABLES.get(table_name, {"axis": "aggregation", "point": {}, "depth": {}})
+    point_columns = list(dict.fromkeys(c for row in table["point"].values() for c in row))
+    depth_columns = list(dict.fromkeys(c for row in table["depth"].values() for c in row))
     rows = []
     for run in runs:
-        key = run["choices"].get(table["axis"], "?")
+        key = row_key(run, table["axis"])
         metrics = run["metrics"].get(split) or run["metrics"].get("val") or {}
         row = {"row": key, "ours_params_m": run["params"] / 1e6, **{f"ours_{c}": metrics.get(c) for c in DEPTH_COLUMNS}}
-        point, depth = table["point"].get(key, {}), table["depth"].get(key, {})
-        row.update({f"paper_{c}": point.get(c) for c in ("params_m", "overall", "acc", "comp", "mae")})
-        row.update({f"paper_depth_{c}": depth.get(c) for c in DEPTH_COLUMNS})
+        row.update({f"ours_{c}": run.get("efficiency", {}).get(c) for c in ("time_per_sample_s", "peak_memory_gb")})
+        row.update({f"paper_{c}": table["point"].get(key, {}).get(c) for c in point_columns})
+        row.update({f"paper_depth_{c}": table["depth"].get(key, {}).get(c) for c in depth_columns})
         rows.append(row)
+    order = {key: i for i, key in enumerate(table["point"])}
+    rows.sort(key=lambda r: order.get(r["row"], len(order)))
     return table_name, rows
 
 
 def _fmt(value) -> str:
-    return "-" if value is None else f"{value:.3f}" if abs(value) < 10 else f"{value:.2f}"
+    if value is None:
+        return "-"
+    return f"{value:.3f}" if abs(value) < 10 else f"{value:.2f}"
 
 
-def print_report(table_name: str | None, rows: list[dict], split: str) -> None:
-    table = Table(title=f"ablation: {table_name or 'unknown table'} (ours on {split} | paper)")
-    table.add_column("config")
-    for c in OURS:
-        table.add_column(f"ours {c}", justify="right")
-    for c in PAPER:
-        table.add_column(f"paper {c}", justify="right", style="dim")
-    for row in rows:
-        table.add_row(row["row"], *(_fmt(row[f"ours_{c}"]) for c in OURS), *(_fmt(row[f"paper_{c}"]) for c in PAPER))
-    Console(width=250).print(table)
+def to_markdown(table_name: str | None, rows: list[dict], split: str) -> str:
+    columns = [c for c in rows[0] if c != "row"]
+    lines = [f"### ablation: {table_name or 'unknown table'} (ours on {split}; paper_* from the paper)", "",
+             "| config | " + " | ".join(columns) + " |", "|---|" + "---:|" * len(columns)]
+    lines += ["| " + row["row"] + " | " + " | ".join(_fmt(row[c]) for c in columns) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
 
 
 def write_csv(rows: list[dict], path: Path) -> Path:
@@ -74,8 +80,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--split", default="test", choices=("test", "val"), help="whose depth metrics to report")
     args = parser.parse_args(argv)
     table_name, rows = report_rows(load_runs(args.sweep_dir), args.split)
-    print_report(table_name, rows, args.split)
-    print(f"written {write_csv(rows, args.sweep_dir / 'report.csv')}")
+    markdown = to_markdown(table_name, rows, args.split)
+    print(markdown)
+    (args.sweep_dir / "report.md").write_text(markdown)
+    print(f"written {write_csv(rows, args.sweep_dir / 'report.csv')} and report.md")
     return rows
 
 

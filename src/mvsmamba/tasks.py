@@ -13,6 +13,7 @@ from omegaconf import DictConfig
 from rich.console import Console
 from rich.table import Table
 
+from mvsmamba.callbacks import DepthMetricsCallback, EfficiencyCallback
 from mvsmamba.data import MVSDataError
 
 log = logging.getLogger(__name__)
@@ -47,11 +48,12 @@ def build(cfg: DictConfig) -> tuple[L.LightningDataModule, L.LightningModule, L.
     return datamodule, model, trainer
 
 
+def _callback_results(trainer: L.Trainer, kind: type) -> dict:
+    return next((c.results for c in trainer.callbacks if isinstance(c, kind)), {})
+
+
 def _depth_metrics(trainer: L.Trainer) -> dict[str, dict[str, float]]:
-    for callback in trainer.callbacks:
-        if hasattr(callback, "results"):
-            return callback.results
-    return {}
+    return _callback_results(trainer, DepthMetricsCallback)
 
 
 def print_metrics(results: dict[str, dict[str, float]], title: str) -> None:
@@ -68,14 +70,14 @@ def print_metrics(results: dict[str, dict[str, float]], title: str) -> None:
     Console().print(table)
 
 
-def write_results(cfg: DictConfig, results: dict, n_params: int) -> Path:
+def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dict | None = None) -> Path:
     """``results.json`` in the run's output folder: the overrides that define the run, its size and its metrics
     (what :mod:`mvsmamba.report` reads back from a multirun)."""
     overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
     record = {"task": cfg.get("task_name"), "overrides": overrides,
               "choices": {k: v for k, v in (HydraConfig.get().runtime.choices.items() if HydraConfig.initialized()
                                             else {}) if not k.startswith("hydra")},
-              "seed": cfg.get("seed"), "params": n_params, "metrics": results}
+              "seed": cfg.get("seed"), "params": n_params, "metrics": results, "efficiency": efficiency or {}}
     path = Path(cfg.paths.output_dir) / "results.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2, default=str))
@@ -92,7 +94,7 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
         trainer.test(model, datamodule=datamodule)
     results = _depth_metrics(trainer)
     print_metrics(results, f"depth metrics ({n_params:,} parameters)")
-    write_results(cfg, results, n_params)
+    write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback))
     return results
 
 

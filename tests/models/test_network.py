@@ -144,3 +144,14 @@ def test_dm_rejects_odd_sizes():
     dm = DMModule(8, scan_backend="reference")
     with pytest.raises(ValueError, match="even"):
         dm(torch.randn(1, 8, 5, 4), torch.randn(1, 8, 5, 4), 0)
+
+
+@pytest.mark.parametrize("kwargs", [dict(sdm_scales=(4,)), dict(dm_scales=(-1,)), dict(dm_scales=(0, 0))])
+def test_impossible_placements_list_the_valid_scales(kwargs):
+    with pytest.raises(ValueError, match=r"scales must be distinct values of \[0, 1, 2, 3\]"):
+        full_net(**kwargs)
+
+
+def test_unknown_scan_lists_the_valid_ones():
+    with pytest.raises(ValueError, match="vmamba"):
+        full_net(scan="zigzag")

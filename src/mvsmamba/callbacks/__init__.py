@@ -1,4 +1,5 @@
 """Lightning callbacks of the platform."""
+from mvsmamba.callbacks.efficiency import EfficiencyCallback
 from mvsmamba.callbacks.metrics import DepthMetricsCallback
 
-__all__ = ["DepthMetricsCallback"]
+__all__ = ["DepthMetricsCallback", "EfficiencyCallback"]

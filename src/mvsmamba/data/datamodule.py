@@ -57,7 +57,7 @@ class MVSDataModule(L.LightningDataModule):
 
     def __init__(self, root: str, dataset: str = "dtu", train_scans: Sequence[str] | str | None = None,
                  val_scans: Sequence[str] | str | None = None, test_scans: Sequence[str] | str | None = None,
-                 n_views: int = 5, batch_size: int = 1, eval_batch_size: int = 1, num_workers: int = 0,
+                 n_views: int = 5, eval_n_views: int | None = None, batch_size: int = 1, eval_batch_size: int = 1, num_workers: int = 0,
                  options: dict[str, Any] | None = None, train_options: dict[str, Any] | None = None,
                  eval_options: dict[str, Any] | None = None, generator: Callable[..., Any] | None = None,
                  train_samples_per_epoch: int | None = None, seed: int = 0):
@@ -67,6 +67,7 @@ class MVSDataModule(L.LightningDataModule):
         self.scans = {"train": read_scan_list(train_scans), "val": read_scan_list(val_scans),
                       "test": read_scan_list(test_scans)}
         self.n_views = int(n_views)
+        self.eval_n_views = int(eval_n_views) if eval_n_views is not None else self.n_views
         self.batch_size = int(batch_size)
         self.eval_batch_size = int(eval_batch_size)
         self.num_workers = int(num_workers)
@@ -93,8 +94,9 @@ class MVSDataModule(L.LightningDataModule):
         if not self.scans[split]:
             raise ValueError(f"no {split} scans configured (data.{split}_scans)")
         options = {**self.options, **self.split_options[split]}
+        n_views = self.n_views if split == "train" else self.eval_n_views
         return get_dataset(self.dataset)(root=self.root, scans=self.scans[split], split=split,
-                                         n_views=self.n_views, seed=self.seed, **options)
+                                         n_views=n_views, seed=self.seed, **options)
 
     def setup(self, stage: str | None = None) -> None:
         wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}

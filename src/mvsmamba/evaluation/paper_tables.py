@@ -15,7 +15,8 @@ def _rows(rows: dict[str, tuple], columns=POINT_COLUMNS) -> dict[str, dict[str, 
     return {name: dict(zip(columns, values)) for name, values in rows.items()}
 
 
-#: table name -> sweep axis (the overridden config key) -> {row option: {column: value}}
+#: table name -> {"axis": the swept config key (a group, or dotted keys joined by ","), "point": {row: {column:
+#: value}}, "depth": {row: {column: value}}}; rows in the paper's order
 TABLES: dict[str, dict] = {
     "components": {"axis": "aggregation", "point": _rows({
         "dm_sdm": (0.287, 0.314, 0.260, 5.21, 2.82, 0.111, 1.31),
@@ -68,3 +69,11 @@ TABLES: dict[str, dict] = {
         "l1": (0.302, 0.319, 0.285, 5.21), "ce": (0.287, 0.314, 0.260, 5.21),
     }), "depth": _rows({"l1": (9.27, 25.64, 67.60, 78.01, 83.60), "ce": _FULL_DEPTH}, DEPTH_COLUMNS)},
 }
+
+# Appendix, number of views: Tanks-and-Temples F-score means (%) of the BlendedMVS-fine-tuned model.
+TABLES["views"] = {"axis": "data.n_views,eval.n_views", "point": {
+    "7,21": dict(tanks_intermediate=65.00, tanks_advanced=39.28),
+    "9,21": dict(tanks_intermediate=66.46, tanks_advanced=42.27),
+    "11,21": dict(tanks_intermediate=67.67, tanks_advanced=43.32),
+    "11,11": dict(tanks_intermediate=65.90, tanks_advanced=41.82),
+}, "depth": {}}

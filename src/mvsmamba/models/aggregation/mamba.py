@@ -138,6 +138,12 @@ class MambaAggregation(FeatureAggregation):
         common = dict(mlp=mlp, scan_backend=scan_backend)
         self.dm_scales = tuple(int(s) for s in dm_scales)
         self.sdm_scales = tuple(int(s) for s in sdm_scales)
+        valid = tuple(range(len(encoder_channels)))
+        for name, scales in (("dm_scales", self.dm_scales), ("sdm_scales", self.sdm_scales)):
+            bad = [s for s in scales if s not in valid]
+            if bad or len(set(scales)) != len(scales):
+                raise ValueError(f"{name}={list(scales)}: scales must be distinct values of {list(valid)} "
+                                 "(0 is the coarsest, 1/8)")
         self.dm = nn.ModuleDict({
             str(s): DMModule(encoder_channels[s], shared=shared, scan=scan, reference_first=reference_first,
                              dynamic=dynamic, subgrid_table=subgrid_table, **common)
