@@ -51,6 +51,8 @@ def test_bad_overrides_fail_before_any_work_with_hydras_message(tmp_path, overri
                             capture_output=True, text=True, timeout=120)
     assert result.returncode != 0
     assert message in result.stderr
+    if override.startswith("aggregation="):  # the valid choices are listed
+        assert "Available options in 'aggregation'" in result.stderr and "dm_sdm" in result.stderr
     assert not (tmp_path / "data").exists() and not (tmp_path / "logs").exists()
 
 
