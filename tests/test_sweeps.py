@@ -1,4 +1,5 @@
 """Ablation sweeps: every table's rows are valid configs, and every table's multirun ends in the side-by-side report."""
+import json
 import subprocess
 import sys
 
@@ -79,3 +80,22 @@ def test_launcher_configs_compose(compose_config, launcher, target):
     cfg = compose_config("train", ["experiment=ablation/components", f"hydra/launcher={launcher}"])
     assert cfg.hydra.launcher._target_.endswith(target)
     assert cfg.hydra.sweeper.params.aggregation == "dm_sdm,sdm,dm,dm_sdm_nomlp"
+
+
+def test_report_orders_rows_and_shows_point_cloud_metrics_where_present(tmp_path):
+    def run(choice, mae, pointcloud=None):
+        record = {"task": "ablation_components", "overrides": [f"aggregation={choice}"],
+                  "choices": {"aggregation": choice}, "params": 1_310_652, "metrics": {"test": {"mae": mae}},
+                  "efficiency": {"time_per_sample_s": 0.5, "peak_memory_gb": 1.0}}
+        if pointcloud:
+            record["pointcloud"] = pointcloud
+        return record
+
+    for i, r in enumerate([run("dm", 7.0), run("dm_sdm", 5.0, {"overall": 0.3, "acc": 0.31, "comp": 0.29})]):
+        (tmp_path / str(i)).mkdir()
+        (tmp_path / str(i) / "results.json").write_text(json.dumps(r))
+    rows = report.main([str(tmp_path)])
+    assert [r["row"] for r in rows] == ["dm_sdm", "dm"]  # the paper's order, not the folders'
+    assert rows[0]["ours_overall"] == 0.3 and "ours_overall" not in rows[1]
+    assert rows[1]["paper_mae"] == 5.45 and rows[0]["paper_depth_mae"] == 9.59
+    assert "| dm | 1.311 |" in (tmp_path / "report.md").read_text()

@@ -14,6 +14,7 @@ from pathlib import Path
 from mvsmamba.evaluation.paper_tables import DEPTH_COLUMNS, TABLES
 
 OURS = ("params_m", *DEPTH_COLUMNS, "time_per_sample_s", "peak_memory_gb")
+POINT_CLOUD_COLUMNS = ("overall", "acc", "comp")
 
 
 def load_runs(sweep_dir: Path) -> list[dict]:
@@ -44,6 +45,8 @@ def report_rows(runs: list[dict], split: str = "test") -> tuple[str | None, list
         metrics = run["metrics"].get(split) or run["metrics"].get("val") or {}
         row = {"row": key, "ours_params_m": run["params"] / 1e6, **{f"ours_{c}": metrics.get(c) for c in DEPTH_COLUMNS}}
         row.update({f"ours_{c}": run.get("efficiency", {}).get(c) for c in ("time_per_sample_s", "peak_memory_gb")})
+        # point-cloud metrics (mm) where a run evaluated fused point clouds
+        row.update({f"ours_{c}": v for c, v in run.get("pointcloud", {}).items() if c in POINT_CLOUD_COLUMNS})
         row.update({f"paper_{c}": table["point"].get(key, {}).get(c) for c in point_columns})
         row.update({f"paper_depth_{c}": table["depth"].get(key, {}).get(c) for c in depth_columns})
         rows.append(row)
@@ -59,16 +62,16 @@ def _fmt(value) -> str:
 
 
 def to_markdown(table_name: str | None, rows: list[dict], split: str) -> str:
-    columns = [c for c in rows[0] if c != "row"]
+    columns = list(dict.fromkeys(c for row in rows for c in row if c != "row"))
     lines = [f"### ablation: {table_name or 'unknown table'} (ours on {split}; paper_* from the paper)", "",
              "| config | " + " | ".join(columns) + " |", "|---|" + "---:|" * len(columns)]
-    lines += ["| " + row["row"] + " | " + " | ".join(_fmt(row[c]) for c in columns) + " |" for row in rows]
+    lines += ["| " + row["row"] + " | " + " | ".join(_fmt(row.get(c)) for c in columns) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 
 
 def write_csv(rows: list[dict], path: Path) -> Path:
     with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(handle, fieldnames=list(dict.fromkeys(c for row in rows for c in row)))
         writer.writeheader()
         writer.writerows(rows)
     return path
