@@ -22,3 +22,5 @@ scheduler:
   gamma: 0.5
   warmup_iters: 500
   warmup_factor: 0.3333333333333333
+# a step with a NaN/inf loss or gradient is skipped; this many in a row stop the run, naming the batch
+max_nonfinite_in_a_row: 5

@@ -11,23 +11,39 @@ from torch import nn
 from mvsmamba.losses import CrossEntropyLoss
 
 
+def describe_batch(batch: dict) -> str:
+    """'scan1 ref 3 src [1, 2]; ...' for the samples of a batch, for error messages."""
+    scans, refs, srcs = batch.get("scan"), batch.get("ref_view"), batch.get("src_views")
+    if scans is None or refs is None:
+        return "(no metadata)"
+    srcs = srcs.tolist() if srcs is not None else [[] for _ in scans]
+    return "; ".join(f"{s} ref {int(r)} src {list(v)}" for s, r, v in zip(scans, refs, srcs))
+
+
 class MVSMambaModule(L.LightningModule):
     """Wraps :class:`~mvsmamba.models.MVSMambaNet` (attribute ``net``).
 
     optimizer: factory ``params -> Optimizer`` (Hydra ``_partial_``); scheduler: factory
     ``(optimizer, steps_per_epoch) -> LRScheduler`` stepped every iteration, or None.
     Validation/test steps return ``depth``, ``depth_gt`` and ``mask`` (B, H, W) for the metric callbacks.
+    A training step whose loss or gradients are NaN/inf is skipped and counted (``skipped_steps``); after
+    ``max_nonfinite_in_a_row`` in a row the run stops with the scan and view ids of the last batch.
     """
 
     def __init__(self, net: nn.Module, loss: nn.Module | None = None,
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
-                 scheduler: Callable[..., Any] | None = None):
+                 scheduler: Callable[..., Any] | None = None, max_nonfinite_in_a_row: int = 5):
         super().__init__()
         self.save_hyperparameters(ignore=["net", "loss"], logger=False)
         self.net = net
         self.loss = loss if loss is not None else CrossEntropyLoss()
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
+        self.max_nonfinite_in_a_row = int(max_nonfinite_in_a_row)
+        #: training steps skipped because the loss or a gradient was NaN/inf, in all and in a row
+        self.skipped_steps = 0
+        self._nonfinite_in_a_row = 0
+        self._batch_names = ""
 
     def forward(self, batch: dict) -> dict:
         return self.net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
@@ -41,9 +57,33 @@ class MVSMambaModule(L.LightningModule):
                       sync_dist=split != "train")
         return loss, outputs
 
-    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor | None:
+        self._batch_names = describe_batch(batch)
         loss, _ = self._shared_step(batch, "train")
+        if not torch.isfinite(loss):
+            self._skip("loss")
+            return None  # Lightning skips backward and the optimizer step
         return loss
+
+    def _skip(self, what: str) -> None:
+        self.skipped_steps += 1
+        self._nonfinite_in_a_row += 1
+        self.log("train/skipped_steps", float(self.skipped_steps))
+        if self._nonfinite_in_a_row >= self.max_nonfinite_in_a_row:
+            raise FloatingPointError(f"{self._nonfinite_in_a_row} training steps in a row had a non-finite {what}; "
+                                     f"the last batch was {self._batch_names}")
+
+    def on_before_optimizer_step(self, optimizer) -> None:
+        """A non-finite gradient skips the step: every grad is dropped, so the optimizer leaves all weights alone."""
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if not grads:
+            return
+        if torch.isfinite(torch.stack([g.detach().abs().amax() for g in grads])).all():
+            self._nonfinite_in_a_row = 0
+            return
+        for p in self.parameters():
+            p.grad = None
+        self._skip("gradient")
 
     def _evaluation_step(self, batch: dict, split: str) -> dict:
         loss, outputs = self._shared_step(batch, split)

@@ -1,0 +1,62 @@
+"""Reliability: same seed, same run; NaN/inf steps are skipped, counted, and end the run with the batch named."""
+import pytest
+import torch
+
+from mvsmamba.tasks import build
+
+TINY = ["data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
+        "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=6",
+        "data.batch_size=2", "trainer.max_epochs=2", "+trainer.limit_val_batches=2", "data.generator.n_views=12",
+        "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false", "~logger.csv", "~callbacks.lr_monitor"]
+
+
+def fit(compose_config, *extra):
+    datamodule, model, trainer = build(compose_config("train", [*TINY, *extra]))
+    trainer.fit(model, datamodule=datamodule)
+    metrics = next(c for c in trainer.callbacks if hasattr(c, "results")).results["val"]
+    return model, metrics
+
+
+def test_same_seed_gives_identical_weights_and_metrics(compose_config):
+    model_a, metrics_a = fit(compose_config, "seed=3", "data.train_options.robust_training=true")
+    model_b, metrics_b = fit(compose_config, "seed=3", "data.train_options.robust_training=true")
+    model_c, metrics_c = fit(compose_config, "seed=4", "data.train_options.robust_training=true")
+    assert metrics_a == metrics_b
+    for (name, a), b in zip(model_a.net.state_dict().items(), model_b.net.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert any(not torch.equal(a, c) for a, c in zip(model_a.net.parameters(), model_c.net.parameters()))
+
+
+def test_nonfinite_steps_are_skipped_then_stop_the_run_naming_the_batch(compose_config, monkeypatch):
+    from mvsmamba import lit_module
+
+    real = lit_module.MVSMambaModule._shared_step
+    calls = {"n": 0}
+
+    def poisoned(self, batch, split):
+        loss, outputs = real(self, batch, split)
+        if split == "train":
+            calls["n"] += 1
+            if calls["n"] in (2,) or calls["n"] >= 4:
+                loss = loss * float("nan")
+        return loss, outputs
+
+    monkeypatch.setattr(lit_module.MVSMambaModule, "_shared_step", poisoned)
+    with pytest.raises(FloatingPointError, match=r"3 training steps in a row had a non-finite loss; .*scan1 ref \d+ src"):
+        fit(compose_config, "model.max_nonfinite_in_a_row=3", "trainer.max_epochs=3")
+
+
+def test_nonfinite_gradient_skips_the_optimizer_step(compose_config, monkeypatch):
+    from mvsmamba import lit_module
+
+    def inf_grads(self):
+        for p in self.parameters():
+            if p.grad is not None:
+                p.grad.fill_(float("inf"))
+
+    monkeypatch.setattr(lit_module.MVSMambaModule, "on_after_backward", inf_grads, raising=False)
+    datamodule, model, trainer = build(compose_config("train", [*TINY, "model.max_nonfinite_in_a_row=100"]))
+    before = [p.detach().clone() for p in model.net.parameters()]
+    trainer.fit(model, datamodule=datamodule)
+    assert model.skipped_steps == 6  # 2 epochs x 3 steps, none applied
+    assert all(torch.equal(a, b) for a, b in zip(before, model.net.parameters()))
