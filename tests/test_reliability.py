@@ -60,3 +60,26 @@ def test_nonfinite_gradient_skips_the_optimizer_step(compose_config, monkeypatch
     trainer.fit(model, datamodule=datamodule)
     assert model.skipped_steps == 6  # 2 epochs x 3 steps, none applied
     assert all(torch.equal(a, b) for a, b in zip(before, model.net.parameters()))
+
+
+def test_runs_record_their_origin_and_resume_from_the_last_checkpoint(compose_config, tmp_path):
+    import json
+
+    from mvsmamba.tasks import train
+
+    first = compose_config("train", [*TINY, "trainer.max_epochs=1", "test=false"])
+    train(first)
+    info = json.loads((tmp_path / "out" / "run_info.json").read_text())
+    assert info["torch"] == torch.__version__ and "git_commit" in info
+    last = tmp_path / "out" / "checkpoints" / "last.ckpt"
+    assert last.exists()
+    # a later run of the same task: its output folder is new, ckpt_path=last finds the first run's checkpoint
+    (tmp_path / "logs" / "train" / "runs" / "first").mkdir(parents=True)
+    (tmp_path / "out").rename(tmp_path / "logs" / "train" / "runs" / "first" / "out")
+    from mvsmamba.tasks import resolve_checkpoint
+
+    second = compose_config("train", [*TINY, "ckpt_path=last"])
+    assert resolve_checkpoint(second).endswith("runs/first/out/checkpoints/last.ckpt")
+    empty = compose_config("train", [*TINY, "ckpt_path=last", "task_name=never_ran"])
+    with pytest.raises(FileNotFoundError, match="no earlier run of 'never_ran'"):
+        resolve_checkpoint(empty)

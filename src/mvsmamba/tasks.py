@@ -84,12 +84,53 @@ def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dic
     return path
 
 
+def run_info() -> dict[str, Any]:
+    """What produced a run: git commit (and whether the tree was dirty), versions, platform."""
+    import platform
+    import subprocess
+
+    import torch
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", *args], cwd=Path(__file__).resolve().parent, capture_output=True, text=True,
+                                 timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    status = git("status", "--porcelain")
+    return {"git_commit": git("rev-parse", "HEAD"), "git_dirty": bool(status) if status is not None else None,
+            "python": platform.python_version(), "platform": platform.platform(), "torch": torch.__version__,
+            "lightning": L.__version__, "cuda": torch.version.cuda if torch.cuda.is_available() else None,
+            "devices": torch.cuda.get_device_name(0) if torch.cuda.is_available() else platform.processor()}
+
+
+def resolve_checkpoint(cfg: DictConfig) -> str | None:
+    """``ckpt_path=last`` means the newest ``last.ckpt`` of this task's earlier runs; other values pass through."""
+    path = cfg.get("ckpt_path")
+    if path != "last":
+        return path
+    runs = Path(cfg.paths.log_dir) / str(cfg.task_name)
+    candidates = [p for p in runs.rglob("checkpoints/last.ckpt")
+                  if Path(cfg.paths.output_dir).resolve() not in p.resolve().parents]
+    if not candidates:
+        raise FileNotFoundError(f"ckpt_path=last: no earlier run of {cfg.task_name!r} has a last.ckpt under {runs}")
+    newest = max(candidates, key=lambda p: p.stat().st_mtime)
+    log.info("resuming from %s", newest)
+    return str(newest)
+
+
 def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Fit (validating every epoch), then evaluate the final weights on the test scans when cfg.test."""
+    output_dir = Path(cfg.paths.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    (output_dir / "run_info.json").write_text(json.dumps(run_info(), indent=2))
+    ckpt_path = resolve_checkpoint(cfg)
     datamodule, model, trainer = build(cfg)
     n_params = sum(p.numel() for p in model.net.parameters())
     log.info("network: %s parameters", f"{n_params:,}")
-    trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
     if cfg.get("test"):
         trainer.test(model, datamodule=datamodule)
     results = _depth_metrics(trainer)
