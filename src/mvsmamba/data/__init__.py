@@ -14,6 +14,7 @@ from mvsmamba.data.io import (
     write_pair_file,
     write_pfm,
 )
+from mvsmamba.data.mvs_eval import DTUTestDataset, ETH3DDataset, TanksDataset
 from mvsmamba.data.registry import DATASETS, get_dataset, register_dataset
 from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale, stage_intrinsics
 from mvsmamba.data.synthetic import ensure_synthetic_dtu, generate_dtu_like
@@ -21,7 +22,10 @@ from mvsmamba.data.synthetic import ensure_synthetic_dtu, generate_dtu_like
 __all__ = [
     "DATASETS",
     "Camera",
+    "DTUTestDataset",
     "DTUTrainDataset",
+    "ETH3DDataset",
+    "TanksDataset",
     "MVSDataError",
     "build_proj_matrices",
     "check_image_size",

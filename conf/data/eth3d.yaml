@@ -1,0 +1,21 @@
+# ETH3D high-res training scenes in the MVSNet evaluation layout: resized to fit 1600x2432 (H, W), 11 views.
+_target_: mvsmamba.data.datamodule.MVSDataModule
+root: ???
+dataset: eth3d
+train_scans: null
+val_scans: null
+test_scans: ${pkg_path:data/lists/eth3d/train.txt}
+n_views: 11
+eval_n_views: ${eval.n_views}
+batch_size: 1
+eval_batch_size: 1
+num_workers: 4
+seed: ${seed}
+options:
+  max_size: [1600, 2432]
+  camera_set: cams
+  num_depths: 192
+train_options: {}
+eval_options: {}
+generator: null
+train_samples_per_epoch: null

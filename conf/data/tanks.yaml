@@ -1,0 +1,26 @@
+# Tanks-and-Temples in the MVSNet evaluation layout ({subset}/{scene}/images, cams or cams_1, pair.txt): 1920x1080
+# centre-cropped to 1920x1024 (cy -= 28). The intermediate set needs the short-range cameras (cams_1); the advanced
+# set: test_scans=${pkg_path:data/lists/tanks/advanced.txt} (its mapping entry below picks cams).
+_target_: mvsmamba.data.datamodule.MVSDataModule
+root: ???
+dataset: tanks
+train_scans: null
+val_scans: null
+test_scans: ${pkg_path:data/lists/tanks/intermediate.txt}
+n_views: 21
+eval_n_views: ${eval.n_views}
+batch_size: 1
+eval_batch_size: 1
+num_workers: 4
+seed: ${seed}
+options:
+  crop_size: [1024, 1920]
+  max_size: null
+  camera_set:
+    intermediate: cams_1
+    advanced: cams
+  num_depths: 192
+train_options: {}
+eval_options: {}
+generator: null
+train_samples_per_epoch: null
