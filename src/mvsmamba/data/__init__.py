@@ -14,6 +14,8 @@ from mvsmamba.data.io import (
     write_pair_file,
     write_pfm,
 )
+from mvsmamba.data.blendedmvs import BlendedMVSDataset
+from mvsmamba.data.colmap import ColmapDataset
 from mvsmamba.data.mvs_eval import DTUTestDataset, ETH3DDataset, TanksDataset
 from mvsmamba.data.registry import DATASETS, get_dataset, register_dataset
 from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale, stage_intrinsics
@@ -21,6 +23,8 @@ from mvsmamba.data.synthetic import ensure_synthetic_dtu, generate_dtu_like
 
 __all__ = [
     "DATASETS",
+    "BlendedMVSDataset",
+    "ColmapDataset",
     "Camera",
     "DTUTestDataset",
     "DTUTrainDataset",
