@@ -1,6 +1,5 @@
 """The full network learns: a few hundred steps on a tiny synthetic set cut the held-out depth error well below
 the untrained network's, through the same config, data module, LightningModule and callbacks as `src/train.py`."""
-import hydra
 import pytest
 import torch
 

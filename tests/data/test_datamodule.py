@@ -1,6 +1,5 @@
 """The data module: synthetic generation on first use, split building, batches in the network's contract."""
 import pytest
-import torch
 
 from mvsmamba.data import MVSDataError, ensure_synthetic_dtu
 from mvsmamba.data.datamodule import MVSDataModule, read_scan_list

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset, get_worker_info
-from torchvision.transforms import functional as TF
+from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file, read_pfm
 from mvsmamba.data.registry import register_dataset
-from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale
+from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
+from mvsmamba.data.sample import build_proj_matrices, check_image_size
 
 __all__ = ["BlendedMVSDataset", "blendedmvs_paths", "NORMALISED_DEPTH_MIN"]
 
@@ -40,9 +40,6 @@ def blendedmvs_paths(root: Path, scan: str, vid: int) -> dict[str, Path]:
             "depth": base / "rendered_depth_maps" / f"{vid:08d}.pfm",
             "cam": base / "cams" / f"{vid:08d}_cam.txt"}
 
-
-def _stage_tensors(x: np.ndarray) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in multiscale(x).items()}
 
 
 @register_dataset("blendedmvs")
@@ -80,7 +77,7 @@ class BlendedMVSDataset(Dataset):
         self.depth_scale_range = None if depth_scale_range is None else (float(depth_scale_range[0]),
                                                                          float(depth_scale_range[1]))
         self.seed = int(seed)
-        self._visits: dict[int, int] = {}
+        self._rng = SampleRandomness(seed)
 
         if split not in SPLITS:
             raise MVSDataError(f"BlendedMVS split must be one of {', '.join(SPLITS)}, got {split!r}")
@@ -143,34 +140,12 @@ class BlendedMVSDataset(Dataset):
     def __len__(self) -> int:
         return len(self.samples)
 
-    def _rng(self, idx: int) -> np.random.Generator:
-        visit = self._visits.get(idx, 0)
-        self._visits[idx] = visit + 1
-        info = get_worker_info()
-        base = 0 if info is None else (info.seed - info.id) % 2**64
-        return np.random.default_rng(np.random.SeedSequence([self.seed, idx, visit, base]))
-
-    def _choose(self, scan: str, ref: int, sources: list[int], rng: np.random.Generator) -> tuple[list[int], float]:
-        needed = self.n_views - 1
-        if not self.robust_training:
-            return sources[:needed], 1.0
-        pool = self._ranked[(scan, ref)][: self.n_candidates]
-        picked = rng.choice(len(pool), size=needed, replace=False)
-        scale = 1.0 if self.depth_scale_range is None else float(rng.uniform(*self.depth_scale_range))
-        return [pool[i] for i in picked], scale
-
-    def _jitter(self, img: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
-        # As DTUTrainDataset: ColorJitter(brightness=0.5, contrast=0.5) drawn from our generator.
-        brightness, contrast = rng.uniform(0.5, 1.5, size=2)
-        ops = (lambda x: TF.adjust_brightness(x, float(brightness)), lambda x: TF.adjust_contrast(x, float(contrast)))
-        for i in rng.permutation(2):
-            img = ops[i](img)
-        return img
-
     def __getitem__(self, idx: int) -> dict:
         scan, ref, sources = self.samples[idx]
         rng = self._rng(idx)
-        src_views, extra = self._choose(scan, ref, sources, rng)
+        src_views, extra = choose_sources(sources, self._ranked[(scan, ref)], self.n_views - 1, rng,
+                                          robust=self.robust_training, n_candidates=self.n_candidates,
+                                          scale_range=self.depth_scale_range)
         scale = self.factors[scan] * extra
         view_ids = [ref, *src_views]
         height, width = self.image_size
@@ -182,7 +157,7 @@ class BlendedMVSDataset(Dataset):
             if img.shape[1:] != (height, width):
                 raise MVSDataError(f"{path}: image size {img.shape[2]}x{img.shape[1]} differs from the data set's "
                                    f"{width}x{height}")
-            imgs.append(self._jitter(img, rng) if self.color_jitter else img)
+            imgs.append(jitter_colours(img, rng) if self.color_jitter else img)
             cam = self.cameras[scan][vid]
             E = cam.extrinsic.copy()
             E[:3, 3] *= scale
@@ -204,8 +179,8 @@ class BlendedMVSDataset(Dataset):
             "imgs": torch.stack(imgs).contiguous(),
             "proj_matrices": build_proj_matrices(np.stack(extrinsics), np.stack(intrinsics)),
             "depth_values": torch.tensor([cam.depth_min * scale, cam.depth_max * scale], dtype=torch.float32),
-            "depth": _stage_tensors(depth),
-            "mask": _stage_tensors(mask),
+            "depth": stage_tensors(depth),
+            "mask": stage_tensors(mask),
             "depth_scale": float(scale),
             "scan": scan,
             "ref_view": ref,

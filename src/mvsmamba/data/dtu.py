@@ -19,12 +19,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import Dataset, get_worker_info
-from torchvision.transforms import functional as TF
+from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_mask, read_pair_file, read_pfm
 from mvsmamba.data.registry import register_dataset
-from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale
+from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
+from mvsmamba.data.sample import build_proj_matrices, check_image_size
 
 __all__ = ["DTUTrainDataset", "raw_to_image", "dtu_paths", "cam_path"]
 
@@ -57,9 +57,6 @@ def raw_to_image(raw: np.ndarray, height: int, width: int, source: str = "raw ma
     top, left = (half.shape[0] - height) // 2, (half.shape[1] - width) // 2
     return half[top:top + height, left:left + width]
 
-
-def _stage_tensors(x: np.ndarray) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in multiscale(x).items()}
 
 
 @register_dataset("dtu")
@@ -106,7 +103,7 @@ class DTUTrainDataset(Dataset):
         self.interval_scale = float(interval_scale)
         self.num_depths = int(num_depths)
         self.seed = int(seed)
-        self._visits: dict[int, int] = {}
+        self._rng = SampleRandomness(seed)
 
         if split not in SPLITS:
             raise MVSDataError(f"DTU split must be one of {', '.join(SPLITS)}, got {split!r}")
@@ -148,34 +145,12 @@ class DTUTrainDataset(Dataset):
     def __len__(self) -> int:
         return len(self.samples)
 
-    def _rng(self, idx: int) -> np.random.Generator:
-        visit = self._visits.get(idx, 0)
-        self._visits[idx] = visit + 1
-        info = get_worker_info()
-        base = 0 if info is None else (info.seed - info.id) % 2**64
-        return np.random.default_rng(np.random.SeedSequence([self.seed, idx, visit, base]))
-
-    def _choose(self, ref: int, sources: list[int], rng: np.random.Generator) -> tuple[list[int], float]:
-        needed = self.n_views - 1
-        if not self.robust_training:
-            return sources[:needed], 1.0
-        pool = self._ranked[ref][: self.n_candidates]
-        picked = rng.choice(len(pool), size=needed, replace=False)
-        return [pool[i] for i in picked], float(rng.uniform(*self.depth_scale_range))
-
-    def _jitter(self, img: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
-        # Factors ~ U(0.5, 1.5) and a random order, as torchvision's ColorJitter(brightness=0.5, contrast=0.5),
-        # but drawn from our generator so that samples are reproducible.
-        brightness, contrast = rng.uniform(0.5, 1.5, size=2)
-        ops = (lambda x: TF.adjust_brightness(x, float(brightness)), lambda x: TF.adjust_contrast(x, float(contrast)))
-        for i in rng.permutation(2):
-            img = ops[i](img)
-        return img
-
     def __getitem__(self, idx: int) -> dict:
         scan, light, ref, sources = self.samples[idx]
         rng = self._rng(idx)
-        src_views, scale = self._choose(ref, sources, rng)
+        src_views, scale = choose_sources(sources, self._ranked[ref], self.n_views - 1, rng,
+                                          robust=self.robust_training, n_candidates=self.n_candidates,
+                                          scale_range=self.depth_scale_range)
         view_ids = [ref, *src_views]
         height, width = self.image_size
 
@@ -186,7 +161,7 @@ class DTUTrainDataset(Dataset):
             if img.shape[1:] != (height, width):
                 raise MVSDataError(f"{path}: image size {img.shape[2]}x{img.shape[1]} differs from the data set's "
                                    f"{width}x{height}")
-            imgs.append(self._jitter(img, rng) if self.color_jitter else img)
+            imgs.append(jitter_colours(img, rng) if self.color_jitter else img)
             cam = self.cameras[vid]
             E = cam.extrinsic.copy()
             E[:3, 3] *= scale
@@ -204,8 +179,8 @@ class DTUTrainDataset(Dataset):
             "imgs": torch.stack(imgs).contiguous(),
             "proj_matrices": build_proj_matrices(np.stack(extrinsics), np.stack(intrinsics)),
             "depth_values": torch.tensor([cam.depth_min * scale, depth_max * scale], dtype=torch.float32),
-            "depth": _stage_tensors(depth),
-            "mask": _stage_tensors(mask),
+            "depth": stage_tensors(depth),
+            "mask": stage_tensors(mask),
             "scan": scan,
             "light": light,
             "ref_view": ref,

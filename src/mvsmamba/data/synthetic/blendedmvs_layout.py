@@ -16,7 +16,7 @@ import numpy as np
 
 from mvsmamba.data.io import Camera, write_cam_file, write_image, write_pair_file, write_pfm
 from mvsmamba.data.synthetic.generator import (
-    _valid_depth,
+    valid_depth,
     make_cameras,
     make_scene,
     select_pairs,
@@ -54,7 +54,7 @@ def write_blendedmvs_layout(root: str | Path, scenes: list[str] | tuple[str, ...
         base = root / scene
         for vid, cam in enumerate(cams):
             raw, ids, grid = world.raycast(cam.K, cam.extrinsic, height, width)
-            depth, valid = _valid_depth(raw)
+            depth, valid = valid_depth(raw)
             albedo, normal = world.albedo_normal(grid, np.where(np.isfinite(raw), raw, 0.0), ids)
             write_image(base / "blended_images" / f"{vid:08d}.jpg", world.shade(albedo, normal, 0))
             depths[vid] = depth

@@ -15,7 +15,7 @@ import numpy as np
 
 from mvsmamba.data.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotmat_to_qvec, write_model
 from mvsmamba.data.io import write_image
-from mvsmamba.data.synthetic.generator import ViewCamera, _valid_depth, make_cameras, make_scene
+from mvsmamba.data.synthetic.generator import ViewCamera, valid_depth, make_cameras, make_scene
 
 __all__ = ["write_colmap_model", "image_name"]
 
@@ -35,7 +35,7 @@ def write_colmap_model(root: str | Path, n_views: int = 6, image_size: tuple[int
     depths = np.zeros((n_views, height, width), dtype=np.float32)
     for vid, cam in enumerate(cams):
         raw, ids, grid = world.raycast(cam.K, cam.extrinsic, height, width)
-        depths[vid] = _valid_depth(raw)[0]
+        depths[vid] = valid_depth(raw)[0]
         albedo, normal = world.albedo_normal(grid, np.where(np.isfinite(raw), raw, 0.0), ids)
         write_image(root / "images" / image_name(vid), world.shade(albedo, normal, 0))
 

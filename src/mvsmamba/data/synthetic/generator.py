@@ -469,7 +469,7 @@ class Scene:
                      ) -> tuple[np.ndarray, np.ndarray]:
         """Float32 z-depth (H, W) in mm, 0 where invalid, and the validity mask (hit, inside DEPTH_RANGE)."""
         depth, _, _ = self.raycast(K, extrinsic, height, width)
-        return _valid_depth(depth)
+        return valid_depth(depth)
 
     def albedo_normal(self, grid: RayGrid, depth: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Albedo (H, W, 3) and world normals facing the camera (H, W, 3) of the hits (zeros elsewhere)."""
@@ -496,7 +496,7 @@ class Scene:
         return np.clip(albedo * gain[..., None], 0, 1)
 
 
-def _valid_depth(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def valid_depth(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     d32 = depth.astype(np.float32)
     valid = np.isfinite(depth) & (d32 >= np.float32(DEPTH_RANGE[0])) & (d32 <= np.float32(DEPTH_RANGE[1]))
     return np.where(valid, d32, np.float32(0)), valid
@@ -714,7 +714,7 @@ def generate_dtu_like(
         for vid, cam in enumerate(cams):
             paths = [dtu_paths(root, scan, vid, light) for light in range(lights)]
             depth, ids, grid = scene.raycast(raw_camera(cam.K, my, mx), cam.extrinsic, raw_h, raw_w)
-            raw_depth, raw_valid = _valid_depth(depth)
+            raw_depth, raw_valid = valid_depth(depth)
             write_pfm(paths[0]["depth"], raw_depth)
             write_image(paths[0]["mask"], raw_valid.astype(np.uint8) * 255)
             # The image pixels are the raw pixels the reader keeps: even rows/columns inside the crop.
