@@ -5,12 +5,13 @@ import shutil
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 
 from mvsmamba.data.blendedmvs import BlendedMVSDataset
 from mvsmamba.data.io import Camera, MVSDataError, read_cam_file, read_pair_file, read_pfm, write_cam_file, write_pfm
 from mvsmamba.data.registry import get_dataset
 from mvsmamba.data.synthetic.blendedmvs_layout import scene_unit, write_blendedmvs_layout
+
+from warping import warp_source
 
 SIZE = (128, 192)
 SCANS = ["5a0271884e62597cdee0d0eb", "5a3ca9cb270f0e3f14d0eddb"]
@@ -97,23 +98,10 @@ def test_mask_rule(root, tmp_path):
     assert 0.4 < mask.mean() < 0.8
 
 
-def _warp(src, ref_proj, src_proj, depth):
-    H, W = depth.shape
-    ref_proj, src_proj, depth = ref_proj.double(), src_proj.double(), depth.double()
-    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    pix = torch.stack([xs, ys, torch.ones_like(xs)]).reshape(3, -1)
-    X_ref = torch.linalg.inv(ref_proj[1, :3, :3]) @ pix * depth.reshape(1, -1)
-    X_world = torch.linalg.inv(ref_proj[0]) @ torch.cat([X_ref, torch.ones(1, H * W, dtype=torch.float64)])
-    p = src_proj[1, :3, :3] @ (src_proj[0] @ X_world)[:3]
-    u, v = p[0] / p[2], p[1] / p[2]
-    grid = torch.stack([u / (W - 1) * 2 - 1, v / (H - 1) * 2 - 1], -1).reshape(1, H, W, 2)
-    warped = F.grid_sample(src[None].double(), grid, mode="bilinear", align_corners=True)[0]
-    inside = ((u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1) & (p[2] > 0)).reshape(H, W)
-    return warped.float(), inside
 
 
 @pytest.mark.parametrize("robust", [False, True])
-def test_camera_convention_photometric_warp(root, val_set, robust):
+def test_camera_convention_photometricwarp_source(root, val_set, robust):
     ds = (BlendedMVSDataset(root, SCANS, split="train", n_views=4, robust_training=True, n_candidates=5,
                             depth_scale_range=(0.8, 1.25), color_jitter=False, seed=1) if robust else val_set)
     for idx in (0, 7):
@@ -123,7 +111,7 @@ def test_camera_convention_photometric_warp(root, val_set, robust):
         wrong = {"true": depth, "x1.05": depth * 1.05, "constant": torch.full_like(depth, float(depth[mask].median()))}
         for j in range(1, s["imgs"].shape[0]):
             for name, d in wrong.items():
-                warped, inside = _warp(s["imgs"][j], proj[0], proj[j], d)
+                warped, inside = warp_source(s["imgs"][j], proj[0], proj[j], d)
                 sel = mask & inside
                 errors[name].append(float((warped - s["imgs"][0]).abs().mean(0)[sel].mean()))
         err = {k: float(np.mean(v)) for k, v in errors.items()}

@@ -12,6 +12,8 @@ from mvsmamba.data import DTUTrainDataset, MVSDataError, read_cam_file, read_pai
 from mvsmamba.data.dtu import raw_to_image
 from mvsmamba.data.synthetic import generate_dtu_like, make_scene
 
+from warping import warp_source
+
 SIZE = (128, 192)
 SCANS = ["scan1", "scan2"]
 SEED = 3
@@ -191,21 +193,6 @@ def test_reader_depth_equals_direct_render_at_image_size(root, val_set):
         np.testing.assert_allclose(sample["depth"]["stage4"].numpy()[both], depth[both], rtol=1e-6)
 
 
-def _warp(src: torch.Tensor, ref_proj: torch.Tensor, src_proj: torch.Tensor, depth: torch.Tensor):
-    """Source image (3, H, W) seen from the reference through ``depth`` (H, W); returns image and validity."""
-    H, W = depth.shape
-    ref_proj, src_proj, depth = ref_proj.double(), src_proj.double(), depth.double()
-    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    pix = torch.stack([xs, ys, torch.ones_like(xs)]).reshape(3, -1)
-    X_ref = torch.linalg.inv(ref_proj[1, :3, :3]) @ pix * depth.reshape(1, -1)
-    X_world = torch.linalg.inv(ref_proj[0]) @ torch.cat([X_ref, torch.ones(1, H * W, dtype=torch.float64)])
-    X_src = (src_proj[0] @ X_world)[:3]
-    p = src_proj[1, :3, :3] @ X_src
-    u, v = p[0] / p[2], p[1] / p[2]
-    grid = torch.stack([u / (W - 1) * 2 - 1, v / (H - 1) * 2 - 1], -1).reshape(1, H, W, 2)
-    warped = F.grid_sample(src[None].double(), grid, mode="bilinear", align_corners=True)[0]
-    inside = ((u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1) & (p[2] > 0)).reshape(H, W)
-    return warped.float(), inside
 
 
 def _photometric_errors(sample, stage="stage4"):
@@ -218,14 +205,14 @@ def _photometric_errors(sample, stage="stage4"):
     wrong = {"true": depth, "x1.05": depth * 1.05, "constant": torch.full_like(depth, float(depth[mask].median()))}
     for j in range(1, imgs.shape[0]):
         for name, d in wrong.items():
-            warped, inside = _warp(imgs[j], proj[0], proj[j], d)
+            warped, inside = warp_source(imgs[j], proj[0], proj[j], d)
             sel = mask & inside
             errors[name].append(float((warped - imgs[0]).abs().mean(0)[sel].mean()))
     return {k: float(np.mean(v)) for k, v in errors.items()}
 
 
 @pytest.mark.parametrize("robust", [False, True])
-def test_camera_convention_photometric_warp(root, val_set, robust):
+def test_camera_convention_photometricwarp_source(root, val_set, robust):
     """Warping every source into the reference through the GT depth with the sample's proj_matrices matches the
     reference image far better than through a 5 % wrong or a constant depth (robust: with the random scale)."""
     ds = (DTUTrainDataset(root, SCANS, split="train", n_views=5, lights=(0, 1), robust_training=True, seed=1)

@@ -8,11 +8,12 @@ import cv2
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 
 from mvsmamba.data import MVSDataError, get_dataset, read_cam_file, read_image, read_pfm
 from mvsmamba.data.mvs_eval import EVAL_DEFAULTS, DTUTestDataset, ETH3DDataset, TanksDataset, prepare_view, resized_size
 from mvsmamba.data.synthetic.eval_layouts import LONG_RANGE, write_eval_layout
+
+from warping import warp_source
 
 N_VIEWS = 6
 DTU_SIZE, DTU_MAX = (120, 200), (96, 192)      # -> scale 0.8 -> 96x160 -> floored to 64x128
@@ -172,20 +173,6 @@ def test_errors(tmp_path, layouts):
     _one_line(e, "00000003_cam.txt", "line 3")
 
 
-def _warp(src, ref_proj, src_proj, depth):
-    """Source image (3, H, W) seen from the reference through ``depth`` (H, W); returns image and validity."""
-    H, W = depth.shape
-    ref_proj, src_proj, depth = ref_proj.double(), src_proj.double(), depth.double()
-    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    pix = torch.stack([xs, ys, torch.ones_like(xs)]).reshape(3, -1)
-    X_ref = torch.linalg.inv(ref_proj[1, :3, :3]) @ pix * depth.reshape(1, -1)
-    X_world = torch.linalg.inv(ref_proj[0]) @ torch.cat([X_ref, torch.ones(1, H * W, dtype=torch.float64)])
-    p = src_proj[1, :3, :3] @ (src_proj[0] @ X_world)[:3]
-    u, v = p[0] / p[2], p[1] / p[2]
-    grid = torch.stack([u / (W - 1) * 2 - 1, v / (H - 1) * 2 - 1], -1).reshape(1, H, W, 2)
-    warped = F.grid_sample(src[None].double(), grid, mode="bilinear", align_corners=True)[0]
-    inside = ((u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1) & (p[2] > 0)).reshape(H, W)
-    return warped.float(), inside
 
 
 def _gt_depth(kind, layout, sample):
@@ -199,7 +186,7 @@ def _gt_depth(kind, layout, sample):
 
 
 @pytest.mark.parametrize("kind", ["dtu_test", "tanks", "eth3d"])
-def test_camera_convention_photometric_warp(kind, layouts, datasets):
+def test_camera_convention_photometricwarp_source(kind, layouts, datasets):
     """Warping the sources into the reference through depth_gt with the sample's stage4 proj_matrices matches the
     reference far better than through a 5 % wrong or a constant depth."""
     for idx in (0, 3):
@@ -212,7 +199,7 @@ def test_camera_convention_photometric_warp(kind, layouts, datasets):
                   "constant": torch.full_like(depth, float(depth[valid].median()))}
         for j in range(1, imgs.shape[0]):
             for name, d in trials.items():
-                warped, inside = _warp(imgs[j], proj[0], proj[j], d)
+                warped, inside = warp_source(imgs[j], proj[0], proj[j], d)
                 sel = valid & inside
                 errors[name].append(float((warped - imgs[0]).abs().mean(0)[sel].mean()))
         err = {k: float(np.mean(v)) for k, v in errors.items()}
