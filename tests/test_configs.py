@@ -80,3 +80,10 @@ def test_config_groups_mirror_the_registries(compose_config):
         assert isinstance(factory(encoder_channels=(64, 32, 16, 8), decoder_channels=64), registered)
     for path in (conf / "data").glob("*.yaml"):
         assert compose_config("train", [f"data={path.stem}", "data.root=/x"]).data.dataset in DATASETS
+
+
+def test_high_resolution_recipe(compose_config):
+    cfg = compose_config("train", ["experiment=dtu_highres", "data.root=/nowhere"])
+    assert cfg.data.options.raw is True and list(cfg.data.options.raw_crop) == [1024, 1280]
+    assert cfg.trainer.max_epochs == 10 and list(cfg.model.scheduler.milestone_epochs) == [6, 8, 9]
+    assert cfg.data.train_scans.endswith("train.txt")

@@ -26,7 +26,7 @@ from mvsmamba.data.registry import register_dataset
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
 from mvsmamba.data.sample import build_proj_matrices, check_image_size
 
-__all__ = ["DTUTrainDataset", "raw_to_image", "dtu_paths", "cam_path"]
+__all__ = ["DTUTrainDataset", "centre_crop", "raw_to_image", "dtu_paths", "cam_path"]
 
 SPLITS = ("train", "val", "test")
 CAM_TO_IMAGE = 4.0  # the cam files' K is for 1/4 of the rectified image size
@@ -41,9 +41,19 @@ def dtu_paths(root: Path, scan: str, vid: int, light: int) -> dict[str, Path]:
     """The image, raw depth and raw mask files of view ``vid`` (0-based) of ``scan`` under light ``light``."""
     return {
         "image": root / "Rectified" / f"{scan}_train" / f"rect_{vid + 1:03d}_{light}_r5000.png",
+        "raw_image": root / "Rectified_raw" / scan / f"rect_{vid + 1:03d}_{light}_r5000.png",
         "depth": root / "Depths_raw" / scan / f"depth_map_{vid:04d}.pfm",
         "mask": root / "Depths_raw" / scan / f"depth_visual_{vid:04d}.png",
     }
+
+
+def centre_crop(x: np.ndarray, height: int, width: int, source: str = "map") -> np.ndarray:
+    """(h, w, ...) -> the centred (height, width) window, starting at ((h - height) // 2, (w - width) // 2)."""
+    h, w = x.shape[:2]
+    if h < height or w < width:
+        raise MVSDataError(f"{source}: size {w}x{h} is smaller than the crop {width}x{height}")
+    top, left = (h - height) // 2, (w - width) // 2
+    return x[top:top + height, left:left + width]
 
 
 def raw_to_image(raw: np.ndarray, height: int, width: int, source: str = "raw map") -> np.ndarray:
@@ -89,8 +99,14 @@ class DTUTrainDataset(Dataset):
         interval_scale: float = 1.06,
         num_depths: int = 192,
         seed: int = 0,
+        raw: bool = False,
+        raw_crop: tuple[int, int] = (1024, 1280),
     ) -> None:
         self.root = Path(root)
+        #: high-resolution training (the paper's MVSMamba*): Rectified_raw images and raw depths, centre-cropped to
+        #: raw_crop (DTU: 1200x1600 -> 1024x1280, twice the standard crop, so K = 2 x the 640x512 K)
+        self.raw = bool(raw)
+        self.raw_crop = (int(raw_crop[0]), int(raw_crop[1]))
         self.scans = list(scans)
         self.split = split
         self.n_views = int(n_views)
@@ -115,7 +131,8 @@ class DTUTrainDataset(Dataset):
             raise MVSDataError(f"{self.root}: DTU needs at least one scan and one light, got scans={self.scans} "
                                f"lights={self.lights}")
         for scan in self.scans:
-            for folder in (self.root / "Rectified" / f"{scan}_train", self.root / "Depths_raw" / scan):
+            images = self.root / "Rectified_raw" / scan if self.raw else self.root / "Rectified" / f"{scan}_train"
+            for folder in (images, self.root / "Depths_raw" / scan):
                 if not folder.is_dir():
                     raise FileNotFoundError(f"{folder}: folder of scan {scan!r} not found")
 
@@ -137,10 +154,16 @@ class DTUTrainDataset(Dataset):
         self._ranked = {ref: [s for s, _ in sorted(srcs, key=lambda p: -p[1])] for ref, srcs in self.pairs}
 
         first = dtu_paths(self.root, self.scans[0], self.pairs[0][0], self.lights[0])
-        height, width = read_image(first["image"]).shape[:2]
-        check_image_size(height, width, str(first["image"]))
+        if self.raw:
+            height, width = self.raw_crop
+            check_image_size(height, width, f"raw_crop {list(self.raw_crop)}")
+            centre_crop(read_image(first["raw_image"]), height, width, str(first["raw_image"]))
+            centre_crop(read_pfm(first["depth"]), height, width, str(first["depth"]))
+        else:
+            height, width = read_image(first["image"]).shape[:2]
+            check_image_size(height, width, str(first["image"]))
+            raw_to_image(read_pfm(first["depth"]), height, width, str(first["depth"]))
         self.image_size = (height, width)
-        raw_to_image(read_pfm(first["depth"]), height, width, str(first["depth"]))
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -155,9 +178,16 @@ class DTUTrainDataset(Dataset):
         height, width = self.image_size
 
         imgs, extrinsics, intrinsics = [], [], []
+        # raw mode: K for the standard image doubled (the raw crop is the standard region at twice the resolution)
+        image_scale = CAM_TO_IMAGE * (2.0 if self.raw else 1.0)
+        prepare = (lambda x, src: centre_crop(x, height, width, src)) if self.raw else \
+            (lambda x, src: raw_to_image(x, height, width, src))
         for vid in view_ids:
-            path = dtu_paths(self.root, scan, vid, light)["image"]
-            img = torch.from_numpy(read_image(path)).permute(2, 0, 1)
+            path = dtu_paths(self.root, scan, vid, light)["raw_image" if self.raw else "image"]
+            image = read_image(path)
+            if self.raw:
+                image = centre_crop(image, height, width, str(path))
+            img = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)
             if img.shape[1:] != (height, width):
                 raise MVSDataError(f"{path}: image size {img.shape[2]}x{img.shape[1]} differs from the data set's "
                                    f"{width}x{height}")
@@ -166,13 +196,13 @@ class DTUTrainDataset(Dataset):
             E = cam.extrinsic.copy()
             E[:3, 3] *= scale
             K = cam.intrinsic.copy()
-            K[:2] *= CAM_TO_IMAGE
+            K[:2] *= image_scale
             extrinsics.append(E)
             intrinsics.append(K)
 
         ref_paths = dtu_paths(self.root, scan, ref, light)
-        depth = raw_to_image(read_pfm(ref_paths["depth"]), height, width, str(ref_paths["depth"])) * np.float32(scale)
-        mask = raw_to_image(read_mask(ref_paths["mask"]).astype(np.float32), height, width, str(ref_paths["mask"]))
+        depth = prepare(read_pfm(ref_paths["depth"]), str(ref_paths["depth"])) * np.float32(scale)
+        mask = prepare(read_mask(ref_paths["mask"]).astype(np.float32), str(ref_paths["mask"]))
         cam = self.cameras[ref]
         depth_max = cam.depth_min + cam.depth_interval * self.interval_scale * self.num_depths
         return {

@@ -55,7 +55,7 @@ DEPTH_MIN, DEPTH_INTERVAL = 425.0, 2.5           # DTU's cam-file depth line
 DEPTH_RANGE = (425.0, 425.0 + 2.5 * 1.06 * 192)  # the reader's [425, 933.8]
 MANIFEST = "synthetic_dtu.json"
 PARTIAL = "synthetic_dtu.partial"
-LAYOUT_DIRS = ("Cameras", "Rectified", "Depths_raw")
+LAYOUT_DIRS = ("Cameras", "Rectified", "Rectified_raw", "Depths_raw")
 CAM_TO_IMAGE = 4.0
 
 
@@ -647,10 +647,13 @@ def select_pairs(scores: np.ndarray, n_sources: int) -> list[tuple[int, list[tup
 # ------------------------------------------------------------------------------------------ generation
 
 
-def _params(scans, image_size, n_views, lights, seed, n_sources) -> dict:
-    return {"version": GENERATOR_VERSION, "scans": [str(s) for s in scans],
-            "image_size": [int(image_size[0]), int(image_size[1])], "n_views": int(n_views),
-            "lights": int(lights), "seed": int(seed), "n_sources": int(n_sources)}
+def _params(scans, image_size, n_views, lights, seed, n_sources, raw_images=False) -> dict:
+    params = {"version": GENERATOR_VERSION, "scans": [str(s) for s in scans],
+              "image_size": [int(image_size[0]), int(image_size[1])], "n_views": int(n_views),
+              "lights": int(lights), "seed": int(seed), "n_sources": int(n_sources)}
+    if raw_images:
+        params["raw_images"] = True
+    return params
 
 
 def _read_json(path: Path):
@@ -679,15 +682,19 @@ def generate_dtu_like(
     lights: int = 7,
     seed: int = 0,
     n_sources: int = 10,
+    raw_images: bool = False,
 ) -> Path:
     """Write a synthetic data set in the DTU training layout under ``root`` and return ``root``.
+
+    ``raw_images``: also write ``Rectified_raw/`` at the raw size (high-resolution training reads its centre crop of
+    twice the image size).
 
     ``image_size`` = (H, W) of the rectified images; raw depth maps are at DTU's raw size (see module docstring).
     Cached: the manifest ``synthetic_dtu.json`` (all parameters + version) is written last; a call with the same
     parameters returns at once, different parameters regenerate (only over data this generator wrote).
     """
     root = Path(root)
-    params = _params(scans, image_size, n_views, lights, seed, n_sources)
+    params = _params(scans, image_size, n_views, lights, seed, n_sources, raw_images)
     manifest = root / MANIFEST
     if manifest.is_file() and _read_json(manifest) == params:
         return root
@@ -722,6 +729,11 @@ def generate_dtu_like(
             depths[vid] = raw_depth[crop]
             for light, p in enumerate(paths):
                 write_image(p["image"], scene.shade(albedo, normal, light))
+            if raw_images:
+                raw_albedo, raw_normal = scene.albedo_normal(grid, depth, ids)
+                for light, p in enumerate(paths):
+                    p["raw_image"].parent.mkdir(parents=True, exist_ok=True)
+                    write_image(p["raw_image"], scene.shade(raw_albedo, raw_normal, light))
         return view_selection_scores(cams, depths)
 
     # numpy and PNG encoding release the GIL: two scans at a time use both cores.
