@@ -86,6 +86,9 @@ class MVSMambaModule(L.LightningModule):
         self._skip("gradient")
 
     def _evaluation_step(self, batch: dict, split: str) -> dict:
+        if "depth" not in batch:  # test sets without ground truth (DTU test, Tanks, ETH3D, COLMAP): predictions only
+            outputs = self(batch)
+            return {"depth": outputs["depth"], "confidence": outputs["photometric_confidence"]}
         loss, outputs = self._shared_step(batch, split)
         return {"loss": loss, "depth": outputs["depth"], "depth_gt": batch["depth"]["stage4"],
                 "mask": batch["mask"]["stage4"], "confidence": outputs["photometric_confidence"]}

@@ -205,3 +205,23 @@ def test_camera_convention_photometricwarp_source(kind, layouts, datasets):
         err = {k: float(np.mean(v)) for k, v in errors.items()}
         assert err["true"] < 0.5 * err["x1.05"], (kind, err)
         assert err["true"] < 0.5 * err["constant"], (kind, err)
+
+
+@pytest.mark.parametrize("kind", ["dtu_test", "tanks"])
+def test_test_sets_without_ground_truth_run_through_hydra_and_the_network(compose_config, tmp_path, kind):
+    from mvsmamba.tasks import build
+
+    scene = "scan1" if kind == "dtu_test" else "intermediate/Family"
+    write_eval_layout(tmp_path / kind, [scene], (128, 192), n_views=6, kind=kind,
+                      camera_set="cams" if kind == "dtu_test" else "cams_1")
+    overrides = [f"data={kind}", f"data.root={tmp_path / kind}", f"data.test_scans=[{scene}]", "data.n_views=3",
+                 "data.num_workers=0", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
+                 "+trainer.limit_test_batches=2", "aggregation=none"]
+    if kind == "dtu_test":
+        overrides.append("data.options.max_size=[128,192]")
+    else:
+        overrides.append("data.options.crop_size=[64,192]")
+    datamodule, model, trainer = build(compose_config("eval", overrides))
+    trainer.test(model, datamodule=datamodule)
+    efficiency = next(c for c in trainer.callbacks if hasattr(c, "results") and "time_per_sample_s" in c.results)
+    assert efficiency.results["time_per_sample_s"] > 0

@@ -27,7 +27,7 @@ class DepthMetricsCallback(L.Callback):
         return self.metrics[split].to(pl_module.device)
 
     def _update(self, split, trainer, pl_module, outputs) -> None:
-        if trainer.sanity_checking or not outputs:
+        if trainer.sanity_checking or not outputs or "depth_gt" not in outputs:
             return
         self._metric(split, pl_module).update(outputs["depth"].detach(), outputs["depth_gt"], outputs["mask"])
 
