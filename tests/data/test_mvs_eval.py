@@ -225,3 +225,13 @@ def test_test_sets_without_ground_truth_run_through_hydra_and_the_network(compos
     trainer.test(model, datamodule=datamodule)
     efficiency = next(c for c in trainer.callbacks if hasattr(c, "results") and "time_per_sample_s" in c.results)
     assert efficiency.results["time_per_sample_s"] > 0
+
+
+def test_two_number_depth_lines_read_as_interval_or_as_min_max():
+    from mvsmamba.data import Camera
+    from mvsmamba.data.mvs_eval import depth_range
+
+    E, K = np.eye(4), np.eye(3)
+    assert depth_range(Camera(E, K, 425.0, 2.5), 192, 1.06) == pytest.approx((425.0, 425.0 + 2.5 * 1.06 * 192))
+    assert depth_range(Camera(E, K, 0.5, 12.0), 192) == (0.5, 12.0)  # a Tanks "min max" line
+    assert depth_range(Camera(E, K, 425.0, 2.5, 192, 935.0), 192) == (425.0, 935.0)

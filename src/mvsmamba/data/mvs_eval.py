@@ -82,9 +82,13 @@ def prepare_view(img: np.ndarray, K: np.ndarray, crop_size: tuple[int, int] | No
 
 
 def depth_range(cam: Camera, num_depths: int, interval_scale: float = 1.0) -> tuple[float, float]:
-    """[depth_min, depth_max]: MAX of a 4-number depth line, else MIN + INTERVAL * interval_scale * num_depths."""
+    """[depth_min, depth_max]: MAX of a 4-number depth line; for 2 numbers MIN + INTERVAL * interval_scale *
+    num_depths, unless the second number exceeds the first: some Tanks-and-Temples camera sets write ``MIN MAX``
+    there, and an interval is always far smaller than the nearest depth."""
     if cam.depth_max is not None:
         return cam.depth_min, cam.depth_max
+    if cam.depth_interval > cam.depth_min:
+        return cam.depth_min, cam.depth_interval
     return cam.depth_min, cam.depth_min + cam.depth_interval * interval_scale * num_depths
 
 
