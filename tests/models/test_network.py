@@ -32,7 +32,8 @@ def test_ablation_parameter_counts_follow_from_the_same_modules():
     assert round(count(full_net(dm_scales=())) / 1e6, 2) == 1.15
 
 
-def make_inputs(batch=1, views=3, height=64, width=128):
+def make_inputs(batch=1, views=3, height=64, width=128, axis=0):
+    """Random images seen by rectified cameras translated by 20 mm per view along x (axis=0) or y (axis=1)."""
     torch.manual_seed(0)
     imgs = torch.rand(batch, views, 3, height, width)
     K = torch.tensor([[1.2 * width, 0, width / 2], [0, 1.2 * width, height / 2], [0, 0, 1.0]])
@@ -41,7 +42,7 @@ def make_inputs(batch=1, views=3, height=64, width=128):
         m = torch.zeros(batch, views, 2, 4, 4)
         for v in range(views):
             m[:, v, 0] = torch.eye(4)
-            m[:, v, 0, 0, 3] = -20.0 * v
+            m[:, v, 0, axis, 3] = -20.0 * v
         m[:, :, 1, :3, :3] = K
         m[:, :, 1, :2] *= scale
         m[:, :, 1, 3, 3] = 1
