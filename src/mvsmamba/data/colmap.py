@@ -31,12 +31,12 @@ from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file
 from mvsmamba.data.registry import register_dataset
-from mvsmamba.data.sample import SIZE_MULTIPLE, build_proj_matrices
+from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources, build_proj_matrices, view_pair_score
 
 __all__ = [
     "CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoint", "ColmapModel", "MVSScene",
     "read_model", "write_model", "qvec_to_rotmat", "rotmat_to_qvec", "pinhole_K", "view_selection_scores",
-    "select_sources", "depth_range", "output_size", "colmap_scene", "known_pose_scene", "known_pose_scores",
+    "depth_range", "output_size", "colmap_scene", "known_pose_scene", "known_pose_scores",
     "ColmapDataset",
 ]
 
@@ -330,20 +330,12 @@ def view_selection_scores(centres: np.ndarray, xyz: np.ndarray, tracks: list[np.
         rays = centres[track] - X
         rays /= np.linalg.norm(rays, axis=1, keepdims=True)
         theta = np.degrees(np.arccos(np.clip(rays @ rays.T, -1, 1)))
-        sigma = np.where(theta <= theta0, sigma1, sigma2)
-        s = np.exp(-((theta - theta0) ** 2) / (2 * sigma ** 2))
+        s = view_pair_score(theta, theta0, sigma1, sigma2)
         np.fill_diagonal(s, 0.0)
         scores[np.ix_(track, track)] += s
     return scores
 
 
-def select_sources(scores: np.ndarray, n_sources: int) -> list[tuple[int, list[tuple[int, float]]]]:
-    """The ``n_sources`` best sources of every view, best first (ties by id)."""
-    pairs = []
-    for i, row in enumerate(scores):
-        order = sorted((j for j in range(len(row)) if j != i), key=lambda j: (-row[j], j))[:n_sources]
-        pairs.append((i, [(j, float(row[j])) for j in order]))
-    return pairs
 
 
 def depth_range(z: np.ndarray, source: str) -> tuple[float, float]:
@@ -473,7 +465,7 @@ def colmap_scene(scene: str | Path, max_size: int | None = None, n_sources: int 
         X = np.array([model.points[p].xyz for p in seen]).reshape(-1, 3)
         ranges.append(depth_range((X @ E[k, :3, :3].T + E[k, :3, 3])[:, 2], f"{sparse}: image {im.name!r}"))
     return MVSScene([im.name for im in images], [image_dir / im.name for im in images], K, E, np.array(ranges),
-                    select_sources(scores, min(n_sources, len(images) - 1)), size, file_size)
+                    best_sources(scores, min(n_sources, len(images) - 1)), size, file_size)
 
 
 def known_pose_scores(extrinsics: np.ndarray, K: np.ndarray, depth_ranges: np.ndarray, size: tuple[int, int]
@@ -550,7 +542,7 @@ def known_pose_scene(scene: str | Path, max_size: int | None = None, n_sources: 
             raise MVSDataError(f"{pair_path}: view id {bad[0]} is not among the {len(names)} images (ids = images "
                                f"in name order)")
     else:
-        pairs = select_sources(known_pose_scores(E, K, ranges, file_size), min(n_sources, len(names) - 1))
+        pairs = best_sources(known_pose_scores(E, K, ranges, file_size), min(n_sources, len(names) - 1))
     return MVSScene(names, [image_dir / n for n in names], K_out, E, ranges, pairs, size, file_size)
 
 

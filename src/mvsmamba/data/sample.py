@@ -65,3 +65,21 @@ def check_image_size(height: int, width: int, source: str) -> None:
     if height % SIZE_MULTIPLE or width % SIZE_MULTIPLE:
         raise MVSDataError(f"{source}: image size {width}x{height} (WxH) is not a multiple of {SIZE_MULTIPLE} "
                            f"(the coarsest stage is 1/8 and its regularizer has three stride-2 levels)")
+
+
+def view_pair_score(theta_deg: np.ndarray, theta0: float = 5.0, sigma_below: float = 1.0,
+                    sigma_above: float = 10.0) -> np.ndarray:
+    """MVSNet's (colmap2mvsnet's) score of one shared point seen under triangulation angle theta (degrees):
+    exp(-(theta - theta0)^2 / (2 sigma^2)), sigma = sigma_below if theta <= theta0 else sigma_above."""
+    sigma = np.where(theta_deg <= theta0, sigma_below, sigma_above)
+    return np.exp(-((theta_deg - theta0) ** 2) / (2 * sigma ** 2))
+
+
+def best_sources(scores: np.ndarray, n_sources: int) -> list[tuple[int, list[tuple[int, float]]]]:
+    """pair.txt entries from a (V, V) score matrix: the ``n_sources`` best sources of every view, best first
+    (ties by view id)."""
+    pairs = []
+    for i, row in enumerate(scores):
+        order = sorted((j for j in range(len(row)) if j != i), key=lambda j: (-row[j], j))[:n_sources]
+        pairs.append((i, [(j, float(row[j])) for j in order]))
+    return pairs

@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from mvsmamba.data.sample import best_sources
 from mvsmamba.data.io import Camera, write_cam_file, write_image, write_pair_file, write_pfm
 from mvsmamba.data.synthetic.generator import (
     valid_depth,
     make_cameras,
     make_scene,
-    select_pairs,
     texture_bank,
     view_selection_scores,
 )
@@ -65,6 +65,6 @@ def write_blendedmvs_layout(root: str | Path, scenes: list[str] | tuple[str, ...
             write_cam_file(base / "cams" / f"{vid:08d}_cam.txt",
                            Camera(E, cam.K, d_min, (d_max - d_min) / (DEPTH_NUM - 1), DEPTH_NUM, d_max))
         # Scores are unit-free (angles and visibility), so the mm depths serve.
-        pairs = select_pairs(view_selection_scores(cams, depths), min(n_sources, n_views - 1))
+        pairs = best_sources(view_selection_scores(cams, depths), min(n_sources, n_views - 1))
         write_pair_file(base / "cams" / "pair.txt", pairs)
     return root

@@ -16,12 +16,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mvsmamba.data.sample import best_sources
 from mvsmamba.data.io import Camera, MVSDataError, write_cam_file, write_pair_file, write_pfm
 from mvsmamba.data.synthetic.generator import (
     DEPTH_RANGE,
     make_cameras,
     make_scene,
-    select_pairs,
     texture_bank,
     view_selection_scores,
 )
@@ -83,5 +83,5 @@ def write_eval_layout(
             write_pfm(folder / "depth_gt" / f"{vid:08d}.pfm", depths[vid])
             write_cam_file(folder / camera_set / f"{vid:08d}_cam.txt", Camera(cam.extrinsic, cam.K, **line))
         scores = view_selection_scores(cams, depths)
-        write_pair_file(folder / "pair.txt", select_pairs(scores, min(n_sources or n_views - 1, n_views - 1)))
+        write_pair_file(folder / "pair.txt", best_sources(scores, min(n_sources or n_views - 1, n_views - 1)))
     return root

@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from mvsmamba.data.dtu import cam_path, dtu_paths
+from mvsmamba.data.sample import best_sources, view_pair_score
 from mvsmamba.data.io import Camera, MVSDataError, write_cam_file, write_image, write_pair_file, write_pfm
 
 __all__ = [
@@ -629,19 +630,11 @@ def view_selection_scores(cams: list[ViewCamera], depths: np.ndarray, points: in
         r_src = centres[:, None] - X[None]
         cos = np.einsum("pi,vpi->vp", r_ref, r_src) / (np.linalg.norm(r_ref, axis=1) * np.linalg.norm(r_src, axis=2))
         theta = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-        sigma = np.where(theta <= 5.0, 1.0, 10.0)
-        scores[i] = np.sum(np.where(visible, np.exp(-((theta - 5.0) ** 2) / (2 * sigma ** 2)), 0.0), axis=1)
+        scores[i] = np.sum(np.where(visible, view_pair_score(theta), 0.0), axis=1)
         scores[i, i] = -np.inf
     return scores
 
 
-def select_pairs(scores: np.ndarray, n_sources: int) -> list[tuple[int, list[tuple[int, float]]]]:
-    """The ``n_sources`` best-scored sources of every reference, best first (ties by view id)."""
-    pairs = []
-    for i, row in enumerate(scores):
-        order = sorted((j for j in range(len(row)) if j != i), key=lambda j: (-row[j], j))[:n_sources]
-        pairs.append((i, [(j, float(row[j])) for j in order]))
-    return pairs
 
 
 # ------------------------------------------------------------------------------------------ generation
@@ -740,7 +733,7 @@ def generate_dtu_like(
     with ThreadPoolExecutor(max_workers=2) as pool:
         scores = sum(pool.map(render_scan, params["scans"]))
 
-    write_pair_file(root / "Cameras" / "pair.txt", select_pairs(scores, min(n_sources, n_views - 1)))
+    write_pair_file(root / "Cameras" / "pair.txt", best_sources(scores, min(n_sources, n_views - 1)))
     manifest.write_text(json.dumps(params, indent=1))
     (root / PARTIAL).unlink()
     return root
