@@ -22,3 +22,5 @@ train_options:
 eval_options: {}
 generator: null
 train_samples_per_epoch: null
+# training: leave out samples with broken files, count them and report per epoch (false: stop, naming the file)
+skip_bad_samples: false

@@ -12,6 +12,8 @@ eval_batch_size: 2
 num_workers: 0
 # a fresh random subset of the 6 x 49 x 7 training samples each epoch (80 steps at batch 2)
 train_samples_per_epoch: 160
+# training: leave out samples with broken files, count them and report per epoch (false: stop, naming the file)
+skip_bad_samples: false
 seed: ${seed}
 options:
   lights: [0, 1, 2, 3, 4, 5, 6]

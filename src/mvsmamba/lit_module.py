@@ -1,6 +1,7 @@
 """LightningModule: the network, its loss, optimizer and schedule; train/val/test/predict steps."""
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any, Callable
 
@@ -9,6 +10,8 @@ import torch
 from torch import nn
 
 from mvsmamba.losses import CrossEntropyLoss
+
+log = logging.getLogger(__name__)
 
 
 def describe_batch(batch: dict) -> str:
@@ -28,6 +31,8 @@ class MVSMambaModule(L.LightningModule):
     Validation/test steps return ``depth``, ``depth_gt`` and ``mask`` (B, H, W) for the metric callbacks.
     A training step whose loss or gradients are NaN/inf is skipped and counted (``skipped_steps``); after
     ``max_nonfinite_in_a_row`` in a row the run stops with the scan and view ids of the last batch.
+    Training batches may carry ``bad_samples`` (messages of samples left out, ``data.skip_bad_samples``): they are
+    counted (``bad_samples``, per epoch and in all), logged as ``train/bad_samples`` and reported at each epoch's end.
     """
 
     def __init__(self, net: nn.Module, loss: nn.Module | None = None,
@@ -44,6 +49,9 @@ class MVSMambaModule(L.LightningModule):
         self.skipped_steps = 0
         self._nonfinite_in_a_row = 0
         self._batch_names = ""
+        #: training samples left out because their files were broken: in all, and the messages of this epoch
+        self.bad_samples = 0
+        self._bad_samples_epoch: list[str] = []
 
     def forward(self, batch: dict) -> dict:
         return self.net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
@@ -58,12 +66,26 @@ class MVSMambaModule(L.LightningModule):
         return loss, outputs
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor | None:
+        bad = batch.pop("bad_samples", None) or []
+        self._bad_samples_epoch.extend(bad)
+        self.bad_samples += len(bad)
+        if "imgs" not in batch:  # every sample of the batch was broken
+            return None
         self._batch_names = describe_batch(batch)
         loss, _ = self._shared_step(batch, "train")
         if not torch.isfinite(loss):
             self._skip("loss")
             return None  # Lightning skips backward and the optimizer step
         return loss
+
+    def on_train_epoch_end(self) -> None:
+        count = len(self._bad_samples_epoch)
+        self.log("train/bad_samples", float(count), reduce_fx="sum", sync_dist=True)
+        if count:
+            shown = "; ".join(self._bad_samples_epoch[:3]) + ("; ..." if count > 3 else "")
+            log.warning("epoch %d: left out %d training sample(s) with broken files (%d in all): %s",
+                        self.current_epoch, count, self.bad_samples, shown)
+        self._bad_samples_epoch = []
 
     def _skip(self, what: str) -> None:
         self.skipped_steps += 1

@@ -70,14 +70,16 @@ def print_metrics(results: dict[str, dict[str, float]], title: str) -> None:
     Console().print(table)
 
 
-def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dict | None = None) -> Path:
+def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dict | None = None,
+                  **extra: Any) -> Path:
     """``results.json`` in the run's output folder: the overrides that define the run, its size and its metrics
     (what :mod:`mvsmamba.report` reads back from a multirun)."""
     overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
     record = {"task": cfg.get("task_name"), "overrides": overrides,
               "choices": {k: v for k, v in (HydraConfig.get().runtime.choices.items() if HydraConfig.initialized()
                                             else {}) if not k.startswith("hydra")},
-              "seed": cfg.get("seed"), "params": n_params, "metrics": results, "efficiency": efficiency or {}}
+              "seed": cfg.get("seed"), "params": n_params, "metrics": results, "efficiency": efficiency or {},
+              **extra}
     path = Path(cfg.paths.output_dir) / "results.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2, default=str))
@@ -135,7 +137,8 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
         trainer.test(model, datamodule=datamodule)
     results = _depth_metrics(trainer)
     print_metrics(results, f"depth metrics ({n_params:,} parameters)")
-    write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback))
+    write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
+                  skipped_steps=model.skipped_steps, bad_samples=model.bad_samples)
     return results
 
 

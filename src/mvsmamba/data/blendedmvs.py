@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file, read_pfm
+from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
 from mvsmamba.data.registry import register_dataset
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
 from mvsmamba.data.sample import build_proj_matrices, check_image_size
@@ -165,13 +165,10 @@ class BlendedMVSDataset(Dataset):
             intrinsics.append(cam.intrinsic.copy())
 
         depth_path = blendedmvs_paths(self.root, scan, ref)["depth"]
-        raw = read_pfm(depth_path)
+        raw = read_depth_map(depth_path)
         if raw.shape != (height, width):
             raise MVSDataError(f"{depth_path}: depth map size {raw.shape[1]}x{raw.shape[0]} differs from the image "
                                f"size {width}x{height}")
-        if not np.all(np.isfinite(raw)):
-            bad = np.argwhere(~np.isfinite(raw))[0]
-            raise MVSDataError(f"{depth_path}: depth map holds NaN/inf (first at row {bad[0]}, column {bad[1]})")
         cam = self.cameras[scan][ref]
         mask = ((raw >= cam.depth_min) & (raw <= cam.depth_max)).astype(np.float32)
         depth = raw * np.float32(scale)

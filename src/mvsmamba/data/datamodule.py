@@ -12,8 +12,9 @@ except ImportError:  # Windows
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset, RandomSampler
+from torch.utils.data import DataLoader, Dataset, RandomSampler, default_collate
 
+from mvsmamba.data.io import MVSDataError
 from mvsmamba.data.registry import get_dataset
 
 SPLITS = ("train", "val", "test")
@@ -45,14 +46,55 @@ def read_scan_list(scans: Sequence[str] | str | None) -> list[str]:
     return [str(s) for s in scans]
 
 
+#: what a broken sample raises (unreadable or missing files, malformed contents); anything else is a bug and stops
+BAD_SAMPLE_ERRORS = (MVSDataError, FileNotFoundError)
+BAD_SAMPLES_KEY = "bad_samples"
+
+
+class SkipBadSamples(Dataset):
+    """Wraps a data set so that a sample whose files are broken becomes ``{"bad_samples": [message]}`` instead of an
+    exception; :func:`collate_skipping` drops such samples from the batch and keeps their messages under
+    ``"bad_samples"``, so the count survives DataLoader worker processes."""
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, idx: int) -> dict:
+        try:
+            return self.dataset[idx]
+        except BAD_SAMPLE_ERRORS as error:
+            return {BAD_SAMPLES_KEY: [f"sample {idx}: {error}"]}
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "dataset":  # not yet set (unpickling in a worker)
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+
+def collate_skipping(samples: list[dict]) -> dict:
+    """default_collate over the good samples, plus ``bad_samples``: the messages of the broken ones (a batch of only
+    broken samples is ``{"bad_samples": [...]}``, which the training step skips)."""
+    bad = [message for s in samples for message in s.get(BAD_SAMPLES_KEY, [])]
+    good = [s for s in samples if BAD_SAMPLES_KEY not in s]
+    batch = default_collate(good) if good else {}
+    batch[BAD_SAMPLES_KEY] = bad
+    return batch
+
+
 class MVSDataModule(L.LightningDataModule):
     """Train/val/test data sets of one layout (``dataset``, a registry name) under ``root``.
 
     options: keyword arguments for every split's data set; train_options/eval_options add to them per split (e.g.
     robust training for train only). generator: optional callable ``(root, scans=[...]) -> path`` run in prepare_data
     (the synthetic set). train_samples_per_epoch: draw that many training samples per epoch (a fresh random subset
-    each epoch) instead of all of them, for generated data sets whose epochs would otherwise be arbitrary. Each sample is a dict as documented in DESIGN.md (imgs, proj_matrices, depth_values, depth,
-    mask, metadata).
+    each epoch) instead of all of them, for generated data sets whose epochs would otherwise be arbitrary.
+    skip_bad_samples: training samples with broken files (missing, unreadable, malformed, NaN depth) are left out of
+    their batch, counted and reported at the end of each epoch instead of stopping the run (off by default: a broken
+    file is an error naming it). Each sample is a dict as documented in DESIGN.md (imgs, proj_matrices, depth_values,
+    depth, mask, metadata).
     """
 
     def __init__(self, root: str, dataset: str = "dtu", train_scans: Sequence[str] | str | None = None,
@@ -60,7 +102,7 @@ class MVSDataModule(L.LightningDataModule):
                  n_views: int = 5, eval_n_views: int | None = None, batch_size: int = 1, eval_batch_size: int = 1, num_workers: int = 0,
                  options: dict[str, Any] | None = None, train_options: dict[str, Any] | None = None,
                  eval_options: dict[str, Any] | None = None, generator: Callable[..., Any] | None = None,
-                 train_samples_per_epoch: int | None = None, seed: int = 0):
+                 train_samples_per_epoch: int | None = None, skip_bad_samples: bool = False, seed: int = 0):
         super().__init__()
         self.root = Path(root)
         self.dataset = dataset
@@ -76,6 +118,7 @@ class MVSDataModule(L.LightningDataModule):
                               "test": dict(eval_options or {})}
         self.generator = generator
         self.train_samples_per_epoch = train_samples_per_epoch
+        self.skip_bad_samples = bool(skip_bad_samples)
         self.seed = int(seed)
         self.datasets: dict[str, Dataset] = {}
         get_dataset(dataset)  # fail early on an unknown layout name
@@ -95,8 +138,9 @@ class MVSDataModule(L.LightningDataModule):
             raise ValueError(f"no {split} scans configured (data.{split}_scans)")
         options = {**self.options, **self.split_options[split]}
         n_views = self.n_views if split == "train" else self.eval_n_views
-        return get_dataset(self.dataset)(root=self.root, scans=self.scans[split], split=split,
-                                         n_views=n_views, seed=self.seed, **options)
+        dataset = get_dataset(self.dataset)(root=self.root, scans=self.scans[split], split=split,
+                                            n_views=n_views, seed=self.seed, **options)
+        return SkipBadSamples(dataset) if split == "train" and self.skip_bad_samples else dataset
 
     def setup(self, stage: str | None = None) -> None:
         wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
@@ -114,8 +158,9 @@ class MVSDataModule(L.LightningDataModule):
             sampler = RandomSampler(dataset, num_samples=min(int(self.train_samples_per_epoch), len(dataset)),
                                     generator=generator)
             shuffle = False
+        collate = collate_skipping if isinstance(dataset, SkipBadSamples) else None
         return DataLoader(dataset, batch_size=self.batch_size if split == "train" else self.eval_batch_size,
-                          shuffle=shuffle, sampler=sampler, num_workers=self.num_workers, generator=generator,
+                          shuffle=shuffle, sampler=sampler, collate_fn=collate, num_workers=self.num_workers, generator=generator,
                           persistent_workers=self.num_workers > 0, drop_last=split == "train")
 
     def train_dataloader(self) -> DataLoader:

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_mask, read_pair_file, read_pfm
+from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_mask, read_pair_file, read_pfm
 from mvsmamba.data.registry import register_dataset
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
 from mvsmamba.data.sample import build_proj_matrices, check_image_size
@@ -201,7 +201,7 @@ class DTUTrainDataset(Dataset):
             intrinsics.append(K)
 
         ref_paths = dtu_paths(self.root, scan, ref, light)
-        depth = prepare(read_pfm(ref_paths["depth"]), str(ref_paths["depth"])) * np.float32(scale)
+        depth = prepare(read_depth_map(ref_paths["depth"]), str(ref_paths["depth"])) * np.float32(scale)
         mask = prepare(read_mask(ref_paths["mask"]).astype(np.float32), str(ref_paths["mask"]))
         cam = self.cameras[ref]
         depth_max = cam.depth_min + cam.depth_interval * self.interval_scale * self.num_depths

@@ -18,6 +18,7 @@ __all__ = [
     "MVSDataError",
     "Camera",
     "read_pfm",
+    "read_depth_map",
     "write_pfm",
     "read_cam_file",
     "write_cam_file",
@@ -84,6 +85,17 @@ def read_pfm(path: PathLike) -> np.ndarray:
                            f"got {data.size}")
     shape = (height, width, 3) if channels == 3 else (height, width)
     return np.ascontiguousarray(data.reshape(shape)[::-1]).astype(np.float32, copy=False)
+
+
+def read_depth_map(path: PathLike) -> np.ndarray:
+    """A ground-truth depth map (PFM, (H, W) float32); NaN or inf anywhere is an error naming the first pixel."""
+    depth = read_pfm(path)
+    if depth.ndim != 2:
+        raise MVSDataError(f"{path}: a depth map has one channel, this PFM has {depth.shape[2]}")
+    if not np.isfinite(depth).all():
+        row, col = np.argwhere(~np.isfinite(depth))[0]
+        raise MVSDataError(f"{path}: depth map holds NaN/inf (first at row {row}, column {col})")
+    return depth
 
 
 def write_pfm(path: PathLike, data: np.ndarray, little_endian: bool = True) -> None:

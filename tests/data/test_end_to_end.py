@@ -1,0 +1,54 @@
+"""Every data config runs through the entry points' tasks on a written layout: training data sets train and test
+with depth metrics, test-only data sets (no ground truth) give predictions and timing."""
+import math
+
+import pytest
+
+from mvsmamba.data import ensure_synthetic_dtu
+from mvsmamba.data.synthetic.blendedmvs_layout import write_blendedmvs_layout
+from mvsmamba.data.synthetic.colmap_layout import write_colmap_model
+from mvsmamba.data.synthetic.eval_layouts import write_eval_layout
+from mvsmamba.tasks import evaluate, train
+
+QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
+         "aggregation=dm_sdm"]
+TRAIN_QUIET = [*QUIET, "~logger.csv", "~callbacks.lr_monitor"]
+SHORT = ["trainer.max_epochs=1", "+trainer.limit_train_batches=2", "+trainer.limit_val_batches=1",
+         "+trainer.limit_test_batches=1", "data.batch_size=1", "data.n_views=3"]
+BMVS = ["5a0271884e62597cdee0d0eb", "5a3ca9cb270f0e3f14d0eddb"]
+
+
+def _assert_depth_metrics(results, split):
+    assert {"mae", "rmse", "prec_1mm", "prec_2mm", "prec_4mm"} <= set(results[split])
+    assert all(math.isfinite(v) for v in results[split].values()) and results[split]["mae"] > 0
+
+
+def test_blendedmvs_trains_and_tests(compose_config, tmp_path):
+    root = write_blendedmvs_layout(tmp_path / "bmvs", BMVS, (64, 128), n_views=5, seed=1)
+    results = train(compose_config("train", [
+        "data=blendedmvs", f"data.root={root}", f"data.train_scans=[{BMVS[0]}]", f"data.val_scans=[{BMVS[1]}]",
+        f"data.test_scans=[{BMVS[1]}]", "data.options.image_size=[64,128]", *TRAIN_QUIET, *SHORT]))
+    _assert_depth_metrics(results, "val")
+    _assert_depth_metrics(results, "test")
+
+
+def test_dtu_raw_trains_high_resolution_crops_and_tests(compose_config, tmp_path):
+    root = ensure_synthetic_dtu(tmp_path / "dtu", scans=["scan1", "scan2"], image_size=(64, 64), n_views=8,
+                                lights=1, raw_images=True)
+    results = train(compose_config("train", [
+        "data=dtu_raw", f"data.root={root}", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
+        "data.test_scans=[scan2]", "data.options.lights=[0]", "data.options.raw_crop=[128,128]", *TRAIN_QUIET, *SHORT]))
+    _assert_depth_metrics(results, "test")
+
+
+@pytest.mark.parametrize("kind", ["eth3d", "colmap"])
+def test_test_only_sets_predict_through_the_eval_task(compose_config, tmp_path, kind):
+    if kind == "eth3d":
+        root = write_eval_layout(tmp_path / kind, ["courtyard"], (128, 192), n_views=5, kind="eth3d")
+        data = [f"data.root={root}", "data.test_scans=[courtyard]", "data.options.max_size=[128,192]"]
+    else:
+        write_colmap_model(tmp_path / kind, n_views=5, image_size=(128, 192), seed=1)
+        data = [f"data.root={tmp_path / kind}", "data.options.max_size=192"]
+    cfg = compose_config("eval", [f"data={kind}", *data, "data.n_views=3", "data.eval_n_views=3", "ckpt_path=null",
+                                  "+trainer.limit_test_batches=2", *QUIET])
+    assert evaluate(cfg) == {}  # no ground truth: no depth metrics, and no error
