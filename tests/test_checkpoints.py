@@ -1,0 +1,218 @@
+"""Official checkpoints: our network against the authors' own code, the round trip, native conversion, errors."""
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from mvsmamba.checkpoints import (CheckpointError, build_release_net, checkpoint_kind, convert_official,
+                                  load_checkpoint_weights, load_official, main, to_official)
+from mvsmamba.lit_module import MVSMambaModule
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+#: measured agreement with the authors' code is about 4e-6 relative (float32); the test allows 25 times that
+RTOL, ATOL = 1e-4, 1e-6
+
+
+def _load_reference_maker():
+    spec = importlib.util.spec_from_file_location("make_official_reference", FIXTURES / "make_official_reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+reference = _load_reference_maker()
+
+
+@pytest.fixture(scope="module")
+def fixture() -> dict:
+    return json.loads((FIXTURES / "official_reference.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def official_state(fixture) -> dict[str, torch.Tensor]:
+    """The authors' state dict with the fixture's seeded weights (their names)."""
+    return reference.seeded_state_dict(fixture["state_dict"])
+
+
+@pytest.fixture(scope="module")
+def official_file(tmp_path_factory, official_state) -> Path:
+    """An official checkpoint file as their train_dtu.py writes it."""
+    path = tmp_path_factory.mktemp("official") / "finalmodel_9.ckpt"
+    torch.save({"epoch": 9, "model": official_state, "optimizer": {"state": {}, "param_groups": []}}, path)
+    return path
+
+
+def _small_inputs():
+    """3 views, 64 x 64 crop of the fixture's inputs."""
+    imgs, proj_matrices, depth_values = reference.reference_inputs()
+    return imgs[:, :3, :, :, :64], {k: v[:, :3] for k, v in proj_matrices.items()}, depth_values
+
+
+def _leaves(expected, actual, path=""):
+    """(path, expected, actual) for every list of numbers in two summaries of the same structure."""
+    if isinstance(expected, dict):
+        assert set(expected) == set(actual), path
+        for key in expected:
+            yield from _leaves(expected[key], actual[key], f"{path}/{key}")
+    else:
+        yield path, torch.tensor(expected, dtype=torch.float64), torch.tensor(actual, dtype=torch.float64)
+
+
+def test_fixture_is_the_release_architecture(fixture):
+    """The authors' network as built from their code: the parameter count of DESIGN.md and our key layout."""
+    assert fixture["num_parameters"] == 1_310_652
+    ours = {k: list(v.shape) for k, v in to_official(build_release_net()).items()}
+    assert ours == dict(map(tuple, fixture["state_dict"]))
+
+
+def test_matches_the_authors_code(fixture, official_state):
+    """Their weights in our network give their probability volumes, depths and FPN features (float32 tolerance)."""
+    net = load_official({"model": official_state, "epoch": 0})
+    imgs, proj_matrices, depth_values = reference.reference_inputs()
+    with torch.no_grad():
+        outputs = net(imgs, proj_matrices, depth_values)
+        features = net.feature(imgs)
+    views = [{stage: f[:, v] for stage, f in features.items()} for v in range(imgs.shape[1])]
+    summary = reference.summarise(outputs, views)
+    for path, expected, actual in _leaves(fixture["summary"], summary):
+        if path.endswith("argmax_at_probes"):
+            assert torch.equal(expected, actual), path
+        else:
+            worst = ((actual - expected).abs() - RTOL * expected.abs()).max().item()
+            assert worst <= ATOL, f"{path}: off by {(actual - expected).abs().max().item():.3g}"
+
+
+def test_round_trip_is_exact():
+    """our net -> to_official -> load_official: the same weights bit for bit, the same probability volumes."""
+    torch.manual_seed(3)
+    net = build_release_net().eval()
+    state = reference.seeded_state_dict([(k, list(v.shape)) for k, v in net.state_dict().items()], seed=7)
+    net.load_state_dict(state)
+    official = to_official(net)
+    assert set(official) == set(dict(map(tuple, json.loads((FIXTURES / "official_reference.json").read_text())
+                                             ["state_dict"])))
+    again = load_official({"model": {"module." + k: v for k, v in official.items()}})  # DataParallel prefix too
+    assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), again.state_dict().values()))
+    inputs = _small_inputs()
+    with torch.no_grad():
+        first, second = net(*inputs), again(*inputs)
+    for stage in ("stage1", "stage2", "stage3", "stage4"):
+        assert torch.equal(first[stage]["attn_weight"], second[stage]["attn_weight"]), stage
+
+
+def test_converted_checkpoint_runs_in_lightning_test(tmp_path, official_file):
+    """convert_official writes a checkpoint that trainer.test(ckpt_path=...) restores; predictions match."""
+    native = convert_official(official_file, tmp_path / "native.ckpt")
+    checkpoint = torch.load(native, weights_only=True)  # plain types only
+    assert checkpoint_kind(checkpoint)[0] == "native"
+    assert checkpoint["epoch"] == 9 and checkpoint["mvsmamba"]["aggregation"]["sdm_token_layout"] == "authors"
+
+    module = MVSMambaModule(build_release_net())
+    imgs, proj_matrices, depth_values = _small_inputs()
+    batch = {"imgs": imgs[0], "proj_matrices": {k: v[0] for k, v in proj_matrices.items()},
+             "depth_values": depth_values[0]}
+    trainer = L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False)
+    trainer.test(module, dataloaders=DataLoader([batch], batch_size=1), ckpt_path=str(native), verbose=False)
+    expected = load_official(official_file)
+    assert all(torch.equal(a, b) for a, b in zip(expected.state_dict().values(), module.net.state_dict().values()))
+    module.eval()
+    with torch.no_grad():
+        assert torch.equal(module.net(imgs, proj_matrices, depth_values)["depth"],
+                           expected(imgs, proj_matrices, depth_values)["depth"])
+
+
+def test_converted_checkpoint_fits_the_eval_config(tmp_path, official_file, compose_config):
+    """The model that src/eval.py builds (with the authors' SDM layout) takes the converted state dict strictly."""
+    import hydra
+
+    cfg = compose_config("eval", ["ckpt_path=unused", "aggregation.sdm_token_layout=authors"])
+    module = hydra.utils.instantiate(cfg.model)
+    native = torch.load(convert_official(official_file, tmp_path / "native.ckpt"), weights_only=True)
+    module.load_state_dict(native["state_dict"], strict=True)
+
+
+def test_load_checkpoint_weights_both_formats(tmp_path, official_file):
+    """ckpt_format=official sets the SDM token layout of a paper-layout model; native restores it from the file."""
+    expected = load_official(official_file).state_dict()
+    for ckpt_format, path in (("official", official_file),
+                              ("native", convert_official(official_file, tmp_path / "native.ckpt"))):
+        module = MVSMambaModule(build_release_net())
+        module.net.feature.aggregation.sdm.token_layout = "paper"
+        load_checkpoint_weights(module, path, ckpt_format=ckpt_format)
+        assert module.net.feature.aggregation.sdm.token_layout == "authors", ckpt_format
+        assert all(torch.equal(a, b) for a, b in zip(expected.values(), module.net.state_dict().values()))
+    with pytest.raises(CheckpointError, match="ckpt_format=official"):
+        load_checkpoint_weights(build_release_net(), official_file, ckpt_format="native")
+    with pytest.raises(ValueError, match="ckpt_format must be one of"):
+        load_checkpoint_weights(build_release_net(), official_file, ckpt_format="authors")
+
+
+def test_official_weights_refuse_a_differently_configured_network(official_file):
+    net = build_release_net()
+    net.feature.aggregation.dm["0"].dynamic = False
+    with pytest.raises(CheckpointError, match=r"dynamic=False \(release: True\)"):
+        load_checkpoint_weights(net, official_file, ckpt_format="official")
+
+
+def test_truncated_file(tmp_path, official_file):
+    truncated = tmp_path / "truncated.ckpt"
+    truncated.write_bytes(official_file.read_bytes()[: official_file.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="truncated.ckpt: not a readable PyTorch checkpoint"):
+        load_official(truncated)
+    with pytest.raises(FileNotFoundError):
+        load_official(tmp_path / "absent.ckpt")
+
+
+def test_missing_and_mis_shaped_keys_are_named(official_state):
+    state = dict(official_state)
+    for key in ("reg.3.prob.bias", "reg.3.prob.weight", "feature.out4.weight"):
+        del state[key]
+    state["feature.inner1.bias"] = torch.zeros(32)
+    with pytest.raises(CheckpointError) as error:
+        load_official({"model": state})
+    message = str(error.value)
+    assert "missing keys 3 (" in message and "reg.3.prob.bias" in message and "feature.out4.weight" in message
+    assert "feature.inner1.bias (32,) vs (64,)" in message
+    assert "different architecture" in message
+
+
+def test_wrong_architecture_is_recognised(official_state):
+    without_mamba = {k: v for k, v in official_state.items() if "_mamba." not in k}
+    with pytest.raises(CheckpointError, match=r"missing keys 88 .*without the Mamba aggregation"):
+        load_official({"model": without_mamba, "epoch": 1})
+    other = {"model": {"encoder.layer.weight": torch.zeros(3, 3)}}
+    with pytest.raises(CheckpointError, match=r"not an official MVSMamba checkpoint.*another network"):
+        load_official(other)
+    with_extra = dict(official_state, **{"feature.cross_mamba.layers.4.norm.weight": torch.ones(64)})
+    with pytest.raises(CheckpointError, match=r"unknown keys 1 \(feature.aggregation.dm.0.layers.4.norm.weight\)"):
+        load_official({"model": with_extra})
+
+
+def test_native_checkpoint_passed_as_official(tmp_path, official_file):
+    native = convert_official(official_file, tmp_path / "native.ckpt")
+    with pytest.raises(CheckpointError, match="Lightning checkpoint of this project.*ckpt_format=native"):
+        load_official(native)
+
+
+def test_command_line(tmp_path, official_file, capsys):
+    native = tmp_path / "out" / "native.ckpt"
+    assert main(["convert", str(official_file), str(native)]) == 0
+    assert main(["inspect", str(official_file)]) == 0
+    official_report = capsys.readouterr().out
+    assert "kind: official" in official_report and "parameters: 1,310,652" in official_report
+    assert "epoch: 9" in official_report
+    assert main(["inspect", str(native)]) == 0
+    native_report = capsys.readouterr().out
+    assert "kind: native" in native_report and "parameters: 1,310,652" in native_report
+    assert "converted_from: official" in native_report
+    broken = tmp_path / "broken.ckpt"
+    broken.write_bytes(b"not a checkpoint")
+    assert main(["inspect", str(broken)]) == 1
+    assert "error:" in capsys.readouterr().out
