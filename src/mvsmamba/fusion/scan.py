@@ -1,0 +1,85 @@
+"""Fusion of one scan folder in the MVSNet output layout into a coloured PLY with a JSON sidecar.
+
+Layout read (``scan_dir``)::
+
+    depth_est/{ref:08d}.pfm          float32 (H, W) depth in scene units (mm on DTU)
+    confidence/{ref:08d}.pfm         final-stage confidence (H, W); {ref:08d}_stage1..3.pfm for "stage_product"
+    cams/{ref:08d}_cam.txt           MVSNet camera, K at the depth map's resolution
+    images/{ref:08d}.jpg             the network-size input image (resized to the depth map if it differs)
+    pair.txt                         MVSNet pair file (all listed sources are checked)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file, read_pfm
+from mvsmamba.fusion.consistency import ConsistencyFusion, FusionView
+from mvsmamba.fusion.ply import write_ply, write_sidecar
+
+__all__ = ["fuse_scan", "load_view", "CONFIDENCE_FILES"]
+
+PathLike = str | Path
+
+# confidence kind -> file suffixes multiplied together
+CONFIDENCE_FILES = {
+    "final": ("",),
+    "stage_product": ("_stage1", "_stage2", "_stage3", ""),
+}
+
+
+def _resized(array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    if array.shape[:2] == shape:
+        return array
+    return cv2.resize(array, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def load_view(scan_dir: PathLike, view: int, confidence: str = "final", device: str | torch.device = "cpu",
+              dtype: torch.dtype = torch.float32) -> FusionView:
+    """Read view ``view`` of ``scan_dir`` (layout above) as a :class:`FusionView` on ``device``."""
+    if confidence not in CONFIDENCE_FILES:
+        raise ValueError(f"confidence must be one of {sorted(CONFIDENCE_FILES)}, got {confidence!r}")
+    scan_dir = Path(scan_dir)
+    depth = read_pfm(scan_dir / "depth_est" / f"{view:08d}.pfm")
+    if depth.ndim != 2:
+        raise MVSDataError(f"{scan_dir / 'depth_est' / f'{view:08d}.pfm'}: expected a one-channel depth map")
+    conf = np.ones_like(depth)
+    for suffix in CONFIDENCE_FILES[confidence]:
+        conf = conf * _resized(read_pfm(scan_dir / "confidence" / f"{view:08d}{suffix}.pfm"), depth.shape)
+    cam = read_cam_file(scan_dir / "cams" / f"{view:08d}_cam.txt")
+    image = _resized(read_image(scan_dir / "images" / f"{view:08d}.jpg"), depth.shape)
+
+    def tensor(a):
+        return torch.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
+
+    return FusionView(tensor(np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0)), tensor(conf),
+                      tensor(cam.intrinsic), tensor(cam.extrinsic), tensor(image))
+
+
+def fuse_scan(scan_dir: PathLike, fusion: ConsistencyFusion, output_ply: PathLike,
+              views: Iterable[int] | None = None, device: str | torch.device = "cpu",
+              dtype: torch.dtype = torch.float32) -> dict:
+    """Fuse the reference views ``views`` (default: every reference of pair.txt) of ``scan_dir`` with ``fusion``,
+    write ``output_ply`` and its sidecar ``{output_ply}.json``; returns that record
+    (``points``, ``fusion`` settings, per-view counts, inputs, seconds)."""
+    scan_dir = Path(scan_dir)
+    start = time.perf_counter()
+    pairs = [(ref, [s for s, _ in sources]) for ref, sources in read_pair_file(scan_dir / "pair.txt")]
+    if views is not None:
+        wanted = {int(v) for v in views}
+        pairs = [p for p in pairs if p[0] in wanted]
+    needed = sorted({ref for ref, _ in pairs} | {s for _, sources in pairs for s in sources})
+    loaded = {v: load_view(scan_dir, v, fusion.confidence, device, dtype) for v in needed}
+    cloud = fusion.fuse_views(loaded, pairs)
+    write_ply(output_ply, cloud.points, cloud.colors)
+    record = {"ply": str(output_ply), "scan_dir": str(scan_dir), "points": int(len(cloud.points)),
+              "fusion": fusion.settings(), "reference_views": len(pairs), "points_per_view": cloud.counts,
+              "seconds": round(time.perf_counter() - start, 3)}
+    write_sidecar(output_ply, record)
+    return record
