@@ -17,3 +17,8 @@ rich_progress_bar:
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: step
+# validation image panels for loggers that show images (logger=wandb, tensorboard, many); nothing with csv
+image_panels:
+  _target_: mvsmamba.callbacks.images.ImagePanelCallback
+  n_samples: 4
+  every_n_epochs: 1

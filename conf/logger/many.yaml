@@ -1,0 +1,5 @@
+# CSV + TensorBoard + wandb at once.
+defaults:
+  - csv
+  - tensorboard
+  - wandb
