@@ -67,7 +67,7 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     if len(points) == 0:
         return np.zeros((0, 3))
     cells = np.floor((points - points.min(0)) / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+    keys = np.ravel_multi_index(cells.T, tuple(cells.max(0) + 1))  # one int per cell: a 1-D unique is fast
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     sums = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)], 1)
     return sums / counts[:, None]
