@@ -80,6 +80,9 @@ def test_icp_recovers_a_small_misalignment(tmp_path, gt):
     assert evaluate(tmp_path, gt, moved, icp=False)["fscore"] < 50
     refined = evaluate(tmp_path, gt, moved, icp=True)
     assert refined["fscore"] > 99.0
+    scaled = evaluate(tmp_path, gt, (gt - gt.mean(0)) * 1.03 + gt.mean(0), icp=True)  # the toolbox fits scale
+    assert scaled["fscore"] > 99.0 and np.linalg.det(np.array(scaled["alignment"])[:3, :3]) ** (1 / 3) == \
+        pytest.approx(1 / 1.03, rel=1e-3)
 
 
 def test_alignment_file_and_crop_are_applied(tmp_path, gt):

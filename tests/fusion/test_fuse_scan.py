@@ -73,3 +73,11 @@ def test_missing_output_names_the_file(scan_copy, tmp_path):
     (scan / "depth_est" / "00000003.pfm").unlink()
     with pytest.raises(FileNotFoundError, match="00000003.pfm"):
         fuse_scan(scan, DynamicFusion(), tmp_path / "x.ply")
+
+
+def test_a_small_view_cache_gives_the_same_cloud(scan_copy, tmp_path):
+    scan = scan_copy(confidence=0.7)
+    whole = fuse_scan(scan, DynamicFusion(), tmp_path / "a.ply")
+    small = fuse_scan(scan, DynamicFusion(), tmp_path / "b.ply", cached_views=2)
+    assert whole["points_per_view"] == small["points_per_view"]
+    assert np.array_equal(read_ply(tmp_path / "a.ply").points, read_ply(tmp_path / "b.ply").points)

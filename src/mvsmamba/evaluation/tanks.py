@@ -5,8 +5,8 @@ Ground truth folder per scene (``gt_dir`` or ``gt_dir/{scene}``): ``{scene}.ply`
 ``bounding_polygon``), ``{scene}_trans.txt`` (4x4 alignment of the COLMAP frame, i.e. of clouds fused with the
 provided cameras, to the GT frame).
 
-Steps: transform the prediction by ``_trans.txt``; refine with point-to-point ICP (three rounds at decreasing
-thresholds, on cropped and voxel-downsampled copies, as the toolbox does; optional); crop both clouds; voxel
+Steps: transform the prediction by ``_trans.txt``; refine with point-to-point ICP with scale (three rounds at
+decreasing thresholds, on cropped and voxel-downsampled copies, as the toolbox does; optional); crop both clouds; voxel
 downsample at tau / 2; precision = % of predicted points within tau of the GT, recall = % of GT points within tau
 of the prediction; F = 2 P R / (P + R). tau per scene in :data:`TAU` (scene units, metres).
 
@@ -100,21 +100,25 @@ def _transform(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return np.einsum("ij,nj->ni", matrix[:3, :3], points) + matrix[:3, 3]
 
 
-def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Rigid 4x4 minimising sum |R s + t - target|^2 over paired points (N, 3)."""
+def _fit_similarity(source: np.ndarray, target: np.ndarray, with_scaling: bool) -> np.ndarray:
+    """4x4 (scale c, rotation R, translation t) minimising sum |c R s + t - target|^2 over paired points (N, 3)
+    (Umeyama; c = 1 without scaling)."""
     mu_s, mu_t = source.mean(0), target.mean(0)
-    u, _, vt = np.linalg.svd(np.einsum("ni,nj->ij", source - mu_s, target - mu_t))
-    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))])
-    rotation = vt.T @ flip @ u.T
+    centred = source - mu_s
+    u, singular, vt = np.linalg.svd(np.einsum("ni,nj->ij", centred, target - mu_t))
+    flip = np.array([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))])
+    rotation = vt.T @ np.diag(flip) @ u.T
+    scale = float(singular @ flip / np.einsum("ni,ni->", centred, centred)) if with_scaling else 1.0
     matrix = np.eye(4)
-    matrix[:3, :3], matrix[:3, 3] = rotation, mu_t - rotation @ mu_s
+    matrix[:3, :3], matrix[:3, 3] = scale * rotation, mu_t - scale * rotation @ mu_s
     return matrix
 
 
 def icp_point_to_point(source: np.ndarray, target: np.ndarray, init: np.ndarray, threshold: float,
-                       iterations: int = 20, tolerance: float = 1e-6) -> np.ndarray:
+                       iterations: int = 20, tolerance: float = 1e-6, with_scaling: bool = True) -> np.ndarray:
     """Point-to-point ICP: 4x4 mapping ``source`` (N, 3) onto ``target`` (M, 3), starting at ``init``, using the
-    nearest-neighbour pairs closer than ``threshold``; stops when the inlier RMSE stops improving."""
+    nearest-neighbour pairs closer than ``threshold``; stops when the inlier RMSE stops improving. Like the
+    toolbox (open3d's TransformationEstimationPointToPoint(True)) it estimates a scale too unless told not to."""
     tree = cKDTree(target)
     matrix, last_rmse = init.copy(), np.inf
     for _ in range(iterations):
@@ -122,7 +126,7 @@ def icp_point_to_point(source: np.ndarray, target: np.ndarray, init: np.ndarray,
         pairs = np.isfinite(dist)
         if pairs.sum() < 3:
             break
-        matrix = _kabsch(_transform(source[pairs], matrix), target[idx[pairs]]) @ matrix
+        matrix = _fit_similarity(_transform(source[pairs], matrix), target[idx[pairs]], with_scaling) @ matrix
         rmse = float(np.sqrt(np.mean(dist[pairs] ** 2)))
         if np.isfinite(last_rmse) and last_rmse - rmse <= tolerance * last_rmse:  # <=: a perfect fit ends too
             break

@@ -12,7 +12,8 @@ Layout read (``scan_dir``)::
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 
 import cv2
@@ -54,20 +55,51 @@ def load_view(scan_dir: PathLike, view: int, confidence: str = "final", device: 
         conf = conf * _resized(read_pfm(scan_dir / "confidence" / f"{view:08d}{suffix}.pfm"), depth.shape)
     cam = read_cam_file(scan_dir / "cams" / f"{view:08d}_cam.txt")
     image = _resized(read_image(scan_dir / "images" / f"{view:08d}.jpg"), depth.shape)
+    image8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)  # a quarter of the float memory
 
     def tensor(a):
         return torch.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
 
     return FusionView(tensor(np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0)), tensor(conf),
-                      tensor(cam.intrinsic), tensor(cam.extrinsic), tensor(image))
+                      tensor(cam.intrinsic), tensor(cam.extrinsic), torch.as_tensor(image8, device=device))
+
+
+class _ViewCache(Mapping):
+    """The views of ``ids``, read on first use, the ``capacity`` most recently used kept in memory (a Tanks scene
+    of 300 views at 1920x1024 would not fit at once)."""
+
+    def __init__(self, ids: Iterable[int], load: Callable[[int], FusionView], capacity: int):
+        self.ids, self.load, self.capacity = set(ids), load, max(1, capacity)
+        self.cache: OrderedDict[int, FusionView] = OrderedDict()
+
+    def __getitem__(self, view: int) -> FusionView:
+        if view not in self.ids:
+            raise KeyError(view)
+        if view in self.cache:
+            self.cache.move_to_end(view)
+        else:
+            self.cache[view] = self.load(view)
+            if len(self.cache) > self.capacity:
+                self.cache.popitem(last=False)
+        return self.cache[view]
+
+    def __contains__(self, view) -> bool:
+        return view in self.ids
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(sorted(self.ids))
+
+    def __len__(self) -> int:
+        return len(self.ids)
 
 
 def fuse_scan(scan_dir: PathLike, fusion: ConsistencyFusion, output_ply: PathLike,
               views: Iterable[int] | None = None, device: str | torch.device = "cpu",
-              dtype: torch.dtype = torch.float32) -> dict:
+              dtype: torch.dtype = torch.float32, cached_views: int = 64) -> dict:
     """Fuse the reference views ``views`` (default: every reference of pair.txt) of ``scan_dir`` with ``fusion``,
     write ``output_ply`` and its sidecar ``{output_ply}.json``; returns that record
-    (``points``, ``fusion`` settings, per-view counts, inputs, seconds)."""
+    (``points``, ``fusion`` settings, per-view counts, inputs, seconds). At most ``cached_views`` views are held
+    in memory (on ``device``) at a time."""
     scan_dir = Path(scan_dir)
     start = time.perf_counter()
     pairs = [(ref, [s for s, _ in sources]) for ref, sources in read_pair_file(scan_dir / "pair.txt")]
@@ -75,7 +107,7 @@ def fuse_scan(scan_dir: PathLike, fusion: ConsistencyFusion, output_ply: PathLik
         wanted = {int(v) for v in views}
         pairs = [p for p in pairs if p[0] in wanted]
     needed = sorted({ref for ref, _ in pairs} | {s for _, sources in pairs for s in sources})
-    loaded = {v: load_view(scan_dir, v, fusion.confidence, device, dtype) for v in needed}
+    loaded = _ViewCache(needed, lambda v: load_view(scan_dir, v, fusion.confidence, device, dtype), cached_views)
     cloud = fusion.fuse_views(loaded, pairs)
     write_ply(output_ply, cloud.points, cloud.colors)
     record = {"ply": str(output_ply), "scan_dir": str(scan_dir), "points": int(len(cloud.points)),
