@@ -1,0 +1,55 @@
+"""trainer=ddp_cpu: a tiny 2-process (gloo) training through src/train.py, whose metrics over a split are those of a
+single process evaluating the same checkpoint (DepthMetrics sums its states over processes)."""
+import json
+import os
+import subprocess
+import sys
+
+import hydra
+import pytest
+import torch
+
+from mvsmamba.callbacks import DepthMetricsCallback
+from mvsmamba.tasks import build
+
+from conftest import ROOT
+
+# 4 test samples (scan2, 4 views, 1 light) at batch 1: 2 per process, so the distributed sampler pads nothing
+TINY = ["data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
+        "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=2",
+        "data.batch_size=1", "data.eval_batch_size=1", "trainer.max_epochs=1", "data.generator.n_views=4",
+        "data.generator.n_sources=3", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
+        "~callbacks.image_panels"]
+
+
+def test_ddp_cpu_config_is_two_gloo_processes(compose_config):
+    cfg = compose_config("train", ["trainer=ddp_cpu"])
+    assert cfg.trainer.accelerator == "cpu" and cfg.trainer.devices == 2
+    assert cfg.trainer.strategy.process_group_backend == "gloo"
+    gpu = compose_config("train", ["trainer=ddp", "trainer.num_nodes=2"]).trainer
+    assert gpu.accelerator == "gpu" and gpu.devices == -1 and gpu.num_nodes == 2 and gpu.sync_batchnorm is True
+    assert gpu.strategy._target_.endswith("DDPStrategy")
+
+
+def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, monkeypatch):
+    cfg = compose_config("train", TINY)
+    hydra.utils.instantiate(cfg.data).prepare_data()  # generated once, before two processes could race for it
+    run_dir = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run([sys.executable, str(ROOT / "src" / "train.py"), "trainer=ddp_cpu", *TINY,
+                             f"paths.root_dir={tmp_path}", f"hydra.run.dir={run_dir}"],
+                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    distributed = json.loads((run_dir / "results.json").read_text())["metrics"]["test"]
+
+    torch.set_num_threads(1)  # the processes' thread count: the same float summation order inside the kernels
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
+    datamodule, model, trainer = build(cfg)
+    # our own checkpoint: it holds the Hydra optimizer factories, which a weights-only load refuses
+    trainer.test(model, datamodule=datamodule, ckpt_path=str(run_dir / "checkpoints" / "last.ckpt"), weights_only=False)
+    single = next(c for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)).results["test"]
+    assert set(distributed) == set(single) == {"mae", "rmse", "prec_1mm", "prec_2mm", "prec_4mm"}
+    for name in ("prec_1mm", "prec_2mm", "prec_4mm"):  # integer counts over the same pixels: exactly equal
+        assert distributed[name] == single[name], name
+    for name in ("mae", "rmse"):  # float64 sums, added in another order across processes
+        assert distributed[name] == pytest.approx(single[name], rel=1e-6), name
