@@ -9,4 +9,4 @@ diff_base: 0.5
 diff_growth: log10
 keep_reference_above: 0.75
 confidence: final
-source_chunk: 16
+source_chunk: 4

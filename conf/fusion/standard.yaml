@@ -5,4 +5,4 @@ min_sources: 5
 max_dist: 1.0
 max_relative_diff: 0.01
 confidence: final
-source_chunk: 16
+source_chunk: 4

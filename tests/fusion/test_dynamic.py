@@ -21,7 +21,7 @@ def rep(dist_rows, diff_rows):
 
 def kept(fusion, reprojection):
     depth = torch.full(reprojection.dist.shape[1:], 500.0, dtype=torch.float64)
-    return fusion.keep(fusion.level_masks(reprojection, depth).sum(1))[0].tolist()
+    return fusion.keep(fusion.level_counts(fusion.agreement_level(reprojection, depth)))[0].tolist()
 
 
 def test_dtu_levels_keep_a_pixel_with_at_least_i_sources_at_level_i():
@@ -31,6 +31,16 @@ def test_dtu_levels_keep_a_pixel_with_at_least_i_sources_at_level_i():
     dist = [[0.1, 0.4, 0.4, 2.4, 0.7], [inf, 0.4, inf, 2.4, 0.7], [inf, inf, inf, 2.4, 0.7]]
     diff = [[0.005, 0.1, 0.1, 0.45, 0.2], [inf, 0.1, inf, 0.45, 0.2], [inf, inf, inf, 0.45, 0.2]]
     assert kept(DynamicFusion(), rep(dist, diff)) == [True, True, False, False, True]
+
+
+def test_agreement_levels_and_counts():
+    fusion = DynamicFusion()  # dist < 0.25 i, diff < 0.5 log10(max(i, 1.05)), i = 1..10
+    levels = fusion.agreement_level(rep([[0.1, 0.25, 0.6, 0.1, math.inf]], [[0.0, 0.0, 0.0, 0.2, 0.0]]),
+                                    torch.full((1, 5), 500.0))
+    # 0.25 px is not < 0.25 (level 2); 0.6 px -> level 3; 0.2 mm needs 0.5 log10(i) > 0.2, i = 3; inf: never
+    assert levels[0, 0].tolist() == [0, 1, 2, 2, 10]
+    counts = fusion.level_counts(torch.tensor([[[0]], [[2]], [[10]]]))
+    assert counts[:, 0, 0].tolist() == [1, 1, 2, 2, 2, 2, 2, 2, 2, 2]
 
 
 def test_dtu_thresholds_are_the_papers():
@@ -89,7 +99,7 @@ def test_standard_filter_counts_relative_depth_agreement():
     r = Reprojection(torch.tensor([[[0.5, 0.5, 1.5]], [[0.5, 0.5, 0.5]]], dtype=torch.float64),
                      torch.tensor([[[4.5, 5.5, 1.0]], [[1.0, 1.0, 1.0]]], dtype=torch.float64),
                      torch.zeros(2, 1, 3, dtype=torch.float64))
-    assert fusion.keep(fusion.level_masks(r, depth).sum(1))[0].tolist() == [True, False, False]
+    assert fusion.keep(fusion.level_counts(fusion.agreement_level(r, depth)))[0].tolist() == [True, False, False]
 
 
 def test_tanks_settings_table():

@@ -70,6 +70,23 @@ def backproject(depth: torch.Tensor, intrinsic: torch.Tensor, extrinsic: torch.T
     return (R.transpose(0, 1) @ (cam - t)).transpose(0, 1).reshape(height, width, 3)
 
 
+def _project(K: torch.Tensor, cam: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel coordinates u, v (S, P) of camera points ``cam`` (S, 3, P) under K (S, 3, 3) (z clamped off 0)."""
+    z = cam[:, 2]
+    z = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
+    x, y = cam[:, 0] / z, cam[:, 1] / z
+    K = K[:, :, :, None]
+    return K[:, 0, 0] * x + K[:, 0, 1] * y + K[:, 0, 2], K[:, 1, 1] * y + K[:, 1, 2]
+
+
+def _unproject(K: torch.Tensor, u: torch.Tensor, v: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """Camera points (S, 3, P) of pixels u, v (S, P) at ``depth`` (S, P) under K (S, 3, 3)."""
+    K = K[:, :, :, None]
+    y = (v - K[:, 1, 2]) / K[:, 1, 1]
+    x = (u - K[:, 0, 2] - K[:, 0, 1] * y) / K[:, 0, 0]
+    return torch.stack([x * depth, y * depth, depth], 1)
+
+
 def reproject(depth_ref: torch.Tensor, K_ref: torch.Tensor, E_ref: torch.Tensor,
               depth_src: torch.Tensor, K_src: torch.Tensor, E_src: torch.Tensor) -> Reprojection:
     """Round trip reference -> sources -> reference: ``depth_ref`` (H, W), ``K_ref`` (3, 3), ``E_ref`` (4, 4);
@@ -77,27 +94,25 @@ def reproject(depth_ref: torch.Tensor, K_ref: torch.Tensor, E_ref: torch.Tensor,
     height, width = depth_ref.shape
     n_src, src_h, src_w = depth_src.shape
     pix = _pixels(height, width, depth_ref)                                          # (3, P)
-    ref_cam = torch.linalg.solve(K_ref, pix) * depth_ref.reshape(1, -1)              # (3, P)
+    d_ref = depth_ref.reshape(1, -1)
+    ref_cam = _unproject(K_ref[None], pix[None, 0], pix[None, 1], d_ref)              # (1, 3, P)
     ref_to_src = E_src @ torch.linalg.inv(E_ref)                                     # (S, 4, 4)
     src_cam = ref_to_src[:, :3, :3] @ ref_cam + ref_to_src[:, :3, 3:]                # (S, 3, P)
-    src_z = src_cam[:, 2:]
-    src_pix = K_src @ (src_cam / torch.where(src_z.abs() > 1e-12, src_z, torch.full_like(src_z, 1e-12)))
-    grid = torch.stack([2 * src_pix[:, 0] / max(src_w - 1, 1) - 1, 2 * src_pix[:, 1] / max(src_h - 1, 1) - 1], -1)
+    u, v = _project(K_src, src_cam)                                                  # (S, P)
+    grid = torch.stack([2 * u / max(src_w - 1, 1) - 1, 2 * v / max(src_h - 1, 1) - 1], -1)
     # depth and its validity sampled together: a sample touching a hole or leaving the image (zero padding) is
     # not used
     depth_and_valid = torch.stack([depth_src, (depth_src > 0).to(depth_src.dtype)], 1)
-    samples = F.grid_sample(depth_and_valid, grid.reshape(n_src, 1, -1, 2), mode="bilinear",
-                            padding_mode="zeros", align_corners=True).reshape(n_src, 2, -1)
-    sampled, support = samples[:, :1], samples[:, 1]                                  # (S, 1, P), (S, P)
-    src_back = torch.linalg.solve(K_src, torch.cat([src_pix[:, :2], torch.ones_like(sampled)], 1)) * sampled
+    samples = F.grid_sample(depth_and_valid, grid[:, None], mode="bilinear", padding_mode="zeros",
+                            align_corners=True)[:, :, 0]                            # (S, 2, P)
+    sampled, support = samples[:, 0], samples[:, 1]
     src_to_ref = torch.linalg.inv(ref_to_src)
-    ref_back = src_to_ref[:, :3, :3] @ src_back + src_to_ref[:, :3, 3:]              # (S, 3, P)
+    ref_back = src_to_ref[:, :3, :3] @ _unproject(K_src, u, v, sampled) + src_to_ref[:, :3, 3:]
+    back_u, back_v = _project(K_ref[None], ref_back)
     back_z = ref_back[:, 2]
-    back_pix = K_ref @ (ref_back / torch.where(back_z.abs() > 1e-12, back_z, torch.full_like(back_z, 1e-12))[:, None])
-    dist = torch.linalg.vector_norm(back_pix[:, :2] - pix[None, :2], dim=1)
-    diff = (back_z - depth_ref.reshape(1, -1)).abs()
-    ok = ((depth_ref.reshape(1, -1) > 0) & (src_z[:, 0] > 0) & (support > 1 - 1e-6)
-          & (sampled[:, 0] > 0) & (back_z > 0))
+    dist = torch.hypot(back_u - pix[0], back_v - pix[1])
+    diff = (back_z - d_ref).abs()
+    ok = (d_ref > 0) & (src_cam[:, 2] > 0) & (support > 1 - 1e-6) & (sampled > 0) & (back_z > 0)
     inf = torch.full_like(dist, float("inf"))
     shape = (n_src, height, width)
     return Reprojection(torch.where(ok, dist, inf).reshape(shape), torch.where(ok, diff, inf).reshape(shape),
@@ -116,9 +131,11 @@ def _colors(image: torch.Tensor | None, shape: tuple[int, int], mask: torch.Tens
 
 
 class ConsistencyFusion:
-    """Fusion by geometric consistency: subclasses say which sources agree with a pixel at each level
-    (:meth:`level_masks`) and which counts keep it (:meth:`keep`). The last level's consistent sources are
-    averaged with the reference depth; points are un-projected with the reference camera.
+    """Fusion by geometric consistency. Levels l = 0 .. n_levels - 1 have growing tolerances, so a source that
+    agrees with a pixel at level l agrees at every later level: subclasses give the first level at which each
+    source agrees (:meth:`agreement_level`) and say which per-level counts of agreeing sources keep a pixel
+    (:meth:`keep`). The sources agreeing at the last level are averaged with the reference depth; points are
+    un-projected with the reference camera.
 
     ``confidence_threshold``: a pixel needs confidence > this. ``keep_reference_above``: where the confidence
     exceeds it, the reference depth is kept instead of the average (None: always average).
@@ -127,9 +144,10 @@ class ConsistencyFusion:
     """
 
     method = "consistency"
+    n_levels = 1
 
     def __init__(self, confidence_threshold: float, keep_reference_above: float | None = None,
-                 confidence: str = "final", source_chunk: int = 16):
+                 confidence: str = "final", source_chunk: int = 4):
         self.confidence_threshold = float(confidence_threshold)
         self.keep_reference_above = None if keep_reference_above is None else float(keep_reference_above)
         self.confidence = str(confidence)
@@ -137,13 +155,21 @@ class ConsistencyFusion:
 
     # ---- the rule (subclasses)
 
-    def level_masks(self, rep: Reprojection, depth_ref: torch.Tensor) -> torch.Tensor:
-        """(L, S, H, W) bool: source s agrees with the pixel at level l; the last level is used for averaging."""
+    def agreement_level(self, rep: Reprojection, depth_ref: torch.Tensor) -> torch.Tensor:
+        """(S, H, W) int64: the first level at which source s agrees with the pixel; ``n_levels`` = never."""
         raise NotImplementedError
 
     def keep(self, counts: torch.Tensor) -> torch.Tensor:
-        """(H, W) bool from the per-level consistent-source counts (L, H, W)."""
+        """(H, W) bool from the per-level counts of agreeing sources (n_levels, H, W)."""
         raise NotImplementedError
+
+    def level_counts(self, levels: torch.Tensor) -> torch.Tensor:
+        """(n_levels, H, W) number of sources agreeing at each level, from :meth:`agreement_level`'s (S, H, W)."""
+        n_src, height, width = levels.shape
+        first = torch.zeros(self.n_levels + 1, height * width, dtype=torch.int32, device=levels.device)
+        first.scatter_add_(0, levels.reshape(n_src, -1), torch.ones(n_src, height * width, dtype=torch.int32,
+                                                                     device=levels.device))
+        return first[:-1].cumsum(0, dtype=torch.int32).reshape(self.n_levels, height, width)
 
     def settings(self) -> dict:
         """The method and every threshold, as recorded in the PLY sidecar."""
@@ -165,9 +191,9 @@ class ConsistencyFusion:
             rep = reproject(depth_ref, ref.intrinsic, ref.extrinsic,
                             torch.stack([v.depth for v in chunk]), torch.stack([v.intrinsic for v in chunk]),
                             torch.stack([v.extrinsic for v in chunk]))
-            masks = self.level_masks(rep, depth_ref)                                  # (L, S, H, W)
-            chunk_counts = masks.sum(1)
-            chunk_sum = (rep.depth * masks[-1]).sum(0)
+            levels = self.agreement_level(rep, depth_ref)                             # (S, H, W)
+            chunk_counts = self.level_counts(levels)
+            chunk_sum = torch.where(levels < self.n_levels, rep.depth, torch.zeros_like(rep.depth)).sum(0)
             counts = chunk_counts if counts is None else counts + chunk_counts
             depth_sum = chunk_sum if depth_sum is None else depth_sum + chunk_sum
         if counts is None:  # no sources: nothing can be consistent

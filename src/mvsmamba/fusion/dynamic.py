@@ -51,7 +51,7 @@ class DynamicFusion(ConsistencyFusion):
 
     def __init__(self, confidence_threshold: float = 0.55, first_level: int = 1, end_level: int = 11,
                  dist_base: float = 0.25, diff_base: float = 0.5, diff_growth: str = "log10",
-                 keep_reference_above: float | None = 0.75, confidence: str = "final", source_chunk: int = 16,
+                 keep_reference_above: float | None = 0.75, confidence: str = "final", source_chunk: int = 4,
                  scene: str | None = None):
         super().__init__(confidence_threshold, keep_reference_above, confidence, source_chunk)
         if diff_growth not in DIFF_GROWTH:
@@ -63,14 +63,18 @@ class DynamicFusion(ConsistencyFusion):
         self.diff_growth = diff_growth
         self.scene = scene
         levels = range(self.first_level, self.end_level)
+        self.n_levels = len(levels)
         self.dist_limits = [i * self.dist_base for i in levels]
         self.diff_limits = [DIFF_GROWTH[diff_growth](i) * self.diff_base for i in levels]
+        if sorted(self.dist_limits) != self.dist_limits or sorted(self.diff_limits) != self.diff_limits:
+            raise ValueError(f"thresholds must not shrink with the level, got {self.dist_limits}, {self.diff_limits}")
 
-    def level_masks(self, rep: Reprojection, depth_ref: torch.Tensor) -> torch.Tensor:
+    def agreement_level(self, rep: Reprojection, depth_ref: torch.Tensor) -> torch.Tensor:
+        # both limits grow with the level: the first level passing both is the later of the two first levels
         dist_limits = torch.tensor(self.dist_limits, dtype=rep.dist.dtype, device=rep.dist.device)
         diff_limits = torch.tensor(self.diff_limits, dtype=rep.dist.dtype, device=rep.dist.device)
-        return ((rep.dist[None] < dist_limits[:, None, None, None])
-                & (rep.depth_diff[None] < diff_limits[:, None, None, None]))
+        return torch.maximum(torch.bucketize(rep.dist, dist_limits, right=True),
+                             torch.bucketize(rep.depth_diff, diff_limits, right=True))
 
     def keep(self, counts: torch.Tensor) -> torch.Tensor:
         levels = torch.arange(self.first_level, self.end_level, device=counts.device)

@@ -17,14 +17,15 @@ class StandardFusion(ConsistencyFusion):
     method = "standard"
 
     def __init__(self, confidence_threshold: float = 0.9, min_sources: int = 5, max_dist: float = 1.0,
-                 max_relative_diff: float = 0.01, confidence: str = "final", source_chunk: int = 16):
+                 max_relative_diff: float = 0.01, confidence: str = "final", source_chunk: int = 4):
         super().__init__(confidence_threshold, None, confidence, source_chunk)
         self.min_sources = int(min_sources)
         self.max_dist, self.max_relative_diff = float(max_dist), float(max_relative_diff)
 
-    def level_masks(self, rep: Reprojection, depth_ref: torch.Tensor) -> torch.Tensor:
+    def agreement_level(self, rep: Reprojection, depth_ref: torch.Tensor) -> torch.Tensor:
         relative = rep.depth_diff / depth_ref.clamp_min(torch.finfo(depth_ref.dtype).tiny)
-        return ((rep.dist < self.max_dist) & (relative < self.max_relative_diff))[None]
+        agrees = (rep.dist < self.max_dist) & (relative < self.max_relative_diff)
+        return (~agrees).long()  # one level: 0 = agrees, 1 = never
 
     def keep(self, counts: torch.Tensor) -> torch.Tensor:
         return counts[0] >= self.min_sources
