@@ -1,6 +1,7 @@
 """Official checkpoints: our network against the authors' own code, the round trip, native conversion, errors."""
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 from pathlib import Path
@@ -14,6 +15,7 @@ from torch.utils.data import DataLoader
 from mvsmamba.checkpoints import (CheckpointError, build_release_net, checkpoint_kind, convert_official,
                                   load_checkpoint_weights, load_official, main, to_official)
 from mvsmamba.lit_module import MVSMambaModule
+from mvsmamba.schedulers import warmup_multistep
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 #: measured agreement with the authors' code: about 4e-5 relative at worst, 7e-7 absolute on near-zero feature means
@@ -203,6 +205,23 @@ def test_native_checkpoint_passed_as_official(tmp_path, official_file):
     native = convert_official(official_file, tmp_path / "native.ckpt")
     with pytest.raises(CheckpointError, match="Lightning checkpoint of this project.*ckpt_format=native"):
         load_official(native)
+
+
+def test_training_checkpoint_of_ours(tmp_path, official_state):
+    """A Lightning checkpoint with pickled objects (Hydra partials in hyper_parameters, as older training runs wrote)
+    loads as native only; passed as official it is refused without being unpickled, and the message says what it is."""
+    module = MVSMambaModule(load_official({"model": official_state}))
+    partials = {"scheduler": functools.partial(warmup_multistep, milestone_epochs=[10, 12, 14])}
+    path = tmp_path / "last.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": partials, "epoch": 3,
+                "global_step": 10, "pytorch-lightning_version": L.__version__}, path)
+    with pytest.raises(CheckpointError, match="Lightning checkpoint; of this project: ckpt_format=native"):
+        load_official(path)
+    with pytest.raises(CheckpointError, match="holds objects besides tensors"):
+        load_checkpoint_weights(build_release_net(), path, ckpt_format="official")
+    net = build_release_net()
+    load_checkpoint_weights(net, path, ckpt_format="native")
+    assert all(torch.equal(a, b) for a, b in zip(module.net.state_dict().values(), net.state_dict().values()))
 
 
 def test_command_line(tmp_path, official_file, capsys):

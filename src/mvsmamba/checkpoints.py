@@ -69,9 +69,12 @@ class CheckpointError(ValueError):
 
 # ----------------------------------------------------------------------------------------------- reading and kinds
 
-def read_checkpoint(path_or_dict: PathOrDict, map_location: Any = "cpu") -> dict:
-    """A checkpoint as a dict: a path is loaded (tensors only first; full unpickling only for files that need it,
-    e.g. Lightning checkpoints with pickled hyper-parameters), a mapping is returned as it is."""
+def read_checkpoint(path_or_dict: PathOrDict, map_location: Any = "cpu", allow_pickle: bool = False) -> dict:
+    """A checkpoint as a dict; a mapping is returned as it is, a path loaded with tensors-only unpickling.
+
+    allow_pickle: if the tensors-only load refuses the file (a Lightning checkpoint whose hyper-parameters hold
+    Hydra partials), unpickle it fully; only for files one trusts (unpickling can run code). Never for official ones.
+    """
     if isinstance(path_or_dict, Mapping):
         return dict(path_or_dict)
     path = Path(path_or_dict)
@@ -79,8 +82,10 @@ def read_checkpoint(path_or_dict: PathOrDict, map_location: Any = "cpu") -> dict
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     try:
         loaded = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError:
-        # a trusted file of ours whose hyper-parameters hold objects (Hydra partials); tensors-only load refused it
+    except pickle.UnpicklingError as error:
+        if not allow_pickle:
+            raise CheckpointError(f"{path}: holds objects besides tensors and plain types ({_sniff(path)}); "
+                                  f"refused: {str(error).splitlines()[0]}") from None
         log.info("%s holds pickled objects besides tensors; loading it fully", path)
         loaded = _load_fully(path, map_location)
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile) as error:
@@ -89,6 +94,26 @@ def read_checkpoint(path_or_dict: PathOrDict, map_location: Any = "cpu") -> dict
     if not isinstance(loaded, Mapping):
         raise CheckpointError(f"{path}: holds a {type(loaded).__name__}, not a checkpoint dict")
     return dict(loaded)
+
+
+#: (bytes in a checkpoint's pickle, what they suggest), read without unpickling
+PICKLE_MARKERS: tuple[tuple[bytes, str], ...] = (
+    (b"pytorch-lightning_version", "it looks like a Lightning checkpoint; of this project: ckpt_format=native"),
+    (b"feature.cross_mamba.", "it holds keys of the authors' network"),
+    (b"feature.aggregation.", "it holds keys of this project's network"),
+)
+
+
+def _sniff(path: Path) -> str:
+    """What the pickle of a torch zip file mentions, for error messages; nothing in it is executed."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            name = next(n for n in archive.namelist() if n.endswith("data.pkl"))
+            data = archive.read(name)
+    except (zipfile.BadZipFile, StopIteration, OSError):
+        return "not a torch zip file"
+    hints = [hint for marker, hint in PICKLE_MARKERS if marker in data]
+    return "; ".join(hints) or "no known checkpoint layout"
 
 
 def _load_fully(path: Path, map_location: Any) -> Any:
@@ -326,7 +351,7 @@ def convert_official(src: PathOrDict, dst: str | Path) -> Path:
 
 # ----------------------------------------------------------------------------------------------- the eval hook
 
-def _load_native(net: nn.Module, module: nn.Module, checkpoint: Mapping[str, Any], origin: str) -> None:
+def _load_native(net: nn.Module, checkpoint: Mapping[str, Any], origin: str) -> None:
     kind, description = checkpoint_kind(checkpoint)
     if kind == "native":
         state = checkpoint["state_dict"]
@@ -341,7 +366,7 @@ def _load_native(net: nn.Module, module: nn.Module, checkpoint: Mapping[str, Any
     restore_network_switches(net, checkpoint)
 
 
-def _load_official_into(net: nn.Module, module: nn.Module, checkpoint: Mapping[str, Any], origin: str) -> None:
+def _load_official_into(net: nn.Module, checkpoint: Mapping[str, Any], origin: str) -> None:
     mismatches = release_mismatches(net)
     if mismatches:
         raise CheckpointError(f"the configured network cannot run the official weights of {origin}: "
@@ -352,8 +377,9 @@ def _load_official_into(net: nn.Module, module: nn.Module, checkpoint: Mapping[s
     _set_sdm_token_layout(net, "authors", "the official weights were trained with it")
 
 
-#: ckpt_format -> loader(net, module, checkpoint, origin)
-CHECKPOINT_FORMATS: dict[str, Callable[..., None]] = {"native": _load_native, "official": _load_official_into}
+#: ckpt_format -> (loader(net, checkpoint, origin), whether the file may be unpickled fully)
+CHECKPOINT_FORMATS: dict[str, tuple[Callable[..., None], bool]] = {"native": (_load_native, True),
+                                                                   "official": (_load_official_into, False)}
 
 
 def load_checkpoint_weights(module: nn.Module, path: PathOrDict, ckpt_format: str = "native") -> nn.Module:
@@ -367,7 +393,8 @@ def load_checkpoint_weights(module: nn.Module, path: PathOrDict, ckpt_format: st
         raise ValueError(f"ckpt_format must be one of {sorted(CHECKPOINT_FORMATS)}, got {ckpt_format!r}")
     net = getattr(module, "net", module)
     origin = str(path) if not isinstance(path, Mapping) else "the checkpoint dict"
-    CHECKPOINT_FORMATS[ckpt_format](net, module, read_checkpoint(path), origin)
+    loader, allow_pickle = CHECKPOINT_FORMATS[ckpt_format]
+    loader(net, read_checkpoint(path, allow_pickle=allow_pickle), origin)
     return module
 
 
@@ -375,7 +402,7 @@ def load_checkpoint_weights(module: nn.Module, path: PathOrDict, ckpt_format: st
 
 def describe(path: str | Path) -> dict[str, Any]:
     """What ``inspect`` prints: kind, parameter count (BatchNorm statistics left out), epoch, keys."""
-    checkpoint = read_checkpoint(path)
+    checkpoint = read_checkpoint(path, allow_pickle=True)
     kind, description = checkpoint_kind(checkpoint)
     state_of_kind = {"official": lambda c: c["model"], "native": lambda c: c["state_dict"],
                      "lightning-other": lambda c: c["state_dict"]}
