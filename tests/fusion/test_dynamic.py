@@ -4,6 +4,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
@@ -123,3 +125,11 @@ def test_hydra_configs_build_the_fusions(name, overrides, expected):
     cfg = OmegaConf.merge(OmegaConf.load(CONF / f"{name}.yaml"), OmegaConf.from_dotlist(overrides))
     settings = instantiate(cfg).settings()
     assert {k: settings[k] for k in expected} == expected
+
+
+def test_dynamic_is_the_dtu_setting():
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="dynamic")
+    GlobalHydra.instance().clear()
+    assert instantiate(cfg).settings() == instantiate(OmegaConf.load(CONF / "dynamic_dtu.yaml")).settings()

@@ -6,6 +6,7 @@ import torch
 from mvsmamba.data.io import read_cam_file, read_pfm
 from mvsmamba.fusion import DynamicFusion, StandardFusion, fuse_scan, load_view, read_ply, read_sidecar
 from mvsmamba.fusion.dynamic import tanks_dynamic_fusion
+from mvsmamba.fusion.scan import main
 
 from .conftest import N_VIEWS
 
@@ -81,3 +82,12 @@ def test_a_small_view_cache_gives_the_same_cloud(scan_copy, tmp_path):
     small = fuse_scan(scan, DynamicFusion(), tmp_path / "b.ply", cached_views=2)
     assert whole["points_per_view"] == small["points_per_view"]
     assert np.array_equal(read_ply(tmp_path / "a.ply").points, read_ply(tmp_path / "b.ply").points)
+
+
+def test_cli(scan_copy, tmp_path, capsys):
+    scan = scan_copy(confidence=0.7)
+    record = main(["--scan-dir", str(scan), "--output", str(tmp_path / "cli.ply"), "--fusion", "tanks",
+                   "--scene", "Family", "--device", "cpu"])
+    assert record["fusion"]["scene"] == "Family" and "points from 6 views" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["--scan-dir", str(scan), "--output", str(tmp_path / "x.ply"), "--fusion", "tanks"])
