@@ -113,8 +113,12 @@ def unwrap(logger: Logger) -> Logger:
     return logger.logger if isinstance(logger, GuardedLogger) else logger
 
 
-def _guarded_call(logger: Logger, method: Callable[[Logger], Any]) -> Any:
-    return logger.call(method) if isinstance(logger, GuardedLogger) else method(logger)
+def _write(logger: Logger, write: Callable[[Logger], None]) -> bool:
+    """Run ``write(inner logger)``, guarded when the logger is; whether it succeeded."""
+    if isinstance(logger, GuardedLogger):
+        return logger.call(lambda inner: write(inner) or True, default=False)
+    write(logger)
+    return True
 
 
 # ----------------------------------------------------------------------------------------------------- wandb
@@ -250,19 +254,20 @@ def _as_list(loggers: Logger | Iterable[Logger] | None) -> list[Logger]:
 
 def image_loggers(loggers: Logger | Iterable[Logger] | None) -> list[Logger]:
     """The loggers that can show images (wandb, TensorBoard) and have not failed."""
-    return [lg for lg in _as_list(loggers) if _writer(lg, IMAGE_WRITERS) is not None
-            and getattr(lg, "failure", None) is None]
+    return _capable(loggers, IMAGE_WRITERS)
+
+
+def _capable(loggers: Logger | Iterable[Logger] | None, writers: dict[type, Callable[..., None]]) -> list[Logger]:
+    return [lg for lg in _as_list(loggers) if _writer(lg, writers) is not None and getattr(lg, "failure", None) is None]
 
 
 def log_images(loggers: Logger | Iterable[Logger] | None, key: str, images: Sequence[np.ndarray],
                captions: Sequence[str] | None = None, step: int = 0) -> int:
-    """Log (H, W, 3) uint8 images under ``key`` to every image-capable logger; returns how many took them."""
+    """Log (H, W, 3) uint8 images under ``key`` to every image-capable logger; returns how many took them (a failing
+    guarded logger is switched off and not counted)."""
     captions = list(captions) if captions is not None else [str(i) for i in range(len(images))]
-    targets = image_loggers(loggers)
-    for logger in targets:
-        write = _writer(logger, IMAGE_WRITERS)
-        _guarded_call(logger, lambda inner: write(inner, key, list(images), captions, step))
-    return len(targets)
+    return sum(_write(logger, lambda inner: _writer(inner, IMAGE_WRITERS)(inner, key, list(images), captions, step))
+               for logger in image_loggers(loggers))
 
 
 def log_point_cloud(loggers: Logger | Iterable[Logger] | None, ply_path_or_points: str | Path | np.ndarray,
@@ -271,12 +276,8 @@ def log_point_cloud(loggers: Logger | Iterable[Logger] | None, ply_path_or_point
 
     ply_path_or_points: a PLY file (vertices, optional red/green/blue), points (N, 3) (mm) with optional
     ``colours`` (N, 3) uint8, or (N, 6) xyz + rgb (see :func:`load_points`). At most ``max_points`` (a fixed random subset) are sent.
-    Returns the number of loggers that took it; CSV and failed loggers are skipped.
+    Returns the number of loggers that took it; CSV and failed loggers are skipped, a failure is one warning.
     """
     points, colours = subsample_points(*load_points(ply_path_or_points, colours), max_points)
-    targets = [lg for lg in _as_list(loggers) if _writer(lg, POINT_CLOUD_WRITERS) is not None
-               and getattr(lg, "failure", None) is None]
-    for logger in targets:
-        write = _writer(logger, POINT_CLOUD_WRITERS)
-        _guarded_call(logger, lambda inner: write(inner, name, points, colours))
-    return len(targets)
+    return sum(_write(logger, lambda inner: _writer(inner, POINT_CLOUD_WRITERS)(inner, name, points, colours))
+               for logger in _capable(loggers, POINT_CLOUD_WRITERS))

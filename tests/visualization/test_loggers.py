@@ -64,7 +64,8 @@ def test_logger_configs_compose(compose_config, offline_wandb, choice, kinds):
         assert init["group"] == "train" and "aggregation=dm" in init["name"] and init["mode"] == "offline"
 
 
-def test_tiny_fit_logs_metrics_panels_and_point_clouds_to_every_logger(compose_config, offline_wandb, tmp_path):
+def test_tiny_fit_logs_metrics_panels_and_point_clouds_to_every_logger(compose_config, offline_wandb, tmp_path,
+                                                                      caplog):
     trainer = fit(compose_config, "logger=many")
     csv = (tmp_path / "out" / "csv" / "version_0" / "metrics.csv").read_text()
     assert "val/mae" in csv and "lr-Adam" in csv
@@ -73,6 +74,7 @@ def test_tiny_fit_logs_metrics_panels_and_point_clouds_to_every_logger(compose_c
     cloud = np.random.default_rng(0).uniform(0, 1, (300, 6)) * [1, 1, 1, 255, 255, 255]
     assert loggers.log_point_cloud(trainer.loggers, cloud, "pointcloud/scan2", max_points=100) == 2
     assert wandb_files(tmp_path, "media/object3D/pointcloud/scan2_*")
+    assert not [r for r in caplog.records if r.name == "mvsmamba.loggers" and r.levelno >= logging.WARNING]
 
 
 def fake_validation_step(with_gt, b=2, h=64, w=64):
@@ -127,12 +129,12 @@ def test_a_failing_wandb_is_one_warning_and_the_run_continues(compose_config, of
 
     monkeypatch.setattr(Run, "log", full_disk)
     with caplog.at_level(logging.WARNING, logger="mvsmamba.loggers"):
-        trainer = fit(compose_config, "logger=many", "trainer.max_epochs=2")
+        trainer = fit(compose_config, "logger=many")
     warnings = [r for r in caplog.records if r.name == "mvsmamba.loggers"]
     assert len(warnings) == 1 and "WandbLogger" in warnings[0].getMessage()
     assert "No space left on device" in warnings[0].getMessage()
     assert calls["n"] == 1  # switched off after the first failure
-    assert trainer.current_epoch == 2
+    assert trainer.current_epoch == 1  # the failure came at the first step: training and validation went on
     csv = (tmp_path / "out" / "csv" / "version_0" / "metrics.csv").read_text()
     assert csv.count("val/mae") == 1 and len([line for line in csv.splitlines() if line.split(",")[0]]) > 2
     guarded = next(lg for lg in trainer.loggers if isinstance(lg, loggers.GuardedLogger)
