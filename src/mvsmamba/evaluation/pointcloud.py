@@ -63,10 +63,11 @@ def greedy_downsample(points: np.ndarray, min_dist: float, seed: int = 0, chunks
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Mean point (M, 3) of the points (N, 3) in each occupied cube of side ``voxel`` (grid from the minimum)."""
+    """Mean point (M, 3) of the points (N, 3) in each occupied cube of side ``voxel``; the grid starts half a
+    voxel below the minimum, as open3d's voxel_down_sample does."""
     if len(points) == 0:
         return np.zeros((0, 3))
-    cells = np.floor((points - points.min(0)) / voxel).astype(np.int64)
+    cells = np.floor((points - (points.min(0) - voxel / 2)) / voxel).astype(np.int64)
     keys = np.ravel_multi_index(cells.T, tuple(cells.max(0) + 1))  # one int per cell: a 1-D unique is fast
     _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     sums = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)], 1)

@@ -3,8 +3,9 @@
 
 Per scan ``scanN``: ``Points/stl/stl{N:03d}_total.ply`` = the surface seen by the cameras (every view's exact
 depth map rendered at ``render_scale`` times the image resolution, back-projected, then greedily thinned to
-``spacing_mm``, as DTU's stl points are); ``ObsMask/ObsMask{N}_10.mat`` = ``ObsMask`` (cells of ``res_mm``
-holding a surface point, dilated by ``dilate_cells``), ``BB`` (2, 3) and ``Res``; ``ObsMask/Plane{N}.mat`` = ``P``,
+``spacing_mm``, as DTU's stl points are); ``ObsMask/ObsMask{N}_10.mat`` = ``ObsMask`` (the cells of
+``res_mm`` within ``mask_margin_mm`` of a surface point, so that the mask, like DTU's, bounds where ground truth
+exists but keeps outliers of up to 10 mm in the accuracy), ``BB`` (2, 3) and ``Res``; ``ObsMask/Plane{N}.mat`` = ``P``,
 the background plane moved ``plane_offset_mm`` away from the cameras so that the ground itself counts as above
 (P @ [x, 1] > 0 towards the cameras).
 
@@ -65,8 +66,8 @@ def _ground_plane(scan: str, seed: int, image_size: tuple[int, int], n_views: in
 
 def write_dtu_eval_ground_truth(root: str | Path, scans: tuple[str, ...] | list[str] = DEFAULT_SCANS,
                                 image_size: tuple[int, int] = (128, 192), n_views: int = 49, seed: int = 0,
-                                render_scale: int = 2, spacing_mm: float = 0.2, res_mm: float = 1.0,
-                                dilate_cells: int = 3, plane_offset_mm: float = 1.0) -> Path:
+                                render_scale: int = 2, spacing_mm: float = 0.2, res_mm: float = 2.0,
+                                mask_margin_mm: float = 10.0, plane_offset_mm: float = 1.0) -> Path:
     """Write the official DTU evaluation files of the synthetic ``scans`` ("scan1", ...) under ``root`` (the
     "MVS Data" folder); returns ``root``."""
     root = Path(root)
@@ -74,14 +75,13 @@ def write_dtu_eval_ground_truth(root: str | Path, scans: tuple[str, ...] | list[
         paths = ground_truth_paths(root, scan)
         points = surface_points(scan, image_size, n_views, seed, render_scale, spacing_mm)
         write_ply(paths["stl"], points)
-        margin = (dilate_cells + 1) * res_mm
+        margin = mask_margin_mm + res_mm
         bb = np.stack([points.min(0) - margin, points.max(0) + margin])
         shape = np.ceil((bb[1] - bb[0]) / res_mm).astype(int) + 1
         cells = np.floor((points - bb[0]) / res_mm + 0.5).astype(int)
-        mask = np.zeros(shape, dtype=bool)
-        mask[cells[:, 0], cells[:, 1], cells[:, 2]] = True
-        if dilate_cells:
-            mask = ndimage.binary_dilation(mask, iterations=dilate_cells)
+        occupied = np.zeros(shape, dtype=bool)
+        occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+        mask = ndimage.distance_transform_edt(~occupied, sampling=res_mm) <= mask_margin_mm
         paths["obs_mask"].parent.mkdir(parents=True, exist_ok=True)
         scipy.io.savemat(paths["obs_mask"], {"ObsMask": mask, "BB": bb, "Res": np.array([[res_mm]])},
                          do_compression=True)
