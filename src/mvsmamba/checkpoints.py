@@ -178,7 +178,8 @@ def _prefix_counts(keys: list[str]) -> str:
 # ----------------------------------------------------------------------------------------------- mapping
 
 def build_release_net(scan_backend: str = "auto") -> MVSMambaNet:
-    """This project's network configured as the authors' release (:data:`RELEASE_NETWORK`, :data:`RELEASE_AGGREGATION`)."""
+    """This project's network configured as the authors' release (:data:`RELEASE_NETWORK`,
+    :data:`RELEASE_AGGREGATION`), with random weights."""
     aggregation = functools.partial(MambaAggregation, **RELEASE_AGGREGATION, scan_backend=scan_backend)
     return MVSMambaNet(aggregation=aggregation, **RELEASE_NETWORK)
 
@@ -213,7 +214,7 @@ def official_to_native(state: Mapping[str, torch.Tensor]) -> tuple[dict[str, tor
 
 
 def _check_fits(net: nn.Module, state: Mapping[str, torch.Tensor], unmapped: list[str], origin: str,
-                looks_like: str) -> None:
+                looks_like: str, target: str = "the release network") -> None:
     """Raise a CheckpointError naming the unknown, missing and mis-shaped keys, if there are any."""
     expected = net.state_dict()
     unexpected = unmapped + [k for k in state if k not in expected]
@@ -231,10 +232,11 @@ def _check_fits(net: nn.Module, state: Mapping[str, torch.Tensor], unmapped: lis
         problems.append(f"shape mismatches (checkpoint vs network) {_listing(mis_shaped)}")
     guess = looks_like
     if missing and all(k.startswith("feature.aggregation.") for k in missing) and not unexpected:
-        guess = "the authors' network without the Mamba aggregation (fpn_mamba=False), a different architecture"
+        guess = ("a network without the Mamba aggregation (the authors' fpn_mamba=False, our aggregation=none), "
+                 "a different architecture")
     elif mis_shaped or (unexpected and missing):
         guess = f"{looks_like}, but of a different architecture or configuration than the release"
-    raise CheckpointError(f"{origin} does not fit the release network: " + "; ".join(problems)
+    raise CheckpointError(f"{origin} does not fit {target}: " + "; ".join(problems)
                           + f". It looks like {guess}.")
 
 
@@ -361,7 +363,7 @@ def _load_native(net: nn.Module, checkpoint: Mapping[str, Any], origin: str) -> 
         hint = " - load it with ckpt_format=official" if kind.startswith("official") else ""
         raise CheckpointError(f"{origin} is not a native checkpoint of this project: it looks like {description}{hint}")
     state = {k: v for k, v in _strip(state, "net.").items() if not k.startswith("loss.")}
-    _check_fits(net, state, [], origin, description)
+    _check_fits(net, state, [], origin, description, target="the configured network")
     net.load_state_dict(state, strict=True)
     restore_network_switches(net, checkpoint)
 
@@ -372,7 +374,7 @@ def _load_official_into(net: nn.Module, checkpoint: Mapping[str, Any], origin: s
         raise CheckpointError(f"the configured network cannot run the official weights of {origin}: "
                               f"{'; '.join(mismatches)} (use aggregation=dm_sdm and the model's defaults)")
     state, unmapped = official_to_native(official_state_dict(checkpoint, origin))
-    _check_fits(net, state, unmapped, origin, checkpoint_kind(checkpoint)[1])
+    _check_fits(net, state, unmapped, origin, checkpoint_kind(checkpoint)[1], target="the configured network")
     net.load_state_dict(state, strict=True)
     _set_sdm_token_layout(net, "authors", "the official weights were trained with it")
 
@@ -430,7 +432,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "convert":
             dst = convert_official(args.official, args.native)
-            print(f"wrote {dst}; evaluate with: python src/eval.py ckpt_path={dst} aggregation.sdm_token_layout=authors")
+            print(f"wrote {dst}; evaluate with: "
+                  f"python src/eval.py ckpt_path={dst} aggregation.sdm_token_layout=authors")
         else:
             for name, value in describe(args.checkpoint).items():
                 print(f"{name:>15}: {value:,}" if isinstance(value, int) and not isinstance(value, bool)
