@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -197,7 +196,8 @@ def evaluate_scans(pred: PathLike, dataset_dir: PathLike, scans: Sequence[int | 
 
 
 def main(argv: Sequence[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(description="DTU point-cloud evaluation (official protocol, mm)")
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.evaluation.dtu",
+                                     description="DTU point-cloud evaluation (official protocol, mm)")
     parser.add_argument("--pred-dir", required=True,
                         help="folder of predictions (mvsnet001_l3.ply, scan1.ply, ...) or a pattern with {scan}")
     parser.add_argument("--dataset-dir", required=True, help='the official "SampleSet/MVS Data" folder')

@@ -192,7 +192,8 @@ def evaluate_scene(pred_ply: PathLike, gt_dir: PathLike, scene: str, tau: float 
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description="Tanks-and-Temples training-scene F-score (official protocol)")
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.evaluation.tanks",
+                                     description="Tanks-and-Temples training-scene F-score (official protocol)")
     parser.add_argument("--pred", required=True, help="the fused PLY of the scene")
     parser.add_argument("--gt-dir", required=True, help="folder with {scene}.ply, {scene}.json, {scene}_trans.txt")
     parser.add_argument("--scene", required=True, help=f"one of {', '.join(TAU)}")

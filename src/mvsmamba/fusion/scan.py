@@ -8,7 +8,7 @@ Layout read (``scan_dir``)::
     images/{ref:08d}.jpg             the network-size input image (resized to the depth map if it differs)
     pair.txt                         MVSNet pair file (all listed sources are checked)
 
-CLI: ``python -m mvsmamba.fusion.scan --scan-dir outputs/scan1 --fusion dynamic_dtu --output scan1.ply``
+CLI: ``python -m mvsmamba.fusion --scan-dir outputs/scan1 --fusion dynamic_dtu --output scan1.ply``
 (``--fusion tanks --scene Horse`` for MVSMamba's Tanks-and-Temples setting, ``standard`` for MVSNet's filter).
 """
 
@@ -132,7 +132,8 @@ FUSIONS = {
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description="Fuse a scan folder of depth maps into a PLY (+ JSON sidecar)")
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.fusion",
+                                     description="Fuse a scan folder of depth maps into a PLY (+ JSON sidecar)")
     parser.add_argument("--scan-dir", required=True, help="folder with depth_est/ confidence/ cams/ images/ pair.txt")
     parser.add_argument("--output", required=True, help="the PLY to write")
     parser.add_argument("--fusion", choices=sorted(FUSIONS), default="dynamic_dtu")
