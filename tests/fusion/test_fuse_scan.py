@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from mvsmamba.data.io import read_cam_file, read_pfm
+from mvsmamba.data.io import read_cam_file, read_pfm, write_pfm
 from mvsmamba.fusion import DynamicFusion, StandardFusion, fuse_scan, load_view, read_ply, read_sidecar
 from mvsmamba.fusion.dynamic import tanks_dynamic_fusion
 from mvsmamba.fusion.scan import main
@@ -91,3 +91,11 @@ def test_cli(scan_copy, tmp_path, capsys):
     assert record["fusion"]["scene"] == "Family" and "points from 6 views" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["--scan-dir", str(scan), "--output", str(tmp_path / "x.ply"), "--fusion", "tanks"])
+
+
+def test_confidence_at_a_lower_resolution_is_resized(scan_copy):
+    scan = scan_copy()
+    write_pfm(scan / "confidence" / "00000001.pfm", np.full((16, 24), 0.25, dtype=np.float32))
+    view = load_view(scan, 1)
+    assert view.confidence.shape == view.depth.shape and torch.allclose(view.confidence, torch.tensor(0.25))
+    assert view.image.dtype == torch.uint8 and view.image.shape == (*view.depth.shape, 3)
