@@ -182,7 +182,7 @@ def hydra_run_config() -> dict[str, Any]:
 
 def wandb_logger(project: str = "mvsmamba", save_dir: str = ".", group: str | None = None, name: str | None = None,
                  job_type: str | None = None, tags: Sequence[str] = (), mode: str | None = None,
-                 init_timeout_s: float = 60.0, log_model: bool = False, **init_kwargs: Any) -> GuardedLogger:
+                 init_timeout_s: float = 30.0, log_model: bool = False, **init_kwargs: Any) -> GuardedLogger:
     """A guarded :class:`WandbLogger`: the run's config, group (a multirun's task) and name (its overrides).
 
     mode: "online", "offline" or "disabled"; None chooses (see :func:`wandb_mode`). Offline runs are written under
@@ -190,6 +190,9 @@ def wandb_logger(project: str = "mvsmamba", save_dir: str = ".", group: str | No
     """
     import wandb
 
+    if wandb.run is not None:
+        # the previous job of a sequential multirun in this process: without this its run would be reused
+        wandb.finish()
     Path(save_dir).mkdir(parents=True, exist_ok=True)
     mode = wandb_mode(mode)
     settings = wandb.Settings(init_timeout=init_timeout_s, silent=True)
@@ -275,7 +278,8 @@ def log_point_cloud(loggers: Logger | Iterable[Logger] | None, ply_path_or_point
     """Log a fused point cloud as a 3D object (wandb Object3D, TensorBoard mesh) to every logger that shows them.
 
     ply_path_or_points: a PLY file (vertices, optional red/green/blue), points (N, 3) (mm) with optional
-    ``colours`` (N, 3) uint8, or (N, 6) xyz + rgb (see :func:`load_points`). At most ``max_points`` (a fixed random subset) are sent.
+    ``colours`` (N, 3) uint8, or (N, 6) xyz + rgb (see :func:`load_points`). At most ``max_points`` (a fixed
+    random subset) are sent.
     Returns the number of loggers that took it; CSV and failed loggers are skipped, a failure is one warning.
     """
     points, colours = subsample_points(*load_points(ply_path_or_points, colours), max_points)

@@ -13,7 +13,14 @@ TINY = ["aggregation=none", "data.generator.image_size=[64,64]", "data.train_sca
         "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=2",
         "data.batch_size=1", "trainer.max_epochs=1", "+trainer.limit_val_batches=2", "data.generator.n_views=4",
         "data.generator.n_sources=3", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
-        "~callbacks.efficiency", "~callbacks.model_checkpoint", "callbacks.image_panels.n_samples=2", "trainer.log_every_n_steps=1"]
+        "~callbacks.efficiency", "~callbacks.model_checkpoint", "callbacks.image_panels.n_samples=2",
+        "trainer.log_every_n_steps=1"]
+
+
+@pytest.fixture
+def needs_tensorboard():
+    """TensorBoard is an optional dependency (the tensorboard extra, part of dev)."""
+    pytest.importorskip("tensorboard")
 
 
 @pytest.fixture
@@ -53,9 +60,19 @@ def test_without_credentials_or_server_wandb_runs_offline(monkeypatch, tmp_path)
     assert loggers.wandb_mode() == "disabled" and loggers.wandb_mode("online") == "online"
 
 
+def test_each_sequential_multirun_job_gets_its_own_wandb_run(offline_wandb, tmp_path):
+    first = loggers.wandb_logger(save_dir=str(tmp_path / "0"), mode="offline")
+    first_id = first.experiment.id
+    second = loggers.wandb_logger(save_dir=str(tmp_path / "1"), mode="offline")  # the next job, same process
+    assert second.experiment.id != first_id
+    assert len(list(tmp_path.glob("*/wandb/offline-run-*"))) == 2
+
+
 @pytest.mark.parametrize("choice,kinds", [("wandb", ["WandbLogger"]), ("tensorboard", ["TensorBoardLogger"]),
                                           ("many", ["CSVLogger", "TensorBoardLogger", "WandbLogger"])])
 def test_logger_configs_compose(compose_config, offline_wandb, choice, kinds):
+    if "TensorBoardLogger" in kinds:
+        pytest.importorskip("tensorboard")
     _, _, trainer = build(compose_config("train", [f"logger={choice}", "aggregation=dm"]))
     assert [type(loggers.unwrap(lg)).__name__ for lg in trainer.loggers] == kinds
     wandb_logger = next((lg for lg in trainer.loggers if "Wandb" in type(loggers.unwrap(lg)).__name__), None)
@@ -64,8 +81,8 @@ def test_logger_configs_compose(compose_config, offline_wandb, choice, kinds):
         assert init["group"] == "train" and "aggregation=dm" in init["name"] and init["mode"] == "offline"
 
 
-def test_tiny_fit_logs_metrics_panels_and_point_clouds_to_every_logger(compose_config, offline_wandb, tmp_path,
-                                                                      caplog):
+def test_tiny_fit_logs_metrics_panels_and_point_clouds_to_every_logger(compose_config, offline_wandb, needs_tensorboard,
+                                                                      tmp_path, caplog):
     trainer = fit(compose_config, "logger=many")
     csv = (tmp_path / "out" / "csv" / "version_0" / "metrics.csv").read_text()
     assert "val/mae" in csv and "lr-Adam" in csv
@@ -104,7 +121,7 @@ def test_csv_only_makes_the_panels_a_no_op(compose_config):
 
 
 @pytest.mark.parametrize("with_gt", [True, False], ids=["with_gt", "without_gt"])
-def test_panels_reach_tensorboard_with_or_without_ground_truth(compose_config, tmp_path, with_gt):
+def test_panels_reach_tensorboard_with_or_without_ground_truth(compose_config, needs_tensorboard, tmp_path, with_gt):
     _, _, trainer = build(compose_config("train", [*TINY, "logger=tensorboard"]))
     assert run_panel_hooks(trainer, with_gt) == 2
     trainer.loggers[0].experiment.flush()
@@ -117,8 +134,8 @@ def test_panels_reach_tensorboard_with_or_without_ground_truth(compose_config, t
     assert len(widths) == 1 and widths.pop() > (4 if with_gt else 2) * 64
 
 
-def test_a_failing_wandb_is_one_warning_and_the_run_continues(compose_config, offline_wandb, tmp_path, monkeypatch,
-                                                             caplog):
+def test_a_failing_wandb_is_one_warning_and_the_run_continues(compose_config, offline_wandb, needs_tensorboard,
+                                                             tmp_path, monkeypatch, caplog):
     from wandb.sdk.wandb_run import Run
 
     calls = {"n": 0}

@@ -42,7 +42,8 @@ def read_report_csv(path: str | Path) -> list[dict]:
 def paper_report_rows(table: str = "aggregation") -> list[dict]:
     """The paper's numbers of one ablation table as report rows (``paper_*`` columns only), for a figure without a
     sweep of our own."""
-    return [{"row": row, **{f"paper_{k}": v for k, v in values.items()}} for row, values in TABLES[table]["point"].items()]
+    return [{"row": row, **{f"paper_{k}": v for k, v in values.items()}}
+            for row, values in TABLES[table]["point"].items()]
 
 
 def default_metric(rows: Sequence[dict], source: str = "ours") -> str:
@@ -51,7 +52,8 @@ def default_metric(rows: Sequence[dict], source: str = "ours") -> str:
     return "overall" if any(r.get(column) is not None for r in rows) else "mae"
 
 
-def figure_points(rows: Sequence[dict], source: str, metric: str, efficiency: str) -> list[tuple[str, float, float, float]]:
+def figure_points(rows: Sequence[dict], source: str, metric: str,
+                  efficiency: str) -> list[tuple[str, float, float, float]]:
     """(row, efficiency x, metric y, memory GB or nan) of the rows that have x and y for ``source`` ("ours"/"paper")."""
     pick = SOURCES[source]
     x_col, y_col, m_col = COLUMNS[efficiency][pick], COLUMNS[metric][pick], COLUMNS["memory"][pick]
