@@ -12,4 +12,3 @@ strategy:
   find_unused_parameters: false
 # BatchNorm statistics over the global batch (the FPN and the regularizers have BatchNorm; batch 1-2 per GPU)
 sync_batchnorm: true
-use_distributed_sampler: true
