@@ -9,6 +9,9 @@ model_checkpoint:
   mode: min
   save_last: true
   auto_insert_metric_name: false
+# SIGTERM / SIGUSR1 (SLURM pre-emption): save checkpoints/last.ckpt at the next batch boundary, then exit
+preemption:
+  _target_: mvsmamba.callbacks.PreemptionCheckpoint
 efficiency:
   _target_: mvsmamba.callbacks.EfficiencyCallback
   warmup: 1

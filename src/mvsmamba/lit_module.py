@@ -39,7 +39,8 @@ class MVSMambaModule(L.LightningModule):
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
                  scheduler: Callable[..., Any] | None = None, max_nonfinite_in_a_row: int = 5):
         super().__init__()
-        self.save_hyperparameters(ignore=["net", "loss"], logger=False)
+        # the optimizer and schedule are Hydra partials, kept out so that checkpoints load with weights_only=True
+        self.save_hyperparameters(ignore=["net", "loss", "optimizer", "scheduler"], logger=False)
         self.net = net
         self.loss = loss if loss is not None else CrossEntropyLoss()
         self.optimizer_factory = optimizer

@@ -9,6 +9,7 @@ from typing import Any, Callable
 import hydra
 import lightning as L
 from hydra.core.hydra_config import HydraConfig
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig
 from rich.console import Console
 from rich.table import Table
@@ -22,12 +23,20 @@ log = logging.getLogger(__name__)
 INPUT_ERRORS = (FileNotFoundError, MVSDataError)
 
 
+#: exit status of a run stopped by SIGTERM/SIGUSR1 after saving its checkpoint (128 + SIGTERM, as the shell reports)
+PREEMPTED_EXIT_STATUS = 143
+
+
 def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
-    """Run an entry point's task; bad input ends the process with a one-line message and exit status 1."""
+    """Run an entry point's task; bad input ends the process with a one-line message and exit status 1, a stop
+    signal (checkpoint saved by :class:`~mvsmamba.callbacks.PreemptionCheckpoint`) with status 143."""
     try:
         return task(cfg)
     except INPUT_ERRORS as error:
         raise SystemExit(f"error: {error}") from None
+    except SIGTERMException:
+        log.warning("run stopped by a signal; resume it with ckpt_path=last")
+        raise SystemExit(PREEMPTED_EXIT_STATUS) from None
 
 
 def _instantiate_dict(cfg: DictConfig | None) -> list[Any]:

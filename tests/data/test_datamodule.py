@@ -34,15 +34,36 @@ def test_generates_on_first_use_and_batches_fit_the_network(datamodule):
 
 
 def test_epochs_draw_fresh_subsets_reproducibly(datamodule):
-    def draws(dm):
+    def draws(dm, epochs=(0, 1)):
         dm.prepare_data()
         dm.setup("fit")
         loader = dm.train_dataloader()
-        return [tuple(int(v) for b in loader for v in b["ref_view"]) for _ in range(2)]
+        out = []
+        for epoch in epochs:
+            loader.sampler.set_epoch(epoch)  # what Lightning does at the start of every epoch
+            out.append(tuple((int(v), float(s)) for b in loader for v, s in zip(b["ref_view"], b["depth_values"][:, 0])))
+        return out
 
-    first = draws(datamodule(train_samples_per_epoch=6, batch_size=1))
-    second = draws(datamodule(train_samples_per_epoch=6, batch_size=1))
+    first = draws(datamodule(train_samples_per_epoch=6, batch_size=1, train_options={"robust_training": True}))
+    second = draws(datamodule(train_samples_per_epoch=6, batch_size=1, train_options={"robust_training": True}))
     assert first == second and first[0] != first[1]
+    # an epoch's samples (order and random depth scale) depend on the epoch alone, not on the epochs before it
+    assert draws(datamodule(train_samples_per_epoch=6, batch_size=1, train_options={"robust_training": True}), epochs=(1,))[0] == first[1]
+
+
+def test_a_restored_loader_continues_the_epoch_where_the_checkpoint_left_it(datamodule):
+    dm = datamodule(train_samples_per_epoch=6, batch_size=2)
+    dm.prepare_data()
+    dm.setup("fit")
+    loader = dm.train_dataloader()
+    loader.sampler.set_epoch(4)
+    full = [b["ref_view"].tolist() for b in loader]
+    assert len(full) == 3
+    resumed = dm.train_dataloader()
+    resumed.load_state_dict({"epoch": 4, "batches_done": 1})
+    assert [b["ref_view"].tolist() for b in resumed] == full[1:]
+    resumed.load_state_dict({"epoch": 4, "batches_done": 3})  # saved at the epoch's end: epoch 5 from its start
+    assert resumed.sampler.epoch == 5 and len([b for b in resumed]) == 3
 
 
 def test_bad_input_fails_at_setup_naming_the_value(datamodule, tmp_path):

@@ -137,6 +137,10 @@ class BlendedMVSDataset(Dataset):
             raise MVSDataError(f"{first}: image size {width}x{height} differs from the expected "
                                f"{self.image_size[1]}x{self.image_size[0]} (option image_size or the first scene)")
 
+    def set_epoch(self, epoch: int | None) -> None:
+        """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""
+        self._rng.set_epoch(epoch)
+
     def __len__(self) -> int:
         return len(self.samples)
 

@@ -11,11 +11,11 @@ except ImportError:  # Windows
     fcntl = None
 
 import lightning as L
-import torch
-from torch.utils.data import DataLoader, Dataset, RandomSampler, default_collate
+from torch.utils.data import DataLoader, Dataset, default_collate
 
 from mvsmamba.data.io import MVSDataError
 from mvsmamba.data.registry import get_dataset
+from mvsmamba.data.sampling import EpochKeyed, EpochSampler, ResumableDataLoader
 
 SPLITS = ("train", "val", "test")
 
@@ -62,11 +62,12 @@ class SkipBadSamples(Dataset):
     def __len__(self) -> int:
         return len(self.dataset)
 
-    def __getitem__(self, idx: int) -> dict:
+    def __getitem__(self, key: int | tuple[int, int]) -> dict:
         try:
-            return self.dataset[idx]
+            return self.dataset[key]
         except BAD_SAMPLE_ERRORS as error:
-            return {BAD_SAMPLES_KEY: [f"sample {idx}: {error}"]}
+            index = key[1] if isinstance(key, tuple) else key
+            return {BAD_SAMPLES_KEY: [f"sample {index}: {error}"]}
 
     def __getattr__(self, name: str) -> Any:
         if name == "dataset":  # not yet set (unpickling in a worker)
@@ -121,6 +122,8 @@ class MVSDataModule(L.LightningDataModule):
         self.skip_bad_samples = bool(skip_bad_samples)
         self.seed = int(seed)
         self.datasets: dict[str, Dataset] = {}
+        self._train_loader: ResumableDataLoader | None = None
+        self._resume_state: dict[str, int] | None = None
         get_dataset(dataset)  # fail early on an unknown layout name
 
     def prepare_data(self) -> None:
@@ -140,7 +143,10 @@ class MVSDataModule(L.LightningDataModule):
         n_views = self.n_views if split == "train" else self.eval_n_views
         dataset = get_dataset(self.dataset)(root=self.root, scans=self.scans[split], split=split,
                                             n_views=n_views, seed=self.seed, **options)
-        return SkipBadSamples(dataset) if split == "train" and self.skip_bad_samples else dataset
+        if split != "train":
+            return dataset
+        dataset = EpochKeyed(dataset)
+        return SkipBadSamples(dataset) if self.skip_bad_samples else dataset
 
     def setup(self, stage: str | None = None) -> None:
         wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
@@ -148,20 +154,41 @@ class MVSDataModule(L.LightningDataModule):
             if split not in self.datasets and self.scans[split]:
                 self.datasets[split] = self.build(split)
 
+    def _batches_done(self) -> int:
+        """Training batches of the current epoch already consumed (what a checkpoint saved now has trained on)."""
+        trainer = self.trainer
+        return 0 if trainer is None else trainer.fit_loop.epoch_loop.batch_progress.current.processed
+
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         if split not in self.datasets:
             self.datasets[split] = self.build(split)
         dataset = self.datasets[split]
-        generator = torch.Generator().manual_seed(self.seed)
-        sampler = None
-        if shuffle and self.train_samples_per_epoch:
-            sampler = RandomSampler(dataset, num_samples=min(int(self.train_samples_per_epoch), len(dataset)),
-                                    generator=generator)
-            shuffle = False
         collate = collate_skipping if isinstance(dataset, SkipBadSamples) else None
-        return DataLoader(dataset, batch_size=self.batch_size if split == "train" else self.eval_batch_size,
-                          shuffle=shuffle, sampler=sampler, collate_fn=collate, num_workers=self.num_workers, generator=generator,
-                          persistent_workers=self.num_workers > 0, drop_last=split == "train")
+        common = dict(num_workers=self.num_workers, persistent_workers=self.num_workers > 0, collate_fn=collate)
+        if split != "train":
+            return DataLoader(dataset, batch_size=self.eval_batch_size, shuffle=False, **common)
+        # the order and every random draw are functions of (seed, epoch): a resumed run continues exactly
+        per_epoch = min(int(self.train_samples_per_epoch), len(dataset)) if self.train_samples_per_epoch else None
+        sampler = EpochSampler(len(dataset), per_epoch, shuffle=shuffle, seed=self.seed)
+        distributed = self.trainer is not None and self.trainer.world_size > 1
+        if distributed:  # Lightning shards the sampler across processes (epoch-end resume only)
+            return DataLoader(dataset, batch_size=self.batch_size, sampler=sampler, drop_last=True, **common)
+        loader = ResumableDataLoader(dataset, batch_size=self.batch_size, sampler=sampler, drop_last=True,
+                                     batches_done=self._batches_done, **common)
+        if self._resume_state is not None:
+            loader.load_state_dict(self._resume_state)
+            self._resume_state = None
+        self._train_loader = loader
+        return loader
+
+    # The training position also travels as the data module's state: Lightning restores it before anything builds
+    # the loader (the loader's own state is restored only if the loader is built after the loops are restored).
+    def state_dict(self) -> dict[str, int]:
+        return self._train_loader.state_dict() if self._train_loader is not None else {}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        if state:
+            self._resume_state = dict(state)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

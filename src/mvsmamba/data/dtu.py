@@ -78,11 +78,8 @@ class DTUTrainDataset(Dataset):
     the depth maps and the depth range. ``color_jitter`` (train only) applies brightness/contrast jitter (0.5, 0.5)
     to each view independently.
 
-    Randomness: sample ``idx`` draws from ``numpy.random.default_rng(SeedSequence([seed, idx, visit, base]))`` where
-    ``visit`` counts earlier draws of ``idx`` by this dataset object and ``base`` is the DataLoader's per-epoch
-    base seed inside a worker (``worker_info.seed - worker_info.id``, the same for all workers of an epoch) or 0 in
-    the main process. Thus draws change every epoch, do not depend on which worker loads ``idx``, and repeat
-    exactly for the same ``seed`` (and, with workers, the same torch seed, e.g. Lightning's ``seed_everything``).
+    Randomness (:class:`~mvsmamba.data.training.SampleRandomness`): in training, a function of (seed, idx, epoch),
+    so draws change every epoch, do not depend on which worker loads ``idx``, and repeat exactly in a resumed run.
     """
 
     def __init__(
@@ -164,6 +161,10 @@ class DTUTrainDataset(Dataset):
             check_image_size(height, width, str(first["image"]))
             raw_to_image(read_pfm(first["depth"]), height, width, str(first["depth"]))
         self.image_size = (height, width)
+
+    def set_epoch(self, epoch: int | None) -> None:
+        """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""
+        self._rng.set_epoch(epoch)
 
     def __len__(self) -> int:
         return len(self.samples)

@@ -18,18 +18,27 @@ def stage_tensors(x: np.ndarray) -> dict[str, torch.Tensor]:
 
 
 class SampleRandomness:
-    """A generator per sample draw: ``default_rng(SeedSequence([seed, idx, visit, base]))``.
+    """A generator per sample draw.
 
-    ``visit`` counts how often this data-set object has drawn ``idx`` (so epochs differ) and ``base`` is the
-    DataLoader worker's per-epoch base seed (``worker_info.seed - worker_info.id``; 0 in the main process), so runs
-    repeat exactly with any number of workers.
+    Inside training (the data module's :class:`~mvsmamba.data.sampling.EpochSampler` calls :meth:`set_epoch`
+    through :class:`~mvsmamba.data.sampling.EpochKeyed`): ``default_rng(SeedSequence([seed, idx, epoch]))``, a
+    function of the seed, the sample and the epoch only, so a resumed run draws what the uninterrupted one drew, with
+    any number of workers. Outside it (``epoch`` None, e.g. ``dataset[i]`` in a notebook):
+    ``default_rng(SeedSequence([seed, idx, visit, base]))`` with ``visit`` counting earlier draws of ``idx`` and
+    ``base`` the DataLoader worker's per-epoch base seed (0 in the main process), so repeated draws differ.
     """
 
     def __init__(self, seed: int):
         self.seed = int(seed)
+        self.epoch: int | None = None
         self._visits: dict[int, int] = {}
 
+    def set_epoch(self, epoch: int | None) -> None:
+        self.epoch = None if epoch is None else int(epoch)
+
     def __call__(self, idx: int) -> np.random.Generator:
+        if self.epoch is not None:
+            return np.random.default_rng(np.random.SeedSequence([self.seed, idx, self.epoch, 1]))
         visit = self._visits.get(idx, 0)
         self._visits[idx] = visit + 1
         info = get_worker_info()
