@@ -108,9 +108,10 @@ def test_causal():
     assert (after[:, 25:] - before[:, 25:]).abs().amax(dim=(0, 2)).min() > 1e-6  # and it does reach later steps
 
 
-def test_reference_and_chunked_backends_agree():
+@pytest.mark.parametrize("backend", ["chunked", "cpu"])
+def test_reference_and_fast_backends_agree(backend):
     torch.manual_seed(0)
-    chunked = Mamba(32, scan_backend="chunked")
+    chunked = Mamba(32, scan_backend=backend)
     reference = copy.deepcopy(chunked)
     reference.scan_backend = "reference"
     x = torch.randn(2, 150, 32)
@@ -186,12 +187,13 @@ def test_rescale_prenorm_residual():
         rescale_prenorm_residual_(layers, n_layer=0)
 
 
+@pytest.mark.parametrize("backend", ["chunked", "cpu"])
 @pytest.mark.parametrize("shared", [False, True])
-def test_parallel_blocks_equal_running_each_block_on_its_sequence(shared):
+def test_parallel_blocks_equal_running_each_block_on_its_sequence(shared, backend):
     from mvsmamba.ssm import MambaBlock, parallel_blocks
 
     torch.manual_seed(0)
-    unique = [MambaBlock(16, scan_backend="chunked") for _ in range(1 if shared else 4)]
+    unique = [MambaBlock(16, scan_backend=backend) for _ in range(1 if shared else 4)]
     blocks = [unique[k % len(unique)] for k in range(4)]
     for block in unique:  # non-trivial norm weights and biases
         with torch.no_grad():

@@ -1,19 +1,34 @@
-"""The selective scan: the chunked backend against the sequential reference, dtypes, dispatch and errors."""
+"""The selective scan: the chunked and cpu (C++ kernel) backends against the sequential reference, dtypes,
+dispatch and errors."""
 from __future__ import annotations
 
 import importlib
+import shutil
 
 import pytest
 import torch
 
 from mvsmamba.ssm import available_backends, selective_scan, selective_scan_reference
-from mvsmamba.ssm import _external
-from mvsmamba.ssm.selective_scan import default_chunk_length, selective_scan_chunked
+from mvsmamba.ssm import _external, cpu_kernel
+from mvsmamba.ssm.selective_scan import default_chunk_length, selective_scan_chunked, selective_scan_cpu
 
 # the package exports the function selective_scan under the module's name, so fetch the module itself
 scan_module = importlib.import_module("mvsmamba.ssm.selective_scan")
 
 INPUT_NAMES = ("u", "delta", "A", "B", "C", "D", "z", "delta_bias")
+
+#: the fast backends, each held to the reference's results forward and backward
+FAST_BACKENDS = ("chunked", "cpu")
+needs_kernel = pytest.mark.skipif(cpu_kernel.load() is None, reason=f"no cpu kernel: {cpu_kernel.unavailable_reason()}")
+fast_backends = pytest.mark.parametrize(
+    "backend", [pytest.param(b, marks=needs_kernel) if b == "cpu" else b for b in FAST_BACKENDS])
+
+
+def fast_scan(backend, chunk_length=None):
+    """The scan function of a fast backend (chunk_length applies to "chunked" only)."""
+    if backend == "cpu":
+        return selective_scan_cpu
+    return lambda **kw: selective_scan_chunked(**kw, chunk_length=chunk_length)
 
 
 def make_inputs(batch=2, dim=4, length=37, d_state=3, *, groups=None, c_groups="same", use_z=True, use_D=True,
@@ -61,11 +76,12 @@ def assert_matches(actual, expected, rel=2e-5, what=""):
     assert error <= rel * scale, f"{what}: max error {error:.3e} vs scale {scale:.3e}"
 
 
-def compare_backends(inputs, *, delta_softplus=True, return_last_state=True, chunk_length=None, rel=2e-5):
+def compare_backends(inputs, *, delta_softplus=True, return_last_state=True, chunk_length=None, rel=2e-5,
+                     backend="chunked"):
     ref_out, ref_grads = run_with_grads(selective_scan_reference, inputs, delta_softplus=delta_softplus,
                                         return_last_state=return_last_state)
-    out, grads = run_with_grads(selective_scan_chunked, inputs, delta_softplus=delta_softplus,
-                                return_last_state=return_last_state, chunk_length=chunk_length)
+    out, grads = run_with_grads(fast_scan(backend, chunk_length), inputs, delta_softplus=delta_softplus,
+                                return_last_state=return_last_state)
     for k, (actual, expected) in enumerate(zip(out, ref_out)):
         assert_matches(actual, expected, rel, what=("y", "last_state")[k])
     assert grads.keys() == ref_grads.keys()
@@ -82,11 +98,21 @@ def test_chunked_matches_reference_with_all_options(length, chunk_length):
     compare_backends(make_inputs(length=length), chunk_length=chunk_length)
 
 
-def test_chunked_matches_reference_on_a_long_sequence():
+@needs_kernel
+@pytest.mark.parametrize("length", [1, 7, 8, 64, 65, 203])
+@pytest.mark.parametrize("d_state", [3, 16])
+def test_cpu_kernel_matches_reference_with_all_options(length, d_state):
+    # N = 16 takes the kernel's vectorised path, whose read-out sums 8 steps at a time; lengths around 8 and the
+    # 64-step checkpoint chunks cover its partial groups and partial chunks
+    compare_backends(make_inputs(length=length, d_state=d_state), backend="cpu")
+
+
+@fast_backends
+def test_fast_backends_match_reference_on_a_long_sequence(backend):
     # several thousand steps: the chunk carry is exercised ~40 times and the states accumulate
     inputs = make_inputs(batch=1, dim=3, length=3000, d_state=4, delta_scale=0.05, a_scale=0.5)
     assert 3000 % default_chunk_length(3000) != 0
-    compare_backends(inputs)
+    compare_backends(inputs, backend=backend)
 
 
 @pytest.mark.parametrize(
@@ -102,10 +128,13 @@ def test_chunked_matches_reference_on_a_long_sequence():
     ids=["bare", "no-z", "no-D-no-bias", "grouped-BC", "grouped-B-only", "different-groups"],
 )
 @pytest.mark.parametrize("delta_softplus", [False, True])
-def test_chunked_matches_reference_across_options(options, delta_softplus):
+@fast_backends
+def test_fast_backends_match_reference_across_options(options, delta_softplus, backend):
     inputs = make_inputs(dim=8, length=45, **options)
-    compare_backends(inputs, delta_softplus=delta_softplus, chunk_length=7)
-    compare_backends(inputs, delta_softplus=delta_softplus, return_last_state=False)
+    compare_backends(inputs, delta_softplus=delta_softplus, chunk_length=7, backend=backend)
+    compare_backends(inputs, delta_softplus=delta_softplus, return_last_state=False, backend=backend)
+    inputs16 = make_inputs(dim=8, length=45, d_state=16, **options)
+    compare_backends(inputs16, delta_softplus=delta_softplus, backend=backend)
 
 
 def test_grouped_B_uses_group_d_over_dim_per_group():
@@ -130,7 +159,7 @@ def test_recurrence_by_hand_for_one_channel_and_state():
     h0 = torch.tensor(0.5 * 3.0 * 1.0)
     h1 = torch.exp(torch.tensor(0.25 * -2.0)) * h0 + 0.25 * -1.0 * 2.0
     expected = torch.stack([2.0 * h0 + 0.5 * 1.0, 4.0 * h1 + 0.5 * 2.0]) * torch.nn.functional.silu(z[0, 0])
-    for backend in ("reference", "chunked"):
+    for backend in ("reference", *FAST_BACKENDS):
         y, last = selective_scan(u, delta, A, b, c, D, z=z, return_last_state=True, backend=backend)
         torch.testing.assert_close(y[0, 0], expected)
         torch.testing.assert_close(last[0, 0, 0], h1)
@@ -154,24 +183,25 @@ def test_backward_in_chunk_groups_matches_single_group(monkeypatch):
         torch.testing.assert_close(grads_many_groups[name], grads_one_group[name], rtol=1e-6, atol=1e-6)
 
 
-def test_gradient_through_last_state_only():
+@fast_backends
+def test_gradient_through_last_state_only(backend):
     inputs = {k: v.clone().requires_grad_() for k, v in make_inputs(length=30).items() if v is not None}
     grads = {}
-    for fn in (selective_scan_reference, selective_scan_chunked):
+    for name, fn in (("reference", selective_scan_reference), (backend, fast_scan(backend))):
         _, last = fn(**inputs, delta_softplus=True, return_last_state=True)
-        grads[fn] = torch.autograd.grad(last.square().sum(), [inputs[k] for k in ("u", "delta", "A", "B")])
-    for actual, expected in zip(grads[selective_scan_chunked], grads[selective_scan_reference]):
+        grads[name] = torch.autograd.grad(last.square().sum(), [inputs[k] for k in ("u", "delta", "A", "B")])
+    for actual, expected in zip(grads[backend], grads["reference"]):
         assert_matches(actual, expected)
 
 
-@pytest.mark.parametrize("backend", ["reference", "chunked"])
+@pytest.mark.parametrize("backend", ["reference", "chunked", pytest.param("cpu", marks=needs_kernel)])
 @pytest.mark.parametrize("groups", [None, 2])
 def test_gradcheck_float64(backend, groups):
     inputs = make_inputs(batch=2, dim=4, length=6, d_state=3, groups=groups, dtype=torch.float64)
     names = [k for k in INPUT_NAMES if inputs[k] is not None]
     leaves = [inputs[k].clone().requires_grad_() for k in names]
-    scan = selective_scan_reference if backend == "reference" else selective_scan_chunked
-    extra = {} if backend == "reference" else {"chunk_length": 4}  # 6 = 4 + 2: a padded last chunk
+    scan = {"reference": selective_scan_reference, "chunked": selective_scan_chunked, "cpu": selective_scan_cpu}[backend]
+    extra = {"chunk_length": 4} if backend == "chunked" else {}  # 6 = 4 + 2: a padded last chunk
 
     def fn(*tensors):
         return scan(**dict(zip(names, tensors)), delta_softplus=True, return_last_state=True, **extra)
@@ -179,7 +209,8 @@ def test_gradcheck_float64(backend, groups):
     assert torch.autograd.gradcheck(fn, leaves, eps=1e-6, atol=1e-7)
 
 
-def test_large_decay_stays_finite_and_matches():
+@fast_backends
+def test_large_decay_stays_finite_and_matches(backend):
     # |delta * A| up to ~160 per step: exp(+160) overflows float32, so a scan that ever forms
     # exp(-cumsum) or a ratio of cumulative products would produce inf/nan here
     inputs = make_inputs(batch=2, dim=4, length=1500, d_state=16, use_bias=False, delta_scale=0.0, a_scale=0.0)
@@ -187,7 +218,7 @@ def test_large_decay_stays_finite_and_matches():
     inputs["delta"] = 5.0 + torch.rand(inputs["u"].shape, generator=gen)
     inputs["A"] = -16.0 * (1.0 + torch.rand(inputs["A"].shape, generator=gen))
     ref_out, ref_grads = run_with_grads(selective_scan_reference, inputs, delta_softplus=False)
-    out, grads = run_with_grads(selective_scan_chunked, inputs, delta_softplus=False)
+    out, grads = run_with_grads(fast_scan(backend), inputs, delta_softplus=False)
     for actual, expected in zip(out, ref_out):
         assert torch.isfinite(actual).all()
         assert_matches(actual, expected)
@@ -196,49 +227,53 @@ def test_large_decay_stays_finite_and_matches():
         assert_matches(grads[name], ref_grads[name], what=name)
 
 
-def test_slow_decay_over_a_long_sequence_accumulates_like_the_reference():
+@fast_backends
+def test_slow_decay_over_a_long_sequence_accumulates_like_the_reference(backend):
     # exp(delta A) ~ 0.9999: the state integrates ~all 2000 inputs, a test of error growth across chunks
     inputs = make_inputs(batch=1, dim=2, length=2000, d_state=2, use_bias=False, delta_scale=0.01, a_scale=0.01)
     inputs["u"] = inputs["u"].abs() + 1.0
-    compare_backends(inputs, delta_softplus=False, rel=1e-5)
+    compare_backends(inputs, delta_softplus=False, rel=1e-5, backend=backend)
 
 
-def test_dtypes():
+@fast_backends
+def test_dtypes(backend):
+    scan = fast_scan(backend)
     inputs = make_inputs(length=20)
-    y32, last32 = selective_scan_chunked(**inputs, return_last_state=True)
+    y32, last32 = scan(**inputs, return_last_state=True)
     assert y32.dtype == torch.float32 and last32.dtype == torch.float32
     # float64 inputs are computed in float64, not rounded through float32
     inputs64 = {k: v.double() for k, v in inputs.items()}
-    y64 = selective_scan_chunked(**inputs64)
+    y64 = scan(**inputs64)
     ref64 = selective_scan_reference(**inputs64)
     assert y64.dtype == torch.float64
     torch.testing.assert_close(y64, ref64, rtol=1e-12, atol=1e-12)
     # half precision in, float32 arithmetic, half precision out
     inputs16 = {k: v.to(torch.bfloat16) for k, v in inputs.items()}
-    y16 = selective_scan_chunked(**inputs16)
+    y16 = scan(**inputs16)
     assert y16.dtype == torch.bfloat16
-    expected = selective_scan_chunked(**{k: v.float() for k, v in inputs16.items()}).to(torch.bfloat16)
+    expected = scan(**{k: v.float() for k, v in inputs16.items()}).to(torch.bfloat16)
     torch.testing.assert_close(y16, expected, rtol=0, atol=0)
 
 
 def test_empty_sequence():
     inputs = make_inputs(length=0)
-    for backend in ("reference", "chunked"):
+    for backend in ("reference", *FAST_BACKENDS):
         y, last = selective_scan(**inputs, return_last_state=True, backend=backend)
         assert y.shape == (2, 4, 0) and torch.equal(last, torch.zeros(2, 4, 3))
 
 
-def test_auto_backend_on_cpu_is_chunked_and_backends_are_listed():
+def test_auto_backend_on_cpu_is_the_kernel_and_backends_are_listed():
     inputs = make_inputs(length=50)
-    torch.testing.assert_close(selective_scan(**inputs), selective_scan_chunked(**inputs), rtol=0, atol=0)
+    torch.testing.assert_close(selective_scan(**inputs), selective_scan_cpu(**inputs), rtol=0, atol=0)
     backends = available_backends()
     assert {"reference", "chunked"} <= set(backends)
+    assert ("cpu" in backends) == (cpu_kernel.load() is not None)
     has_kernel = torch.cuda.is_available() and _external.cuda_selective_scan() is not None
     assert ("cuda" in backends) == has_kernel
 
 
 def test_unknown_backend_lists_the_valid_ones():
-    with pytest.raises(ValueError, match="unknown backend 'triton'.*reference.*chunked.*cuda"):
+    with pytest.raises(ValueError, match="unknown backend 'triton'.*reference.*chunked.*cpu.*cuda"):
         selective_scan(**make_inputs(length=5), backend="triton")
 
 
@@ -265,12 +300,26 @@ def test_cuda_backend_refuses_cpu_tensors_or_missing_kernel():
         (lambda x: x.update(u=x["u"].long()), "u must be a real floating-point"),
     ],
 )
-@pytest.mark.parametrize("backend", ["reference", "chunked"])
+@pytest.mark.parametrize("backend", ["reference", *FAST_BACKENDS])
 def test_bad_shapes_raise_clear_errors(change, message, backend):
     inputs = make_inputs(dim=4, length=10)
     change(inputs)
     with pytest.raises(ValueError, match=message):
         selective_scan(**inputs, backend=backend)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="no C++ compiler")
+def test_cpu_kernel_builds_where_a_compiler_is():
+    # with g++ on PATH a fallback to the PyTorch scan would hide a broken kernel: it must load
+    assert cpu_kernel.load() is not None, cpu_kernel.unavailable_reason()
+    assert cpu_kernel.build().exists()
+
+
+def test_cpu_backend_falls_back_to_chunked_without_the_kernel(monkeypatch):
+    monkeypatch.setattr(cpu_kernel, "load", lambda: None)
+    inputs = make_inputs(length=30)
+    torch.testing.assert_close(selective_scan_cpu(**inputs), selective_scan_chunked(**inputs), rtol=0, atol=0)
+    assert "cpu" not in available_backends()
 
 
 needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")

@@ -182,12 +182,29 @@ def rescale_prenorm_residual_(module: nn.Module, n_layer: int) -> nn.Module:
     return module
 
 
+def _stacked_norm(blocks, x: Tensor) -> Tensor:
+    """Block k's norm on x[:, k]: x (batch, K, L, dim) -> (batch, K, L, dim).
+
+    RMSNorms with one eps run as one broadcast pass with the same operations as :meth:`RMSNorm.forward` (so the same
+    float32 results) instead of K calls and a stack.
+    """
+    norms = [block.norm for block in blocks]
+    if all(isinstance(n, RMSNorm) for n in norms) and len({n.eps for n in norms}) == 1:
+        x_float = x.float()
+        normalised = x_float * torch.rsqrt(x_float.pow(2).mean(dim=-1, keepdim=True) + norms[0].eps)
+        weight = torch.stack([n.weight for n in norms]).float()[None, :, None, :]
+        return (normalised * weight).to(x.dtype)
+    return torch.stack([norm(x[:, i]) for i, norm in enumerate(norms)], dim=1)
+
+
 def parallel_blocks(blocks: "list[MambaBlock] | tuple[MambaBlock, ...]", x: Tensor) -> Tensor:
     """Run block k on sequence k, all in one selective scan: x (batch, K, L, dim) -> (batch, K, L, dim).
 
     Equal to ``torch.stack([blocks[k](x[:, k]) for k in range(K)], 1)`` (blocks may repeat, for shared weights), but
     the K mixers' channels are stacked into one scan with K groups of B and C, and the projections run as batched
-    matrix products: one scan call instead of K, which is what small feature maps spend their time on.
+    matrix products: one scan call instead of K, which is what small feature maps spend their time on. Every product
+    writes the channel-major (batch, K, channels, L) layout that the depth-wise convolution and the scan read, so no
+    activation is transposed or copied between them.
     """
     batch, k, length, _ = x.shape
     if len(blocks) != k:
@@ -200,25 +217,30 @@ def parallel_blocks(blocks: "list[MambaBlock] | tuple[MambaBlock, ...]", x: Tens
         values = [get(m) for m in mixers]
         return None if values[0] is None else torch.stack(values)
 
-    normed = torch.stack([block.norm(x[:, i]) for i, block in enumerate(blocks)], dim=1)
-    xz = torch.einsum("bklc,kec->bkel", normed, stacked(lambda m: m.in_proj.weight))  # (batch, K, 2 inner, L)
-    in_bias = stacked(lambda m: m.in_proj.bias)
-    if in_bias is not None:
-        xz = xz + in_bias[None, :, :, None]
-    xs, z = xz.chunk(2, dim=2)
+    def channel_major(weight: Tensor, bias: Tensor | None, tokens: Tensor) -> Tensor:
+        """weight (K, out, in) applied to tokens (batch, K, in, L) -> (batch, K, out, L), contiguous."""
+        out = torch.matmul(weight, tokens)
+        return out if bias is None else out + bias[None, :, :, None]
+
+    normed = _stacked_norm(blocks, x).transpose(-1, -2)  # (batch, K, dim, L), a view
+    in_weight, in_bias = stacked(lambda m: m.in_proj.weight), stacked(lambda m: m.in_proj.bias)
+    xs = channel_major(in_weight[:, :inner], None if in_bias is None else in_bias[:, :inner], normed)
+    z = channel_major(in_weight[:, inner:], None if in_bias is None else in_bias[:, inner:], normed)
     conv_bias = stacked(lambda m: m.conv1d.bias)
-    xs = F.conv1d(xs.reshape(batch, k * inner, length), stacked(lambda m: m.conv1d.weight).flatten(0, 1),
+    xs = F.conv1d(xs.view(batch, k * inner, length), stacked(lambda m: m.conv1d.weight).flatten(0, 1),
                   None if conv_bias is None else conv_bias.flatten(), padding=first.d_conv - 1, groups=k * inner)
     xs = F.silu(xs[..., :length])
-    projected = torch.einsum("bkel,kre->bkrl", xs.view(batch, k, inner, length), stacked(lambda m: m.x_proj.weight))
-    dt, B, C = projected.split([rank, state, state], dim=2)
-    delta = torch.einsum("bkrl,ker->bkel", dt, stacked(lambda m: m.dt_proj.weight)).reshape(batch, k * inner, length)
+    projected = torch.matmul(stacked(lambda m: m.x_proj.weight), xs.view(batch, k, inner, length))
+    dt, B, C = projected.split([rank, state, state], dim=2)  # (batch, K, r | N | N, L) views
+    delta = torch.matmul(stacked(lambda m: m.dt_proj.weight), dt).view(batch, k * inner, length)
     y = selective_scan(
-        xs, delta, -torch.exp(stacked(lambda m: m.A_log).flatten(0, 1).float()), B.contiguous(), C.contiguous(),
-        stacked(lambda m: m.D).flatten().float(), z=z.reshape(batch, k * inner, length),
+        xs, delta, -torch.exp(stacked(lambda m: m.A_log).flatten(0, 1).float()), B, C,
+        stacked(lambda m: m.D).flatten().float(), z=z.view(batch, k * inner, length),
         delta_bias=stacked(lambda m: m.dt_proj.bias).flatten().float(), delta_softplus=True, backend=first.scan_backend,
     )
-    out = torch.einsum("bkel,kce->bklc", y.view(batch, k, inner, length), stacked(lambda m: m.out_proj.weight))
+    # (batch, K, L, inner) @ (K, inner, dim): back to token-major for the residual
+    out = torch.matmul(y.view(batch, k, inner, length).transpose(-1, -2),
+                       stacked(lambda m: m.out_proj.weight).transpose(-1, -2))
     out_bias = stacked(lambda m: m.out_proj.bias)
     if out_bias is not None:
         out = out + out_bias[None, :, None, :]

@@ -13,11 +13,13 @@ With ``delta = softplus(delta + delta_bias)`` (bias and softplus optional), for 
     y_t = sum_n C_t[n] * h_t[n] + D[d] * u_t,                            y *= silu(z) if z is given
 
 Backends: ``"reference"`` (a sequential loop over L, the test oracle), ``"chunked"`` (fast pure PyTorch, any
-device) and ``"cuda"`` (mamba-ssm's fused kernel); ``"auto"`` takes ``"cuda"`` for CUDA tensors when mamba-ssm
-imports and ``"chunked"`` otherwise.
+device), ``"cpu"`` (a fused C++ kernel for CPU tensors, compiled on first use; see :mod:`mvsmamba.ssm.cpu_kernel`)
+and ``"cuda"`` (mamba-ssm's fused kernel); ``"auto"`` takes ``"cuda"`` for CUDA tensors when mamba-ssm imports,
+``"cpu"`` for CPU tensors when the C++ kernel builds, and ``"chunked"`` otherwise.
 """
 from __future__ import annotations
 
+import ctypes
 import math
 from typing import Optional, Union
 
@@ -25,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from mvsmamba.ssm import _external
+from mvsmamba.ssm import _external, cpu_kernel
 
 __all__ = [
     "BACKENDS",
@@ -33,10 +35,11 @@ __all__ = [
     "default_chunk_length",
     "selective_scan",
     "selective_scan_chunked",
+    "selective_scan_cpu",
     "selective_scan_reference",
 ]
 
-BACKENDS = ("auto", "reference", "chunked", "cuda")
+BACKENDS = ("auto", "reference", "chunked", "cpu", "cuda")
 
 ScanOutput = Union[Tensor, tuple[Tensor, Tensor]]
 
@@ -48,11 +51,15 @@ _BACKWARD_BUFFER_ELEMENTS_ACCELERATOR = 1 << 28
 
 
 def available_backends() -> list[str]:
-    """The concrete backends usable in this process ("cuda" only with mamba-ssm and a CUDA device).
+    """The concrete backends usable in this process ("cpu" when the C++ kernel builds, "cuda" only with mamba-ssm
+    and a CUDA device).
 
-    "auto" is always accepted too; it picks "cuda" for CUDA tensors when listed here and "chunked" otherwise.
+    "auto" is always accepted too; it picks "cuda" for CUDA tensors and "cpu" for CPU tensors when listed here, and
+    "chunked" otherwise.
     """
     backends = ["reference", "chunked"]
+    if cpu_kernel.load() is not None:
+        backends.append("cpu")
     if torch.cuda.is_available() and _external.cuda_selective_scan() is not None:
         backends.append("cuda")
     return backends
@@ -426,6 +433,112 @@ def _shared_groups(B: Tensor, C: Tensor) -> int:
 
 
 # --------------------------------------------------------------------------------------------------------------------
+# cpu backend: the fused C++ kernel
+# --------------------------------------------------------------------------------------------------------------------
+#
+# One pass over L per channel with its N states in registers, delta's bias and softplus, the D skip and the silu(z)
+# gate fused in (csrc/selective_scan_cpu.cpp). For the backward the forward keeps the state entering every chunk of
+# _KERNEL_CHUNK steps; the backward rescans one chunk at a time from there and walks it back, so memory is
+# (batch, dim, L / chunk, N) instead of (batch, dim, L, N).
+
+_KERNEL_CHUNK = 64
+_KERNEL_DTYPES = {torch.float32: "f32", torch.float64: "f64"}
+_KERNEL_MAX_STATE = 256  # the kernel's stack buffers
+
+
+def _kernel_call(name: str, dtype: torch.dtype, *args) -> None:
+    """Call kernel function ``name`` (forward/backward) for ``dtype``; tensors and None become pointers, bools and
+    ints C integers; the thread count (torch's) is appended."""
+    library = cpu_kernel.load()
+    converted = [ctypes.c_int(a) if isinstance(a, bool)
+                 else cpu_kernel.pointer(a) if a is None or isinstance(a, Tensor) else ctypes.c_int64(a)
+                 for a in args]
+    status = getattr(library, f"mvsmamba_scan_{name}_{_KERNEL_DTYPES[dtype]}")(
+        *converted, ctypes.c_int(torch.get_num_threads()))
+    if status != 0:
+        raise RuntimeError(f"selective_scan: the cpu kernel's {name} refused its arguments (status {status})")
+
+
+class _KernelScan(torch.autograd.Function):
+    """The whole scan on the C++ kernel: forward(u, delta, A, B_t, C_t, D, z, delta_bias, delta_softplus) with
+    u, delta, z (batch, dim, L), A (dim, N), B_t, C_t (batch, G, L, N) (time-major), D, delta_bias (dim,) or None,
+    all contiguous and of one dtype -> y (batch, dim, L) and the last state (batch, dim, N)."""
+
+    @staticmethod
+    def forward(ctx, u, delta, A, B_t, C_t, D, z, delta_bias, delta_softplus):
+        batch, dim, length = u.shape
+        groups, d_state = B_t.shape[1], A.shape[1]
+        sizes = (batch, dim, length, d_state, groups, _KERNEL_CHUNK, bool(delta_softplus))
+        n_chunks = -(-length // _KERNEL_CHUNK)
+        checkpoints = u.new_empty(batch, dim, n_chunks, d_state) if any(ctx.needs_input_grad) else None
+        y = u.new_empty(batch, dim, length)
+        last_state = u.new_empty(batch, dim, d_state)
+        _kernel_call("forward", u.dtype, u, delta, A, B_t, C_t, D, z, delta_bias, y, last_state, checkpoints, *sizes)
+        ctx.save_for_backward(u, delta, A, B_t, C_t, D, z, delta_bias, checkpoints)
+        ctx.sizes = sizes
+        ctx.set_materialize_grads(False)
+        return y, last_state
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_y, grad_last):
+        u, delta, A, B_t, C_t, D, z, delta_bias, checkpoints = ctx.saved_tensors
+        batch, dim, _, d_state = ctx.sizes[:4]
+        grad_y = u.new_zeros(u.shape) if grad_y is None else grad_y.to(u.dtype).contiguous()
+        grad_last = None if grad_last is None else grad_last.to(u.dtype).contiguous()
+        grad_u, grad_delta = torch.empty_like(u), torch.empty_like(u)
+        grad_A = u.new_empty(batch, dim, d_state)  # per batch element, summed below (as grad_D, grad_delta_bias)
+        grad_B_t, grad_C_t = torch.empty_like(B_t), torch.empty_like(C_t)
+        grad_D = None if D is None else u.new_empty(batch, dim)
+        grad_z = None if z is None else torch.empty_like(z)
+        grad_bias = None if delta_bias is None else u.new_empty(batch, dim)
+        _kernel_call("backward", u.dtype, u, delta, A, B_t, C_t, D, z, delta_bias, checkpoints, grad_y, grad_last,
+                     grad_u, grad_delta, grad_A, grad_B_t, grad_C_t, grad_D, grad_z, grad_bias, *ctx.sizes)
+        return (grad_u, grad_delta, grad_A.sum(0), grad_B_t, grad_C_t, None if D is None else grad_D.sum(0), grad_z,
+                None if delta_bias is None else grad_bias.sum(0), None)
+
+
+def _kernel_applies(u: Tensor, A: Tensor, dtype: torch.dtype) -> bool:
+    """True when the C++ kernel can run these arguments (CPU, float32/64 compute, N within its buffers)."""
+    return (u.device.type == "cpu" and dtype in _KERNEL_DTYPES and A.shape[1] <= _KERNEL_MAX_STATE
+            and cpu_kernel.load() is not None)
+
+
+def selective_scan_cpu(
+    u: Tensor,
+    delta: Tensor,
+    A: Tensor,
+    B: Tensor,
+    C: Tensor,
+    D: Optional[Tensor] = None,
+    z: Optional[Tensor] = None,
+    delta_bias: Optional[Tensor] = None,
+    delta_softplus: bool = False,
+    return_last_state: bool = False,
+) -> ScanOutput:
+    """The fused C++ CPU backend; same contract as :func:`selective_scan_reference`.
+
+    Falls back to :func:`selective_scan_chunked` where the kernel does not apply: no compiler, tensors on another
+    device, more than 256 states, or an empty sequence.
+    """
+    _check_inputs(u, delta, A, B, C, D, z, delta_bias)
+    dtype = _compute_dtype(u, delta, A, B, C, D, z, delta_bias)
+    if u.shape[-1] == 0 or not _kernel_applies(u, A, dtype):
+        return selective_scan_chunked(u, delta, A, B, C, D, z, delta_bias, delta_softplus, return_last_state)
+
+    def ready(x: Optional[Tensor]) -> Optional[Tensor]:
+        return None if x is None else x.to(dtype).contiguous()
+
+    groups = _shared_groups(B, C)
+    B_t = _grouped(B.to(dtype), groups).transpose(-1, -2).contiguous()
+    C_t = _grouped(C.to(dtype), groups).transpose(-1, -2).contiguous()
+    y, last_state = _KernelScan.apply(ready(u), ready(delta), ready(A), B_t, C_t, ready(D), ready(z),
+                                      ready(delta_bias), delta_softplus)
+    y = y.to(u.dtype)
+    return (y, last_state) if return_last_state else y
+
+
+# --------------------------------------------------------------------------------------------------------------------
 # dispatch
 # --------------------------------------------------------------------------------------------------------------------
 
@@ -465,19 +578,29 @@ def selective_scan(
 
     Returns y (batch, dim, L) in u's dtype, or (y, last_state (batch, dim, N)) with ``return_last_state``.
     ``backend`` is one of :data:`BACKENDS`; "auto" uses mamba-ssm's kernel for CUDA tensors of a dtype it
-    supports when mamba-ssm imports, and "chunked" otherwise.
+    supports when mamba-ssm imports, "cpu" (which itself falls back to "chunked" where its kernel does not apply)
+    for CPU tensors, and "chunked" otherwise.
     """
     if backend == "auto":
-        use_cuda = (
-            isinstance(u, Tensor) and u.is_cuda and u.dtype in _CUDA_KERNEL_DTYPES
-            and _external.cuda_selective_scan() is not None
-        )
-        backend = "cuda" if use_cuda else "chunked"
-    args = (u, delta, A, B, C, D, z, delta_bias, delta_softplus, return_last_state)
-    if backend == "chunked":
-        return selective_scan_chunked(*args)
-    if backend == "reference":
-        return selective_scan_reference(*args)
-    if backend == "cuda":
-        return _scan_cuda(*args)
-    raise ValueError(f"selective_scan: unknown backend {backend!r}; valid backends are {', '.join(BACKENDS)}")
+        backend = _auto_backend(u)
+    scan = _BACKEND_FUNCTIONS.get(backend)
+    if scan is None:
+        raise ValueError(f"selective_scan: unknown backend {backend!r}; valid backends are {', '.join(BACKENDS)}")
+    return scan(u, delta, A, B, C, D, z, delta_bias, delta_softplus, return_last_state)
+
+
+def _auto_backend(u) -> str:
+    if not isinstance(u, Tensor):
+        return "chunked"
+    if u.is_cuda:
+        use_cuda = u.dtype in _CUDA_KERNEL_DTYPES and _external.cuda_selective_scan() is not None
+        return "cuda" if use_cuda else "chunked"
+    return "cpu" if u.device.type == "cpu" else "chunked"
+
+
+_BACKEND_FUNCTIONS = {
+    "reference": selective_scan_reference,
+    "chunked": selective_scan_chunked,
+    "cpu": selective_scan_cpu,
+    "cuda": _scan_cuda,
+}

@@ -1,0 +1,215 @@
+"""Speed benchmark of the aggregation variants against ``aggregation=none`` (issue #6).
+
+``python -m mvsmamba.bench`` times inference and a training step (forward + loss + backward + Adam, batch 1) of every
+variant at 512x640 with 5 views, float32, in one process with the variants interleaved (none, dm_sdm, none, dm_sdm,
+...), and prints the median wall and process-CPU seconds and their ratios to ``none``, the peak memory of each (a
+fresh subprocess per variant and mode), and the selective scan alone at the shapes the DM and SDM modules produce
+against a per-step Python loop and a memory-bandwidth estimate. Threads: torch's default (``torch.get_num_threads()``).
+The last line is the whole result as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import time
+
+import torch
+
+from mvsmamba.profile import AGGREGATION_CONFIGS, MODES, build_net, measure_peak_memory, synthetic_batch, timed
+from mvsmamba.ssm.selective_scan import selective_scan
+
+__all__ = ["machine", "main", "scan_shapes", "time_scan", "time_variants"]
+
+BASELINE = "none"
+
+
+def machine() -> dict:
+    """What the figures were measured on."""
+    model = platform.processor()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            model = next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), model)
+    except OSError:
+        pass
+    return {"cpu": model, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "torch": torch.__version__, "python": platform.python_version(),
+            "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None}
+
+
+def _medians(samples: list[tuple[float, float]]) -> dict:
+    walls, cpus = zip(*samples)
+    return {"median_s": statistics.median(walls), "median_cpu_s": statistics.median(cpus),
+            "min_s": min(walls), "times_s": list(walls)}
+
+
+def time_variants(variants: list[str], mode: str, views: int, height: int, width: int, repeats: int,
+                  warmup: int = 1, device: str = "cpu") -> dict:
+    """Per variant: median wall and CPU seconds of one ``mode`` step, the variants interleaved in every repeat; and
+    the ratios of those medians to ``none``'s."""
+    batch = synthetic_batch(1, views, height, width, device)
+    steps = {}
+    for name in variants:
+        torch.manual_seed(0)
+        steps[name] = MODES[mode](build_net(name).to(device), batch)
+    for _ in range(warmup):
+        for step in steps.values():
+            step()
+    samples = {name: [] for name in variants}
+    for _ in range(repeats):
+        for name, step in steps.items():
+            samples[name].append(timed(step, torch.device(device)))
+    result = {name: _medians(s) for name, s in samples.items()}
+    if BASELINE in result:
+        base = result[BASELINE]
+        for figures in result.values():
+            figures["ratio"] = figures["median_s"] / base["median_s"]
+            figures["ratio_cpu"] = figures["median_cpu_s"] / base["median_cpu_s"]
+    return result
+
+
+def scan_shapes(height: int = 512, width: int = 640, views: int = 5, channels: int = 64, expand: int = 2,
+                d_state: int = 16) -> dict[str, tuple[int, int, int, int]]:
+    """(batch, dim, L, groups) of the one scan call per DM source and the one SDM call over all views.
+
+    DM at 1/8 resolution: a reference-source pair, four directions of h*w/4 * 2 tokens batched as 4 groups of
+    channels; SDM at 1/4: every view, four directions of h*w/4 tokens.
+    """
+    inner = expand * channels
+    dm = (1, 4 * inner, 2 * (height // 16) * (width // 16), 4)
+    sdm = (views, 4 * inner, (height // 8) * (width // 8), 4)
+    return {"dm_per_source": dm, "sdm_all_views": sdm}
+
+
+def _scan_inputs(batch: int, dim: int, length: int, groups: int, d_state: int = 16) -> dict:
+    generator = torch.Generator().manual_seed(0)
+
+    def randn(*shape):
+        return torch.randn(*shape, generator=generator)
+
+    return {"u": randn(batch, dim, length), "delta": randn(batch, dim, length) - 2.0,
+            "A": -torch.rand(dim, d_state, generator=generator) * d_state, "B": randn(batch, groups, d_state, length),
+            "C": randn(batch, groups, d_state, length), "D": randn(dim), "z": randn(batch, dim, length),
+            "delta_bias": 0.1 * randn(dim)}
+
+
+def _bandwidth_gb_s() -> float:
+    """Copy bandwidth of a 256 MB tensor (read + write bytes per second), best of 3."""
+    source = torch.ones(64 * 1024 * 1024)
+    target = torch.empty_like(source)
+    best = math.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        target.copy_(source)
+        best = min(best, time.perf_counter() - start)
+    return 2 * source.numel() * 4 / best / 1e9
+
+
+def _time_once(inputs: dict, backend: str, threads: int) -> float:
+    default = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        start = time.perf_counter()
+        selective_scan(**inputs, delta_softplus=True, backend=backend)
+        return time.perf_counter() - start
+    finally:
+        torch.set_num_threads(default)
+
+
+def time_scan(shape: tuple[int, int, int, int], backends: tuple[str, ...], repeats: int,
+              bandwidth_gb_s: float) -> dict:
+    """Seconds of one selective scan (inference) per backend at ``shape`` (batch, dim, L, groups), the per-step
+    Python loop ("reference") among them, and the time the scan's own memory traffic would take at
+    ``bandwidth_gb_s``: read u, delta, z, B, C once, write y once."""
+    batch, dim, length, groups = shape
+    inputs = _scan_inputs(batch, dim, length, groups)
+    result = {}
+    threads = torch.get_num_threads()
+    with torch.inference_mode():
+        for backend in backends:
+            if backend == "reference":
+                # the loop's many small ops can be faster on one thread (no pool wake-up per op on a busy
+                # machine): it gets the better of 1 thread and the default, once each
+                result[backend] = min(_time_once(inputs, backend, n) for n in sorted({1, threads}))
+                continue
+            _time_once(inputs, backend, threads)  # warm-up
+            result[backend] = statistics.median(_time_once(inputs, backend, threads) for _ in range(repeats))
+    d_state = inputs["A"].shape[1]
+    traffic = 4 * (4 * batch * dim * length + 2 * batch * groups * d_state * length)
+    result["bandwidth_estimate_s"] = traffic / (bandwidth_gb_s * 1e9)
+    result["state_updates"] = batch * dim * length * d_state
+    return result
+
+
+def _print_table(title: str, figures: dict) -> None:
+    print(f"\n{title}")
+    print(f"  {'variant':24s} {'median s':>9s} {'cpu s':>8s} {'ratio':>6s} {'cpu ratio':>9s}")
+    for name, f in figures.items():
+        print(f"  {name:24s} {f['median_s']:9.3f} {f['median_cpu_s']:8.3f} {f.get('ratio', math.nan):6.2f} "
+              f"{f.get('ratio_cpu', math.nan):9.2f}")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    all_variants = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--variants", default="none,dm_sdm",
+                        help=f"comma-separated conf/aggregation names or 'all' ({', '.join(all_variants)})")
+    parser.add_argument("--height", type=int, default=512)
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--views", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--skip", default="", help="comma-separated parts to leave out: inference,training,memory,scan")
+    args = parser.parse_args(argv)
+    variants = all_variants if args.variants == "all" else args.variants.split(",")
+    if BASELINE not in variants:
+        variants = [BASELINE, *variants]
+    skip = set(filter(None, args.skip.split(",")))
+    setting = dict(views=args.views, height=args.height, width=args.width)
+    result = {"machine": machine(), "setting": {**setting, "repeats": args.repeats, "dtype": "float32"}}
+    print(f"{result['machine']['cpu']}, {result['machine']['cores']} cores, torch {result['machine']['torch']} "
+          f"({result['machine']['torch_threads']} threads); {args.views} views at {args.height}x{args.width}, "
+          f"median of {args.repeats}, variants interleaved")
+    for mode in ("inference", "training"):
+        if mode not in skip:
+            result[mode] = time_variants(variants, mode, repeats=args.repeats, warmup=args.warmup,
+                                         device=args.device, **setting)
+            _print_table(f"{mode} (batch 1)", result[mode])
+    if "memory" not in skip:
+        result["memory"] = {mode: {name: measure_peak_memory(name, mode, device=args.device, **setting)
+                                   for name in variants} for mode in MODES}
+        print("\npeak memory GB (process peak RSS on CPU; its rise over the RSS before the first step)")
+        for mode, per_variant in result["memory"].items():
+            base = per_variant[BASELINE]
+            for name, m in per_variant.items():
+                m["ratio"] = m["peak_memory_gb"] / base["peak_memory_gb"]
+                rise = m.get("peak_above_start_gb")
+                if rise is not None:
+                    m["ratio_above_start"] = rise / base["peak_above_start_gb"]
+                print(f"  {mode:9s} {name:24s} {m['peak_memory_gb']:6.2f} (x{m['ratio']:.2f})"
+                      + ("" if rise is None else f"  rise {rise:6.2f} (x{m['ratio_above_start']:.2f})"))
+    if "scan" not in skip:
+        bandwidth = _bandwidth_gb_s()
+        backends = ("cpu", "chunked", "reference") if args.device == "cpu" else ("auto", "chunked")
+        result["scan"] = {"bandwidth_gb_s": bandwidth}
+        print(f"\nselective scan alone (inference; copy bandwidth {bandwidth:.1f} GB/s)")
+        for name, shape in scan_shapes(args.height, args.width, args.views).items():
+            figures = time_scan(shape, backends, args.repeats, bandwidth)
+            fastest = min(figures[b] for b in backends if b != "reference")
+            figures["speedup_over_loop"] = figures.get("reference", math.nan) / fastest
+            figures["over_bandwidth_estimate"] = fastest / figures["bandwidth_estimate_s"]
+            result["scan"][name] = figures
+            print(f"  {name:14s} (batch, dim, L, groups)={shape}: "
+                  + ", ".join(f"{b} {figures[b]:.3f} s" for b in backends)
+                  + f"; {figures['speedup_over_loop']:.0f}x the loop, {figures['over_bandwidth_estimate']:.1f}x the "
+                  f"bandwidth estimate {figures['bandwidth_estimate_s'] * 1e3:.1f} ms")
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()

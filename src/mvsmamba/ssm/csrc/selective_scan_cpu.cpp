@@ -1,0 +1,382 @@
+// Fused CPU selective scan of mvsmamba.ssm.selective_scan (delta bias + softplus, the recurrence, D skip and the
+// silu(z) gate), forward and backward.
+//
+// Plain C ABI on raw pointers, loaded with ctypes: no torch headers, so it compiles in about a second.
+// Layouts (all contiguous): u, delta, z, out and their gradients (batch, dim, L); A (dim, N); D, delta_bias (dim);
+// B, C and their gradients (batch, G, L, N), time-major per group so the N states of one step are adjacent;
+// last (batch, dim, N); checkpoints (batch, dim, n_chunks, N) = the state entering each chunk of `chunk` steps;
+// grad_A (batch, dim, N), grad_D and grad_delta_bias (batch, dim): per batch, summed by the caller.
+// Every channel is scanned step by step with its N states in registers, so no (batch, dim, L, N) tensor exists.
+// Per chunk, the element-wise parts (softplus, gate, their derivatives) run as separate loops over time so that
+// they vectorise; only the state loop is sequential.
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <thread>
+#include <vector>
+
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#define MVSMAMBA_AVX2 1
+#endif
+
+namespace {
+
+constexpr int64_t kMaxState = 256;
+constexpr int64_t kMaxChunk = 256;
+
+// exp written so that loops over it vectorise (libm's expf is a scalar call). Cephes' range reduction and degree-5
+// polynomial, about 1 ulp on [-87, 88]; arguments below -87 give ~1e-38, as a decay factor the same as 0.
+inline float fast_exp(float x) {
+  x = x < -87.0f ? -87.0f : (x > 88.0f ? 88.0f : x);
+  const float n = std::nearbyint(x * 1.44269504088896341f);
+  float r = x - n * 0.693359375f;
+  r = r - n * -2.12194440e-4f;
+  float p = 1.9875691500e-4f;
+  p = p * r + 1.3981999507e-3f;
+  p = p * r + 8.3334519073e-3f;
+  p = p * r + 4.1665795894e-2f;
+  p = p * r + 1.6666665459e-1f;
+  p = p * r + 5.0000001201e-1f;
+  p = p * r * r + r + 1.0f;
+  const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
+  float scale;
+  std::memcpy(&scale, &bits, sizeof(scale));
+  return p * scale;
+}
+
+inline double fast_exp(double x) { return std::exp(x); }
+
+// log1p(e) for e in [0, 1]: 2 atanh(s) with s = e / (2 + e) <= 1/3, odd series to s^13 (relative error < 1e-8).
+inline float log1p_unit(float e) {
+  const float s = e / (2.0f + e), s2 = s * s;
+  float p = 1.0f / 13.0f;
+  p = p * s2 + 1.0f / 11.0f;
+  p = p * s2 + 1.0f / 9.0f;
+  p = p * s2 + 1.0f / 7.0f;
+  p = p * s2 + 1.0f / 5.0f;
+  p = p * s2 + 1.0f / 3.0f;
+  p = p * s2 + 1.0f;
+  return 2.0f * s * p;
+}
+
+inline double log1p_unit(double e) { return std::log1p(e); }
+
+// torch.nn.functional.softplus with beta 1, threshold 20
+template <typename T>
+inline T softplus(T x) {
+  const T positive = x > T(0) ? x : T(0);
+  const T soft = positive + log1p_unit(fast_exp(x > T(0) ? -x : x));
+  return x > T(20) ? x : soft;
+}
+
+template <typename T>
+inline T sigmoid(T x) {
+  return T(1) / (T(1) + fast_exp(-x));
+}
+
+// Built with -fopenmp the kernel shares the OpenMP pool torch already runs (the loader reuses the loaded
+// libgomp.so.1), so its threads neither oversubscribe the cores nor start cold; std::thread is the fallback.
+template <typename Body>
+void parallel_for(int64_t tasks, int threads, Body body) {
+  threads = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(threads, tasks)));
+#ifdef _OPENMP
+#pragma omp parallel for schedule(dynamic, 1) num_threads(threads)
+  for (int64_t i = 0; i < tasks; ++i) body(i);
+#else
+  if (threads == 1) {
+    for (int64_t i = 0; i < tasks; ++i) body(i);
+    return;
+  }
+  std::atomic<int64_t> next{0};
+  auto worker = [&]() {
+    for (int64_t i = next++; i < tasks; i = next++) body(i);
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < threads; ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& thread : pool) thread.join();
+#endif
+}
+
+struct Problem {
+  int64_t batch, dim, length, n_state, groups, chunk;
+  bool softplus;
+  int64_t n_chunks() const { return (length + chunk - 1) / chunk; }
+};
+
+// dt = softplus(delta + bias) (or without softplus) and drive = dt * u for `steps` steps.
+template <typename T>
+void step_sizes(const T* delta, const T* u, T bias, bool use_softplus, int64_t steps, T* raw, T* dt, T* drive) {
+#pragma omp simd
+  for (int64_t j = 0; j < steps; ++j) {
+    raw[j] = delta[j] + bias;
+    dt[j] = use_softplus ? softplus(raw[j]) : raw[j];
+    drive[j] = dt[j] * u[j];
+  }
+}
+
+// The sequential part of the forward: h <- exp(dt A) h + drive B, ys[j] = C . h, for `steps` steps.
+template <typename T, int NS>
+void state_loop(T* h, const T* A, const T* B, const T* C, const T* dt, const T* drive, int64_t steps,
+                int64_t n_state_runtime, T* ys) {
+  const int64_t n_state = NS ? NS : n_state_runtime;
+  for (int64_t j = 0; j < steps; ++j) {
+    const T* b_t = B + j * n_state;
+    const T* c_t = C + j * n_state;
+    const T step = dt[j], in = drive[j];
+    T acc = 0;
+#pragma omp simd reduction(+ : acc)
+    for (int64_t n = 0; n < n_state; ++n) {
+      h[n] = fast_exp(step * A[n]) * h[n] + in * b_t[n];
+      acc += h[n] * c_t[n];
+    }
+    ys[j] = acc;
+  }
+}
+
+#ifdef MVSMAMBA_AVX2
+inline __m256 exp_avx2(__m256 x) {
+  x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-87.0f)), _mm256_set1_ps(88.0f));
+  const __m256 n = _mm256_round_ps(_mm256_mul_ps(x, _mm256_set1_ps(1.44269504088896341f)),
+                                   _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693359375f), x);
+  r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.12194440e-4f), r);
+  __m256 p = _mm256_set1_ps(1.9875691500e-4f);
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.3981999507e-3f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(8.3334519073e-3f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(4.1665795894e-2f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(1.6666665459e-1f));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(5.0000001201e-1f));
+  p = _mm256_fmadd_ps(_mm256_mul_ps(p, r), r, _mm256_add_ps(r, _mm256_set1_ps(1.0f)));
+  const __m256i bits = _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)), 23);
+  return _mm256_mul_ps(p, _mm256_castsi256_ps(bits));
+}
+
+// 16 states in two registers; the read-out C . h of 8 steps is summed across lanes together (one transpose-add)
+// instead of step by step, which keeps horizontal additions off the loop.
+template <>
+void state_loop<float, 16>(float* h, const float* A, const float* B, const float* C, const float* dt,
+                           const float* drive, int64_t steps, int64_t, float* ys) {
+  __m256 h0 = _mm256_loadu_ps(h), h1 = _mm256_loadu_ps(h + 8);
+  const __m256 a0 = _mm256_loadu_ps(A), a1 = _mm256_loadu_ps(A + 8);
+  __m256 products[8];
+  int64_t j = 0;
+  for (; j < steps; ++j) {
+    const __m256 step = _mm256_set1_ps(dt[j]), in = _mm256_set1_ps(drive[j]);
+    const float* b_t = B + j * 16;
+    const float* c_t = C + j * 16;
+    h0 = _mm256_fmadd_ps(exp_avx2(_mm256_mul_ps(step, a0)), h0, _mm256_mul_ps(in, _mm256_loadu_ps(b_t)));
+    h1 = _mm256_fmadd_ps(exp_avx2(_mm256_mul_ps(step, a1)), h1, _mm256_mul_ps(in, _mm256_loadu_ps(b_t + 8)));
+    products[j & 7] = _mm256_fmadd_ps(h1, _mm256_loadu_ps(c_t + 8), _mm256_mul_ps(h0, _mm256_loadu_ps(c_t)));
+    if ((j & 7) == 7) {
+      const __m256 s01 = _mm256_hadd_ps(products[0], products[1]), s23 = _mm256_hadd_ps(products[2], products[3]);
+      const __m256 s45 = _mm256_hadd_ps(products[4], products[5]), s67 = _mm256_hadd_ps(products[6], products[7]);
+      const __m256 s0123 = _mm256_hadd_ps(s01, s23), s4567 = _mm256_hadd_ps(s45, s67);
+      _mm256_storeu_ps(ys + j - 7, _mm256_add_ps(_mm256_permute2f128_ps(s0123, s4567, 0x20),
+                                                 _mm256_permute2f128_ps(s0123, s4567, 0x31)));
+    }
+  }
+  for (int64_t k = steps & ~int64_t(7); k < steps; ++k) {  // the last, partial group of 8
+    alignas(32) float lanes[8];
+    _mm256_store_ps(lanes, products[k & 7]);
+    float acc = 0;
+    for (float lane : lanes) acc += lane;
+    ys[k] = acc;
+  }
+  _mm256_storeu_ps(h, h0);
+  _mm256_storeu_ps(h + 8, h1);
+}
+#endif
+
+template <typename T, int NS>
+void forward(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, const T* z,
+             const T* delta_bias, T* out, T* last, T* checkpoints, const Problem& p, int threads) {
+  const int64_t n_state = p.n_state, length = p.length, per_group = p.dim / p.groups, n_chunks = p.n_chunks();
+  parallel_for(p.batch * p.dim, threads, [&](int64_t channel) {
+    const int64_t b = channel / p.dim, d = channel % p.dim, g = d / per_group;
+    const int64_t bc = (b * p.groups + g) * length * n_state;
+    const T* u_c = u + channel * length;
+    const T* delta_c = delta + channel * length;
+    const T* z_c = z ? z + channel * length : nullptr;
+    T* out_c = out + channel * length;
+    const T bias = delta_bias ? delta_bias[d] : T(0), skip = D ? D[d] : T(0);
+    alignas(64) T h[NS ? NS : kMaxState];
+    alignas(64) T raw[kMaxChunk], dt[kMaxChunk], drive[kMaxChunk], ys[kMaxChunk];
+    std::fill(h, h + n_state, T(0));
+    for (int64_t c = 0; c < n_chunks; ++c) {
+      const int64_t t0 = c * p.chunk, steps = std::min(p.chunk, length - t0);
+      if (checkpoints) std::memcpy(checkpoints + (channel * n_chunks + c) * n_state, h, n_state * sizeof(T));
+      step_sizes(delta_c + t0, u_c + t0, bias, p.softplus, steps, raw, dt, drive);
+      state_loop<T, NS>(h, A + d * n_state, B + bc + t0 * n_state, C + bc + t0 * n_state, dt, drive, steps,
+                        n_state, ys);
+#pragma omp simd
+      for (int64_t j = 0; j < steps; ++j) {
+        const T y = ys[j] + skip * u_c[t0 + j];
+        out_c[t0 + j] = z_c ? y * z_c[t0 + j] * sigmoid(z_c[t0 + j]) : y;
+      }
+    }
+    if (last) std::memcpy(last + channel * n_state, h, n_state * sizeof(T));
+  });
+}
+
+// Backward of one (batch, group) task: its channels one after another, each chunk rescanned from its checkpoint into
+// a small buffer, then walked back with the adjoint lambda = dLoss/dh_t. grad_B and grad_C of the group accumulate
+// over its channels (so tasks never share an output).
+template <typename T, int NS>
+void backward(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, const T* z,
+              const T* delta_bias, const T* checkpoints, const T* grad_out, const T* grad_last, T* grad_u,
+              T* grad_delta, T* grad_A, T* grad_B, T* grad_C, T* grad_D, T* grad_z, T* grad_delta_bias,
+              const Problem& p, int threads) {
+  const int64_t n_state = NS ? NS : p.n_state;
+  const int64_t length = p.length, per_group = p.dim / p.groups, n_chunks = p.n_chunks(), chunk = p.chunk;
+  parallel_for(p.batch * p.groups, threads, [&](int64_t task) {
+    const int64_t b = task / p.groups, g = task % p.groups;
+    const int64_t bc = task * length * n_state;
+    T* gB = grad_B + bc;
+    T* gC = grad_C + bc;
+    std::fill(gB, gB + length * n_state, T(0));
+    std::fill(gC, gC + length * n_state, T(0));
+    // states[j] = h_{t0 + j - 1} (states[0] the chunk's checkpoint), decays[j] = exp(dt_{t0+j} A)
+    std::vector<T> states((chunk + 1) * n_state), decays(chunk * n_state);
+    std::vector<T> raw(chunk), dt(chunk), drive(chunk), ys(chunk), grad_drive(chunk), grad_exponent(chunk);
+    alignas(64) T lam[NS ? NS : kMaxState];
+    for (int64_t d = g * per_group; d < (g + 1) * per_group; ++d) {
+      const int64_t channel = b * p.dim + d;
+      const T* u_c = u + channel * length;
+      const T* z_c = z ? z + channel * length : nullptr;
+      const T* go = grad_out + channel * length;
+      const T* A_d = A + d * n_state;
+      const T bias = delta_bias ? delta_bias[d] : T(0), skip = D ? D[d] : T(0);
+      T* gA = grad_A + channel * n_state;
+      T grad_skip = 0, grad_bias = 0;
+      for (int64_t n = 0; n < n_state; ++n) {
+        lam[n] = grad_last ? grad_last[channel * n_state + n] : T(0);
+        gA[n] = 0;
+      }
+      for (int64_t c = n_chunks - 1; c >= 0; --c) {
+        const int64_t t0 = c * chunk, steps = std::min(chunk, length - t0);
+        const T* B_c = B + bc + t0 * n_state;
+        const T* C_c = C + bc + t0 * n_state;
+        step_sizes(delta + channel * length + t0, u_c + t0, bias, p.softplus, steps, raw.data(), dt.data(),
+                   drive.data());
+        std::memcpy(states.data(), checkpoints + (channel * n_chunks + c) * n_state, n_state * sizeof(T));
+        for (int64_t j = 0; j < steps; ++j) {
+          const T step = dt[j], in = drive[j];
+          const T* b_t = B_c + j * n_state;
+          const T* h_prev = states.data() + j * n_state;
+          T* h_next = states.data() + (j + 1) * n_state;
+          T* decay = decays.data() + j * n_state;
+#pragma omp simd
+          for (int64_t n = 0; n < n_state; ++n) {
+            decay[n] = fast_exp(step * A_d[n]);
+            h_next[n] = decay[n] * h_prev[n] + in * b_t[n];
+          }
+        }
+        // gradient into the gated sum y + D u, per step: grad_out * silu(z)
+        alignas(64) T grad_y[kMaxChunk];
+#pragma omp simd
+        for (int64_t j = 0; j < steps; ++j) {
+          const T zt = z_c ? z_c[t0 + j] : T(0);
+          grad_y[j] = z_c ? go[t0 + j] * zt * sigmoid(zt) : go[t0 + j];
+        }
+        for (int64_t j = steps - 1; j >= 0; --j) {
+          const T step = dt[j], in = drive[j], g_y = grad_y[j];
+          const T* b_t = B_c + j * n_state;
+          const T* c_t = C_c + j * n_state;
+          T* gb_t = gB + (t0 + j) * n_state;
+          T* gc_t = gC + (t0 + j) * n_state;
+          const T* h_prev = states.data() + j * n_state;
+          const T* h_t = states.data() + (j + 1) * n_state;
+          const T* decay = decays.data() + j * n_state;
+          T sum_drive = 0, sum_exponent = 0, y = 0;
+#pragma omp simd reduction(+ : sum_drive, sum_exponent, y)
+          for (int64_t n = 0; n < n_state; ++n) {
+            const T l = lam[n] + g_y * c_t[n];
+            y += c_t[n] * h_t[n];
+            gc_t[n] += g_y * h_t[n];
+            gb_t[n] += l * in;
+            sum_drive += l * b_t[n];
+            const T through_decay = l * decay[n] * h_prev[n];  // dLoss/d(dt_t A_n)
+            sum_exponent += through_decay * A_d[n];
+            gA[n] += through_decay * step;
+            lam[n] = l * decay[n];
+          }
+          ys[j] = y;
+          grad_drive[j] = sum_drive;
+          grad_exponent[j] = sum_exponent;
+        }
+        T* gu = grad_u + channel * length + t0;
+        T* gdelta = grad_delta + channel * length + t0;
+        T* gz = grad_z ? grad_z + channel * length + t0 : nullptr;
+#pragma omp simd reduction(+ : grad_skip, grad_bias)
+        for (int64_t j = 0; j < steps; ++j) {
+          const T ut = u_c[t0 + j];
+          gu[j] = grad_drive[j] * dt[j] + grad_y[j] * skip;
+          grad_skip += grad_y[j] * ut;
+          const T grad_dt = grad_drive[j] * ut + grad_exponent[j];
+          const T grad_raw = p.softplus ? grad_dt * sigmoid(raw[j]) : grad_dt;
+          gdelta[j] = grad_raw;
+          grad_bias += grad_raw;
+          if (gz) {
+            const T zt = z_c[t0 + j], s = sigmoid(zt);
+            gz[j] = go[t0 + j] * (ys[j] + skip * ut) * s * (T(1) + zt * (T(1) - s));
+          }
+        }
+      }
+      if (grad_D) grad_D[channel] = grad_skip;
+      if (grad_delta_bias) grad_delta_bias[channel] = grad_bias;
+    }
+  });
+}
+
+}  // namespace
+
+extern "C" {
+
+#define MVSMAMBA_DISPATCH_N(CALL) \
+  if (problem.n_state == 16) {    \
+    CALL(16);                     \
+  } else {                        \
+    CALL(0);                      \
+  }
+
+// Return 0, or 1 when the sizes exceed the kernel's stack buffers (the caller then uses another backend).
+#define MVSMAMBA_DEFINE(SUFFIX, T)                                                                                   \
+  int mvsmamba_scan_forward_##SUFFIX(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D,     \
+                                     const T* z, const T* delta_bias, T* out, T* last, T* checkpoints,               \
+                                     int64_t batch, int64_t dim, int64_t length, int64_t n_state, int64_t groups,    \
+                                     int64_t chunk, int softplus, int threads) {                                     \
+    const Problem problem{batch, dim, length, n_state, groups, chunk, softplus != 0};                                \
+    if (n_state > kMaxState || chunk > kMaxChunk) return 1;                                                          \
+    MVSMAMBA_DISPATCH_N(MVSMAMBA_FORWARD_##SUFFIX)                                                                   \
+    return 0;                                                                                                        \
+  }                                                                                                                  \
+  int mvsmamba_scan_backward_##SUFFIX(                                                                               \
+      const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, const T* z, const T* delta_bias,  \
+      const T* checkpoints, const T* grad_out, const T* grad_last, T* grad_u, T* grad_delta, T* grad_A, T* grad_B,   \
+      T* grad_C, T* grad_D, T* grad_z, T* grad_delta_bias, int64_t batch, int64_t dim, int64_t length,              \
+      int64_t n_state, int64_t groups, int64_t chunk, int softplus, int threads) {                                   \
+    const Problem problem{batch, dim, length, n_state, groups, chunk, softplus != 0};                                \
+    if (n_state > kMaxState || chunk > kMaxChunk) return 1;                                                          \
+    MVSMAMBA_DISPATCH_N(MVSMAMBA_BACKWARD_##SUFFIX)                                                                  \
+    return 0;                                                                                                        \
+  }
+
+#define MVSMAMBA_FORWARD_f32(NS) \
+  forward<float, NS>(u, delta, A, B, C, D, z, delta_bias, out, last, checkpoints, problem, threads)
+#define MVSMAMBA_FORWARD_f64(NS) \
+  forward<double, NS>(u, delta, A, B, C, D, z, delta_bias, out, last, checkpoints, problem, threads)
+#define MVSMAMBA_BACKWARD_f32(NS)                                                                                  \
+  backward<float, NS>(u, delta, A, B, C, D, z, delta_bias, checkpoints, grad_out, grad_last, grad_u, grad_delta, \
+                      grad_A, grad_B, grad_C, grad_D, grad_z, grad_delta_bias, problem, threads)
+#define MVSMAMBA_BACKWARD_f64(NS)                                                                                   \
+  backward<double, NS>(u, delta, A, B, C, D, z, delta_bias, checkpoints, grad_out, grad_last, grad_u, grad_delta, \
+                       grad_A, grad_B, grad_C, grad_D, grad_z, grad_delta_bias, problem, threads)
+
+MVSMAMBA_DEFINE(f32, float)
+MVSMAMBA_DEFINE(f64, double)
+
+}  // extern "C"

@@ -1,0 +1,53 @@
+"""The speed benchmark and the efficiency profile: quick smoke runs at a tiny size, and the full benchmark (slow)."""
+import pytest
+
+from mvsmamba import bench, profile
+
+TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0"]
+
+
+def test_bench_prints_and_returns_the_ratios(capsys):
+    result = bench.main([*TINY, "--skip", "memory"])
+    printed = capsys.readouterr().out
+    for mode in ("inference", "training"):
+        assert set(result[mode]) == {"none", "dm_sdm"}
+        figures = result[mode]["dm_sdm"]
+        assert figures["median_s"] > 0 and figures["median_cpu_s"] > 0 and figures["ratio"] > 0
+        assert result[mode]["none"]["ratio"] == 1.0
+        assert f"{mode} (batch 1)" in printed
+    for shape in ("dm_per_source", "sdm_all_views"):
+        scan = result["scan"][shape]
+        assert scan["speedup_over_loop"] > 1 and scan["bandwidth_estimate_s"] > 0
+    assert result["machine"]["torch_threads"] >= 1
+    assert "x the loop" in printed
+
+
+def test_bench_scan_shapes_follow_the_modules():
+    shapes = bench.scan_shapes(512, 640, 5)
+    assert shapes["dm_per_source"] == (1, 512, 2 * 32 * 40, 4)  # pair of 1/8 features, sub-grid of a quarter
+    assert shapes["sdm_all_views"] == (5, 512, 64 * 80, 4)
+
+
+def test_profile_reports_parameters_memory_and_time(capsys):
+    result = profile.main(["--aggregation", "none", "--height", "64", "--width", "64", "--views", "2",
+                           "--repeats", "1", "--warmup", "0", "--device", "cpu"])
+    assert result["params"] == 983_228
+    assert result["time_per_sample_s"] > 0 and result["peak_memory_gb"] > 0
+    assert result["resolution"] == "64x64" and '"params": 983228' in capsys.readouterr().out
+
+
+def test_profile_lists_the_configs_on_a_bad_name():
+    with pytest.raises(ValueError, match="dm_sdm"):
+        profile.build_net("no_such_variant")
+
+
+@pytest.mark.slow
+def test_full_benchmark_meets_the_targets():
+    """Issue #6 on this machine: 512x640, 5 views, inference <= 1.3x and training <= 1.5x none, memory <= 1.2x."""
+    result = bench.main(["--repeats", "5"])
+    assert result["inference"]["dm_sdm"]["ratio"] <= 1.3
+    assert result["training"]["dm_sdm"]["ratio"] <= 1.5
+    for mode in ("inference", "training"):
+        assert result["memory"][mode]["dm_sdm"]["ratio"] <= 1.2
+    for shape in ("dm_per_source", "sdm_all_views"):
+        assert result["scan"][shape]["speedup_over_loop"] >= 20
