@@ -5,6 +5,8 @@ defaults:
   - aggregation: dm_sdm
   - loss: ce
   - data: synthetic
+  # each data set's fusion (conf/fusion/<data>.yaml): dynamic on DTU-like and Tanks data, standard elsewhere
+  - fusion: ${data}
   - trainer: cpu
   - logger: null
   - callbacks: eval
@@ -17,4 +19,18 @@ seed: 0
 # views at validation/test time (null: data.n_views), e.g. 5 on DTU, 21 on Tanks-and-Temples
 eval:
   n_views: null
+  # write depth_est/, confidence/ (PFM + PNG), cams/, images/ per scan under <output_dir>/predictions
+  outputs: true
+  png: true
+  # a rerun into the same eval.output_dir skips the views already written unless overwrite=true
+  output_dir: null
+  overwrite: false
+  # fuse each scan into <output_dir>/points/<scan>.ply (+ .json: the fusion method and thresholds)
+  fuse: true
+  # the official DTU "SampleSet/MVS Data" folder: accuracy / completeness / overall (mm) of the fused clouds
+  dtu_gt_dir: null
+  # Tanks-and-Temples training ground truth (<scene>.ply, .json crop, _trans.txt): precision / recall / F-score
+  tanks_gt_dir: null
+# a checkpoint of this project (native), or the authors' release (official; see mvsmamba.checkpoints)
+ckpt_format: native
 ckpt_path: ???

@@ -8,10 +8,7 @@ from __future__ import annotations
 import os
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
-
-import torch
-from lightning.pytorch.plugins.io import TorchCheckpointIO
+from typing import Iterator
 
 
 @contextmanager
@@ -20,7 +17,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     ``path`` (atomic on POSIX file systems); when it fails, the temporary file is removed and ``path`` untouched."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    # same folder (rename stays atomic), same suffix (writers that pick the format by extension still work)
+    tmp = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
     try:
         yield tmp
         with open(tmp, "rb") as written:
@@ -38,14 +36,3 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         pass
     finally:
         os.close(folder)
-
-
-class AtomicCheckpointIO(TorchCheckpointIO):
-    """Lightning's checkpoint writer, made atomic (``trainer.plugins`` in conf/trainer/default.yaml)."""
-
-    def save_checkpoint(self, checkpoint: dict[str, Any], path: str | os.PathLike,
-                        storage_options: Any | None = None) -> None:
-        if storage_options is not None:
-            raise TypeError(f"{type(self).__name__} takes no storage_options, got {storage_options!r}")
-        with atomic_path(path) as tmp:
-            torch.save(checkpoint, tmp)

@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from mvsmamba.losses import CrossEntropyLoss
+from mvsmamba.models import STAGES
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +80,12 @@ class MVSMambaModule(L.LightningModule):
             return None  # Lightning skips backward and the optimizer step
         return loss
 
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        """Re-apply weight-less network switches a converted official checkpoint records (the SDM token layout)."""
+        from mvsmamba.checkpoints import restore_network_switches
+
+        restore_network_switches(self.net, checkpoint)
+
     def on_train_epoch_end(self) -> None:
         count = len(self._bad_samples_epoch)
         self.log("train/bad_samples", float(count), reduce_fx="sum", sync_dist=True)
@@ -111,10 +118,17 @@ class MVSMambaModule(L.LightningModule):
     def _evaluation_step(self, batch: dict, split: str) -> dict:
         if "depth" not in batch:  # test sets without ground truth (DTU test, Tanks, ETH3D, COLMAP): predictions only
             outputs = self(batch)
-            return {"depth": outputs["depth"], "confidence": outputs["photometric_confidence"]}
+            return self._predictions(outputs)
         loss, outputs = self._shared_step(batch, split)
-        return {"loss": loss, "depth": outputs["depth"], "depth_gt": batch["depth"]["stage4"],
-                "mask": batch["mask"]["stage4"], "confidence": outputs["photometric_confidence"]}
+        return {"loss": loss, **self._predictions(outputs), "depth_gt": batch["depth"]["stage4"],
+                "mask": batch["mask"]["stage4"]}
+
+    @staticmethod
+    def _predictions(outputs: dict) -> dict:
+        """depth, confidence (B, H, W) of the last stage and confidence_stages (B, 4, H, W) of all four."""
+        stages = torch.stack([outputs[s]["photometric_confidence"] for s in STAGES], dim=1)
+        return {"depth": outputs["depth"], "confidence": outputs["photometric_confidence"],
+                "confidence_stages": stages}
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
         return self._evaluation_step(batch, "val")

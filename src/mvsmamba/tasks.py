@@ -15,12 +15,13 @@ from rich.console import Console
 from rich.table import Table
 
 from mvsmamba.callbacks import DepthMetricsCallback, EfficiencyCallback
+from mvsmamba.checkpoints import CheckpointError
 from mvsmamba.data import MVSDataError
 
 log = logging.getLogger(__name__)
 
 #: errors caused by what the user gave (paths, files, sizes): reported as one line, without a traceback
-INPUT_ERRORS = (FileNotFoundError, MVSDataError)
+INPUT_ERRORS = (FileNotFoundError, MVSDataError, CheckpointError)
 
 
 #: exit status of a run stopped by SIGTERM/SIGUSR1 after saving its checkpoint (128 + SIGTERM, as the shell reports)
@@ -151,10 +152,115 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     return results
 
 
+def _test_dataset(datamodule) -> Any:
+    datamodule.setup("test")
+    return datamodule.datasets["test"]
+
+
+def _skip_written(datamodule, predictions: Path) -> list[int]:
+    """Leave out of the test set the samples whose outputs an earlier run wrote; returns the indices kept."""
+    from torch.utils.data import Subset
+
+    from mvsmamba.callbacks.predictions import is_written
+
+    dataset = _test_dataset(datamodule)
+    keep = [i for i in range(len(dataset)) if not is_written(predictions / dataset.sample_key(i)[0],
+                                                             dataset.sample_key(i)[1])]
+    if len(keep) < len(dataset):
+        log.info("%d of %d views already written under %s (eval.overwrite=true redoes them)",
+                 len(dataset) - len(keep), len(dataset), predictions)
+        datamodule.datasets["test"] = Subset(dataset, keep)
+    return keep
+
+
+def _fusion_for(cfg: DictConfig, scan: str) -> Any:
+    """The configured fusion; a per-scene config (``scene: auto``, Tanks) takes the scan's folder name."""
+    node = cfg.fusion
+    if node.get("scene") == "auto":
+        return hydra.utils.instantiate(node, scene=Path(scan).name)
+    return hydra.utils.instantiate(node)
+
+
+def fuse_predictions(cfg: DictConfig, predictions: Path, points: Path, scans: list[str]) -> dict[str, dict]:
+    """Fuse every scan's prediction folder into ``points/{scan}.ply`` (+ ``.json`` sidecar with the settings)."""
+    import torch
+    from rich.progress import track
+
+    from mvsmamba.fusion import fuse_scan
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    records = {}
+    for scan in track(scans, description="fusing scans", disable=len(scans) < 2):
+        fusion = _fusion_for(cfg, scan)
+        record = fuse_scan(predictions / scan, fusion, points / f"{scan}.ply", device=device)
+        if record["points"] == 0:
+            raise MVSDataError(f"fusion of {scan} kept no point: {fusion.settings()} removed everything "
+                               "(lower fusion.confidence_threshold, or check the predictions)")
+        log.info("%s: %s points (%s fusion)", scan, f"{record['points']:,}", fusion.method)
+        records[scan] = record
+    return records
+
+
+def point_cloud_metrics(cfg: DictConfig, points: Path, scans: list[str]) -> dict[str, dict]:
+    """DTU accuracy/completeness (mm) when ``eval.dtu_gt_dir`` is set, Tanks-and-Temples P/R/F (%) when
+    ``eval.tanks_gt_dir`` is; per scan and mean, each with the fusion settings that produced it."""
+    results: dict[str, dict] = {}
+    if cfg.eval.get("dtu_gt_dir"):
+        from mvsmamba.evaluation.dtu import evaluate_scans
+
+        rows = evaluate_scans(points, cfg.eval.dtu_gt_dir, scans,
+                              output=points / "dtu_eval.csv")
+        results["dtu"] = {r["scan"]: {k: r[k] for k in ("acc", "comp", "overall", "points", "fusion")} for r in rows}
+    if cfg.eval.get("tanks_gt_dir"):
+        from mvsmamba.evaluation.tanks import evaluate_scene
+
+        results["tanks"] = {scan: {k: v for k, v in evaluate_scene(points / f"{scan}.ply", cfg.eval.tanks_gt_dir,
+                                                                  Path(scan).name).items()
+                                   if k in ("precision", "recall", "fscore", "tau", "fusion")} for scan in scans}
+    return results
+
+
 def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
-    """Test a checkpoint on the data set's test scans."""
+    """Test a checkpoint on the data set's test scans: depth metrics where there is ground truth, depth and
+    confidence maps (``eval.outputs``), fused point clouds (``eval.fuse``) and their DTU / Tanks scores."""
+    from mvsmamba.callbacks.predictions import PredictionWriter, write_scan_pairs
+    from mvsmamba.checkpoints import load_checkpoint_weights
+
+    output_dir = Path(cfg.paths.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    (output_dir / "run_info.json").write_text(json.dumps(run_info(), indent=2))
+    ckpt_path = resolve_checkpoint(cfg)
     datamodule, model, trainer = build(cfg)
-    trainer.test(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
-    results = _depth_metrics(trainer)
+    if ckpt_path is not None:
+        load_checkpoint_weights(model, ckpt_path, cfg.get("ckpt_format", "native"))
+    else:
+        log.warning("ckpt_path=null: evaluating an untrained network")
+    eval_cfg = cfg.eval
+    predictions = Path(eval_cfg.get("output_dir") or output_dir) / "predictions"
+    points = predictions.parent / "points"
+    writer, run_test = None, True
+    if eval_cfg.get("outputs", True):
+        writer = PredictionWriter(predictions, png=eval_cfg.get("png", True))
+        trainer.callbacks.append(writer)
+        if not eval_cfg.get("overwrite", False):
+            run_test = bool(_skip_written(datamodule, predictions))
+    if run_test:
+        trainer.test(model, datamodule=datamodule)
+    results = dict(_depth_metrics(trainer))
     print_metrics(results, "depth metrics")
+    record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native")}
+    if writer is not None:
+        dataset = _test_dataset(datamodule)
+        dataset = getattr(dataset, "dataset", dataset)
+        scans = list(dict.fromkeys(dataset.sample_key(i)[0] for i in range(len(dataset))))
+        scans = [scan for scan in scans if (predictions / scan / "depth_est").is_dir()]
+        for scan in scans:  # the views written, by this run or earlier ones
+            write_scan_pairs(predictions / scan, dataset.scan_pairs(scan))
+        record["predictions"] = str(predictions)
+        if eval_cfg.get("fuse", True):
+            record["fusion"] = {scan: {k: r[k] for k in ("ply", "points", "fusion")}
+                                for scan, r in fuse_predictions(cfg, predictions, points, scans).items()}
+            record["point_clouds"] = point_cloud_metrics(cfg, points, scans)
+    n_params = sum(p.numel() for p in model.net.parameters())
+    write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback), **record)
     return results

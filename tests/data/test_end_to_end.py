@@ -2,9 +2,10 @@
 with depth metrics, test-only data sets (no ground truth) give predictions and timing."""
 import math
 
+import numpy as np
 import pytest
 
-from mvsmamba.data import ensure_synthetic_dtu
+from mvsmamba.data import ensure_synthetic_dtu, read_pair_file
 from mvsmamba.data.synthetic.blendedmvs_layout import write_blendedmvs_layout
 from mvsmamba.data.synthetic.colmap_layout import write_colmap_model
 from mvsmamba.data.synthetic.eval_layouts import write_eval_layout
@@ -45,10 +46,44 @@ def test_dtu_raw_trains_high_resolution_crops_and_tests(compose_config, tmp_path
 def test_test_only_sets_predict_through_the_eval_task(compose_config, tmp_path, kind):
     if kind == "eth3d":
         root = write_eval_layout(tmp_path / kind, ["courtyard"], (128, 192), n_views=5, kind="eth3d")
-        data = [f"data.root={root}", "data.test_scans=[courtyard]", "data.options.max_size=[128,192]"]
+        data, scan = [f"data.root={root}", "data.test_scans=[courtyard]", "data.options.max_size=[128,192]"], "courtyard"
     else:
         write_colmap_model(tmp_path / kind, n_views=5, image_size=(128, 192), seed=1)
-        data = [f"data.root={tmp_path / kind}", "data.options.max_size=192"]
+        data, scan = [f"data.root={tmp_path / kind}", "data.options.max_size=192"], kind  # "." is named after its folder
     cfg = compose_config("eval", [f"data={kind}", *data, "data.n_views=3", "data.eval_n_views=3", "ckpt_path=null",
-                                  "+trainer.limit_test_batches=2", *QUIET])
+                                  "+trainer.limit_test_batches=2", "eval.fuse=false", *QUIET])
     assert evaluate(cfg) == {}  # no ground truth: no depth metrics, and no error
+    folder = tmp_path / "out" / "predictions" / scan
+    assert sorted(p.name for p in (folder / "depth_est").glob("*.pfm")) == ["00000000.pfm", "00000001.pfm"]
+    assert (folder / "confidence" / "00000001_stage1.pfm").is_file() and (folder / "images" / "00000000.jpg").is_file()
+    pairs = read_pair_file(folder / "pair.txt")  # restricted to the views written
+    assert [ref for ref, _ in pairs] == [0, 1] and all(s in (0, 1) for _, sources in pairs for s, _ in sources)
+
+
+def test_eval_writes_maps_fuses_them_and_a_rerun_skips_what_is_written(compose_config, tmp_path):
+    import json
+
+    from mvsmamba.data.io import read_cam_file, read_pfm
+
+    root = write_eval_layout(tmp_path / "dtu_test", ["scan1"], (128, 192), n_views=5, kind="dtu_test")
+    overrides = ["data=dtu_test", f"data.root={root}", "data.test_scans=[scan1]", "data.options.max_size=[128,192]",
+                 "data.n_views=3", "ckpt_path=null", f"eval.output_dir={tmp_path / 'eval'}", *QUIET,
+                 # untrained weights: a lenient filter so that the cloud is not empty
+                 "fusion=standard", "fusion.min_sources=1", "fusion.confidence_threshold=0.0",
+                 "fusion.max_relative_diff=0.5", "fusion.max_dist=20"]
+    evaluate(compose_config("eval", overrides))
+    folder = tmp_path / "eval" / "predictions" / "scan1"
+    depth = read_pfm(folder / "depth_est" / "00000002.pfm")
+    cam = read_cam_file(folder / "cams" / "00000002_cam.txt")
+    assert depth.shape == (128, 192) and cam.intrinsic[0, 2] < 192  # K at the depth map's resolution
+    assert np.isfinite(depth).all() and (cam.depth_min, cam.depth_max) == pytest.approx((425.0, 933.8), abs=0.01)
+    assert (folder / "depth_est" / "00000002.png").is_file()
+    record = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert record["fusion"]["scan1"]["points"] > 0 and record["fusion"]["scan1"]["fusion"]["method"] == "standard"
+    ply = tmp_path / "eval" / "points" / "scan1.ply"
+    assert ply.is_file() and json.loads(ply.with_suffix(".ply.json").read_text())["fusion"]["min_sources"] == 1
+    before = (folder / "depth_est" / "00000002.pfm").stat().st_mtime_ns
+    evaluate(compose_config("eval", overrides))  # everything is written: no view runs again, fusion does
+    assert (folder / "depth_est" / "00000002.pfm").stat().st_mtime_ns == before
+    evaluate(compose_config("eval", [*overrides, "eval.overwrite=true"]))
+    assert (folder / "depth_est" / "00000002.pfm").stat().st_mtime_ns > before

@@ -96,6 +96,7 @@ class BlendedMVSDataset(Dataset):
         self.factors: dict[str, float] = {}
         self._ranked: dict[tuple[str, int], list[int]] = {}
         self.samples: list[tuple[str, int, list[int]]] = []
+        self.pairs: dict[str, list] = {}
         self.image_size: tuple[int, int] | None = None if image_size is None else (int(image_size[0]),
                                                                                     int(image_size[1]))
         for scan in self.scans:
@@ -107,6 +108,7 @@ class BlendedMVSDataset(Dataset):
             raise MVSDataError(f"{folder}: BlendedMVS scene {scan!r} not found under {self.root}")
         pair_path = folder / "cams" / "pair.txt"
         pairs = read_pair_file(pair_path)
+        self.pairs[scan] = pairs
         for ref, sources in pairs:
             if len(sources) < needed:
                 raise MVSDataError(f"{pair_path}: pair.txt lists {len(sources)} source views for ref {ref} but "
@@ -136,6 +138,14 @@ class BlendedMVSDataset(Dataset):
         elif self.image_size != (height, width):
             raise MVSDataError(f"{first}: image size {width}x{height} differs from the expected "
                                f"{self.image_size[1]}x{self.image_size[0]} (option image_size or the first scene)")
+
+    def sample_key(self, idx: int) -> tuple[str, int]:
+        """(scan, reference view id) of sample ``idx``, without reading it."""
+        return self.samples[idx][0], self.samples[idx][1]
+
+    def scan_pairs(self, scan: str) -> list[tuple[int, list[tuple[int, float]]]]:
+        """The scan's whole pair list (every scored source, e.g. the 10 that fusion checks)."""
+        return self.pairs[scan]
 
     def set_epoch(self, epoch: int | None) -> None:
         """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""

@@ -586,6 +586,20 @@ class ColmapDataset(Dataset):
                                        f"needs {self.n_views - 1}")
                 self.samples.append((scan, ref, [s for s, _ in srcs[: self.n_views - 1]]))
 
+    def sample_key(self, idx: int) -> tuple[str, int]:
+        """(scan name as in the samples' ``scan``, reference view id) of sample ``idx``, without reading it."""
+        return self.scan_name(self.samples[idx][0]), self.samples[idx][1]
+
+    def scan_name(self, scan: str) -> str:
+        """The name outputs use: the folder's own name for the root scene "."."""
+        return (self.root / scan).resolve().name if scan in (".", "") else scan
+
+    def scan_pairs(self, scan: str) -> list[tuple[int, list[tuple[int, float]]]]:
+        """The scan's whole pair list (every scored source, e.g. the 10 that fusion checks); ``scan`` as in
+        :meth:`sample_key`."""
+        folder = next(key for key in self.scenes if self.scan_name(key) == scan)
+        return self.scenes[folder].pairs
+
     def __len__(self) -> int:
         return len(self.samples)
 
@@ -604,7 +618,7 @@ class ColmapDataset(Dataset):
                 img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
             imgs.append(torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1))
         # "." (root itself) is named after the folder, so that outputs of several roots do not collide
-        name = (self.root / scan).resolve().name if scan in (".", "") else scan
+        name = self.scan_name(scan)
         return {
             "imgs": torch.stack(imgs).contiguous(),
             "proj_matrices": build_proj_matrices(sc.extrinsics[views], sc.K[views]),

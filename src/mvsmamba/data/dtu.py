@@ -162,6 +162,15 @@ class DTUTrainDataset(Dataset):
             raw_to_image(read_pfm(first["depth"]), height, width, str(first["depth"]))
         self.image_size = (height, width)
 
+    def sample_key(self, idx: int) -> tuple[str, int]:
+        """(scan, reference view id) of sample ``idx``, without reading it."""
+        scan, _, ref, _ = self.samples[idx]
+        return scan, ref
+
+    def scan_pairs(self, scan: str) -> list[tuple[int, list[tuple[int, float]]]]:
+        """The scan's whole pair list (every scored source, e.g. the 10 that fusion checks)."""
+        return self.pairs
+
     def set_epoch(self, epoch: int | None) -> None:
         """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""
         self._rng.set_epoch(epoch)

@@ -14,6 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mvsmamba.atomic import atomic_path
+
 __all__ = [
     "MVSDataError",
     "Camera",
@@ -107,8 +109,7 @@ def write_pfm(path: PathLike, data: np.ndarray, little_endian: bool = True) -> N
     header = b"PF" if data.ndim == 3 else b"Pf"
     height, width = data.shape[:2]
     scale = -1.0 if little_endian else 1.0
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(b"%s\n%d %d\n%g\n" % (header, width, height, scale))
         f.write(np.ascontiguousarray(data[::-1], dtype=dtype).tobytes())
 
@@ -178,7 +179,28 @@ def read_cam_file(path: PathLike) -> Camera:
         if not depth[2].is_integer():
             raise MVSDataError(f"{path}: DEPTH_NUM on line {depth_at + 1} must be an integer, got {tokens[2]!r}")
         depth_num = int(depth[2])
+    _check_camera(path, extrinsic, ext_at, intrinsic, int_at, depth, depth_at)
     return Camera(extrinsic, intrinsic, depth[0], depth[1], depth_num, depth[3] if len(depth) == 4 else None)
+
+
+def _check_camera(path: Path, extrinsic: np.ndarray, ext_at: int, intrinsic: np.ndarray, int_at: int,
+                  depth: list[float], depth_at: int) -> None:
+    """Values a camera cannot have: NaN/inf, a singular K (zero focal length) or one whose last row is not
+    (0, 0, 1), a rotation that is not one (|det R| far from 1)."""
+    for name, values, first, rows in (("extrinsic", extrinsic, ext_at + 2, 4), ("intrinsic", intrinsic, int_at + 2, 3),
+                                      ("depth", np.array(depth), depth_at + 1, 1)):
+        if not np.isfinite(values).all():
+            raise MVSDataError(f"{path}: the {name} on lines {first}-{first + rows - 1} holds NaN/inf")
+    where = f"lines {int_at + 2}-{int_at + 4}"
+    if intrinsic[0, 0] == 0 or intrinsic[1, 1] == 0 or abs(np.linalg.det(intrinsic)) < 1e-12:
+        raise MVSDataError(f"{path}: singular intrinsic K on {where} (focal lengths {intrinsic[0, 0]:g}, "
+                           f"{intrinsic[1, 1]:g}; det {np.linalg.det(intrinsic):g})")
+    if not np.allclose(intrinsic[2], (0.0, 0.0, 1.0)):
+        raise MVSDataError(f"{path}: the last row of K on line {int_at + 4} must be 0 0 1, got {intrinsic[2].tolist()}")
+    rotation_det = np.linalg.det(extrinsic[:3, :3])
+    if abs(rotation_det - 1.0) > 1e-2:
+        raise MVSDataError(f"{path}: the extrinsic's 3x3 block on lines {ext_at + 2}-{ext_at + 4} is not a rotation "
+                           f"(determinant {rotation_det:g}, expected 1)")
 
 
 def _fmt(x: float) -> str:
@@ -196,8 +218,8 @@ def write_cam_file(path: PathLike, cam: Camera) -> None:
             raise ValueError(f"{path}: depth_num and depth_max go together")
         depth += [str(int(cam.depth_num)), _fmt(cam.depth_max)]
     rows.append(" ".join(depth))
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text("\n".join(rows) + "\n")
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(rows) + "\n")
 
 
 # ----------------------------------------------------------------------------------------- pair.txt
@@ -252,8 +274,8 @@ def write_pair_file(path: PathLike, pairs: PairList) -> None:
     for ref, sources in pairs:
         rows.append(str(int(ref)))
         rows.append(" ".join([str(len(sources)), *(f"{int(s)} {_fmt(score)}" for s, score in sources)]))
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text("\n".join(rows) + "\n")
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(rows) + "\n")
 
 
 # ------------------------------------------------------------------------------------------- images
@@ -292,8 +314,8 @@ def write_image(path: PathLike, img: np.ndarray) -> None:
     if img.ndim == 3:
         img = np.ascontiguousarray(img[..., ::-1])
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     ok, buf = cv2.imencode(path.suffix or ".png", img)
     if not ok:
         raise MVSDataError(f"{path}: cannot encode image of shape {img.shape}")
-    buf.tofile(str(path))
+    with atomic_path(path) as tmp:
+        buf.tofile(str(tmp))

@@ -146,6 +146,7 @@ class MVSEvalDataset(Dataset):
 
         self.cameras: dict[str, dict[int, Camera]] = {}
         self.samples: list[tuple[str, int, list[int]]] = []
+        self.pairs: dict[str, list] = {}
         needed = self.n_views - 1
         for scan in self.scans:
             folder = self.scene_dir(scan)
@@ -153,6 +154,7 @@ class MVSEvalDataset(Dataset):
                 raise FileNotFoundError(f"{folder}: folder of scan {scan!r} not found")
             pair_path = folder / "pair.txt"
             pairs = read_pair_file(pair_path)
+            self.pairs[scan] = pairs
             cams: dict[int, Camera] = {}
             for k, (ref, sources) in enumerate(pairs):
                 if len(sources) < needed:
@@ -196,6 +198,14 @@ class MVSEvalDataset(Dataset):
 
     def _check_cameras(self, scan: str, cams: dict[int, Camera]) -> None:
         """Hook for per-data-set camera checks (Tanks: the long-range warning)."""
+
+    def sample_key(self, idx: int) -> tuple[str, int]:
+        """(scan, reference view id) of sample ``idx``, without reading it."""
+        return self.samples[idx][0], self.samples[idx][1]
+
+    def scan_pairs(self, scan: str) -> list[tuple[int, list[tuple[int, float]]]]:
+        """The scan's whole pair list (every scored source, e.g. the 10 that fusion checks)."""
+        return self.pairs[scan]
 
     def __len__(self) -> int:
         return len(self.samples)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mvsmamba.atomic import atomic_path
 from mvsmamba.data.io import MVSDataError
 
 __all__ = ["PointCloud", "read_ply", "write_ply", "sidecar_path", "read_sidecar", "write_sidecar"]
@@ -157,7 +158,7 @@ def write_ply(path: PathLike, points: np.ndarray, colors: np.ndarray | None = No
     header.append("end_header")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("wb") as f:
+    with atomic_path(path) as tmp, tmp.open("wb") as f:
         f.write(("\n".join(header) + "\n").encode("ascii"))
         f.write(vertices.tobytes())
     return path
@@ -175,7 +176,8 @@ def sidecar_path(ply: PathLike) -> Path:
 def write_sidecar(ply: PathLike, record: dict) -> Path:
     """Write ``record`` (the fusion method, thresholds, inputs) as JSON next to ``ply``."""
     path = sidecar_path(ply)
-    path.write_text(json.dumps(record, indent=1, sort_keys=True, default=str) + "\n")
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(record, indent=1, sort_keys=True, default=str) + "\n")
     return path
 
 

@@ -1,0 +1,4 @@
+# MVSMamba's DTU dynamic fusion for data=dtu
+defaults:
+  - dynamic_dtu
+  - _self_
