@@ -147,8 +147,9 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
         trainer.test(model, datamodule=datamodule)
     results = _depth_metrics(trainer)
     print_metrics(results, f"depth metrics ({n_params:,} parameters)")
-    write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
-                  skipped_steps=model.skipped_steps, bad_samples=model.bad_samples)
+    if trainer.is_global_zero:  # under DDP every rank gets here; one writes
+        write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
+                      skipped_steps=model.skipped_steps, bad_samples=model.bad_samples)
     return results
 
 
