@@ -1,4 +1,5 @@
 """Reliability: same seed, same run; NaN/inf steps are skipped, counted, and end the run with the batch named."""
+import numpy as np
 import pytest
 import torch
 
@@ -83,3 +84,18 @@ def test_runs_record_their_origin_and_resume_from_the_last_checkpoint(compose_co
     empty = compose_config("train", [*TINY, "ckpt_path=last", "task_name=never_ran"])
     with pytest.raises(FileNotFoundError, match="no earlier run of 'never_ran'"):
         resolve_checkpoint(empty)
+
+
+@pytest.mark.parametrize("near,far", [(425.0, 425.0), (500.0, 400.0), (0.0, 900.0), (-1.0, 900.0), (425.0, float("nan"))])
+def test_a_depth_range_that_is_not_0_lt_min_lt_max_is_an_error_naming_the_sample(near, far):
+    from mvsmamba.data.sample import build_proj_matrices
+    from mvsmamba.models import MVSMambaNet
+
+    K = np.array([[80.0, 0, 32], [0, 80.0, 32], [0, 0, 1]])
+    extrinsics = np.stack([np.eye(4), np.eye(4)])
+    extrinsics[1, 0, 3] = 20.0
+    single = build_proj_matrices(extrinsics, np.stack([K, K]))
+    proj = {stage: torch.stack([m, m]) for stage, m in single.items()}
+    depth_values = torch.tensor([[425.0, 935.0], [near, far]])
+    with pytest.raises(ValueError, match=r"depth range of sample 1 must satisfy 0 < min < max"):
+        MVSMambaNet()(torch.rand(2, 2, 3, 64, 64), proj, depth_values)

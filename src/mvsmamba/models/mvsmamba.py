@@ -60,6 +60,11 @@ class MVSMambaNet(nn.Module):
                 raise ValueError(f"proj_matrices[{s!r}] must be {(batch, views, 2, 4, 4)}, got {tuple(proj_matrices[s].shape)}")
         if depth_values.dim() != 2 or depth_values.shape[0] != batch:
             raise ValueError(f"depth_values must be (B, D), got {tuple(depth_values.shape)}")
+        near, far = depth_values[:, 0], depth_values[:, -1]
+        if not (torch.isfinite(depth_values).all() and (near > 0).all() and (far > near).all()):
+            bad = int(torch.nonzero(~(torch.isfinite(near) & torch.isfinite(far) & (near > 0) & (far > near)))[0])
+            raise ValueError(f"depth range of sample {bad} must satisfy 0 < min < max, got "
+                             f"[{float(near[bad]):g}, {float(far[bad]):g}]")
 
     def forward(self, imgs: torch.Tensor, proj_matrices: dict[str, torch.Tensor],
                 depth_values: torch.Tensor) -> dict[str, torch.Tensor | dict[str, torch.Tensor]]:
