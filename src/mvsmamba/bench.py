@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> dict:
             for name, m in per_variant.items():
                 m["ratio"] = m["peak_memory_gb"] / base["peak_memory_gb"]
                 rise = m.get("peak_above_start_gb")
-                if rise is not None:
+                if rise is not None and base.get("peak_above_start_gb"):
                     m["ratio_above_start"] = rise / base["peak_above_start_gb"]
                 print(f"  {mode:9s} {name:24s} {m['peak_memory_gb']:6.2f} (x{m['ratio']:.2f})"
                       + ("" if rise is None else f"  rise {rise:6.2f} (x{m['ratio_above_start']:.2f})"))

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -124,13 +123,21 @@ def time_steps(net: MVSMambaNet, batch: dict, repeats: int = 3, warmup: int = 1,
     return [timed(step, device)[0] for _ in range(repeats)]
 
 
-def _current_rss_gb() -> float:
-    """Resident set size now (Linux; NaN elsewhere)."""
+def _proc_status_gb(field: str) -> float | None:
+    """A memory field of /proc/self/status (VmRSS, VmHWM) in GB; None off Linux."""
     try:
-        with open("/proc/self/statm", encoding="utf-8") as statm:
-            return int(statm.read().split()[1]) * resource.getpagesize() / 1024 ** 3
-    except OSError:
-        return float("nan")
+        with open("/proc/self/status", encoding="utf-8") as status:
+            line = next(line for line in status if line.startswith(field + ":"))
+    except (OSError, StopIteration):
+        return None
+    return int(line.split()[1]) / 1024 ** 2  # kB
+
+
+def _peak_rss_gb() -> float:
+    """Peak RSS of this process. VmHWM, where there is one: ru_maxrss (:func:`peak_memory_gb`) of a process started
+    by a large parent keeps the parent's RSS at the fork, so it would hide the child's own peak."""
+    peak = _proc_status_gb("VmHWM")
+    return peak_memory_gb(torch.device("cpu")) if peak is None else peak
 
 
 def _memory_child(aggregation: str, mode: str, views: int, height: int, width: int, batch_size: int) -> dict:
@@ -139,11 +146,11 @@ def _memory_child(aggregation: str, mode: str, views: int, height: int, width: i
     net = build_net(aggregation)
     batch = synthetic_batch(batch_size, views, height, width)
     step = MODES[mode](net, batch)
-    before = _current_rss_gb()
+    before = _proc_status_gb("VmRSS")
     step()
     step()
-    peak = peak_memory_gb(torch.device("cpu"))
-    return {"peak_memory_gb": peak, "peak_above_start_gb": peak - before}
+    peak = _peak_rss_gb()
+    return {"peak_memory_gb": peak, "peak_above_start_gb": None if before is None else peak - before}
 
 
 def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 5, height: int = 512,

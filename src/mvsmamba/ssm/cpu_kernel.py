@@ -59,7 +59,13 @@ def build() -> Path:
     target = _library_path(compiler)
     if target.exists():
         return target
-    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: the temporary directory will do
+        target = Path(tempfile.gettempdir()) / "mvsmamba-kernels" / target.name
+        if target.exists():
+            return target
+        target.parent.mkdir(parents=True, exist_ok=True)
     # build next to the target, then rename: concurrent processes never load a half-written library
     with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
         partial = Path(scratch) / target.name

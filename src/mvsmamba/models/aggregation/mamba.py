@@ -6,6 +6,7 @@ from typing import Sequence
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
 from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
 from mvsmamba.models.aggregation.scans import (PAIR_SCANS, PEER_PAIR_SCANS, SINGLE_DIRECTIONS, ScanDirection, merge,
@@ -42,8 +43,15 @@ class DirectionalMamba(nn.Module):
         blocks = [self.layers[k % len(self.layers)] for k in range(sequences.shape[1])]
         outputs = parallel_blocks(blocks, sequences)
         if self.mlp is not None:
-            outputs = outputs + self.norm(self.mlp(outputs))
+            outputs = outputs + self.norm(self._mlp(outputs))
         return outputs
+
+    def _mlp(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() and x.requires_grad:
+            # the backward recomputes the 4x wider hidden layer (one matmul and a GELU) instead of keeping it and
+            # its GELU: about a quarter of the aggregation's training memory
+            return checkpoint(self.mlp, x, use_reentrant=False)
+        return self.mlp(x)
 
 
 def _tokens(feature: torch.Tensor) -> torch.Tensor:

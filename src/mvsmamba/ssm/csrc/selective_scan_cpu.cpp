@@ -155,22 +155,53 @@ inline __m256 exp_avx2(__m256 x) {
   return _mm256_mul_ps(p, _mm256_castsi256_ps(bits));
 }
 
-// 16 states in two registers; the read-out C . h of 8 steps is summed across lanes together (one transpose-add)
-// instead of step by step, which keeps horizontal additions off the loop.
+#ifdef __AVX512F__
+inline __m512 exp_avx512(__m512 x) {
+  x = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-87.0f)), _mm512_set1_ps(88.0f));
+  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
+                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
+  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
+  __m512 p = _mm512_set1_ps(1.9875691500e-4f);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
+  p = _mm512_fmadd_ps(_mm512_mul_ps(p, r), r, _mm512_add_ps(r, _mm512_set1_ps(1.0f)));
+  const __m512i bits = _mm512_slli_epi32(_mm512_add_epi32(_mm512_cvtps_epi32(n), _mm512_set1_epi32(127)), 23);
+  return _mm512_mul_ps(p, _mm512_castsi512_ps(bits));
+}
+#endif
+
+// 16 states in one AVX-512 register (or two AVX2 ones); the read-out C . h of 8 steps is summed across lanes
+// together (one transpose-add) instead of step by step, which keeps horizontal additions off the loop.
 template <>
 void state_loop<float, 16>(float* h, const float* A, const float* B, const float* C, const float* dt,
                            const float* drive, int64_t steps, int64_t, float* ys) {
+#ifdef __AVX512F__
+  __m512 state = _mm512_loadu_ps(h);
+  const __m512 a = _mm512_loadu_ps(A);
+#else
   __m256 h0 = _mm256_loadu_ps(h), h1 = _mm256_loadu_ps(h + 8);
   const __m256 a0 = _mm256_loadu_ps(A), a1 = _mm256_loadu_ps(A + 8);
+#endif
   __m256 products[8];
   int64_t j = 0;
   for (; j < steps; ++j) {
-    const __m256 step = _mm256_set1_ps(dt[j]), in = _mm256_set1_ps(drive[j]);
     const float* b_t = B + j * 16;
     const float* c_t = C + j * 16;
+#ifdef __AVX512F__
+    const __m512 step = _mm512_set1_ps(dt[j]), in = _mm512_set1_ps(drive[j]);
+    state = _mm512_fmadd_ps(exp_avx512(_mm512_mul_ps(step, a)), state, _mm512_mul_ps(in, _mm512_loadu_ps(b_t)));
+    const __m512 product = _mm512_mul_ps(state, _mm512_loadu_ps(c_t));
+    products[j & 7] = _mm256_add_ps(_mm512_castps512_ps256(product), _mm512_extractf32x8_ps(product, 1));
+#else
+    const __m256 step = _mm256_set1_ps(dt[j]), in = _mm256_set1_ps(drive[j]);
     h0 = _mm256_fmadd_ps(exp_avx2(_mm256_mul_ps(step, a0)), h0, _mm256_mul_ps(in, _mm256_loadu_ps(b_t)));
     h1 = _mm256_fmadd_ps(exp_avx2(_mm256_mul_ps(step, a1)), h1, _mm256_mul_ps(in, _mm256_loadu_ps(b_t + 8)));
     products[j & 7] = _mm256_fmadd_ps(h1, _mm256_loadu_ps(c_t + 8), _mm256_mul_ps(h0, _mm256_loadu_ps(c_t)));
+#endif
     if ((j & 7) == 7) {
       const __m256 s01 = _mm256_hadd_ps(products[0], products[1]), s23 = _mm256_hadd_ps(products[2], products[3]);
       const __m256 s45 = _mm256_hadd_ps(products[4], products[5]), s67 = _mm256_hadd_ps(products[6], products[7]);
@@ -186,8 +217,12 @@ void state_loop<float, 16>(float* h, const float* A, const float* B, const float
     for (float lane : lanes) acc += lane;
     ys[k] = acc;
   }
+#ifdef __AVX512F__
+  _mm512_storeu_ps(h, state);
+#else
   _mm256_storeu_ps(h, h0);
   _mm256_storeu_ps(h + 8, h1);
+#endif
 }
 #endif
 
