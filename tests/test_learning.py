@@ -1,5 +1,7 @@
 """The full network learns: a few hundred steps on a tiny synthetic set cut the held-out depth error well below
 the untrained network's, through the same config, data module, LightningModule and callbacks as `src/train.py`."""
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -29,4 +31,31 @@ def test_validation_error_falls_well_below_the_untrained_network(compose_config,
     # measured on the 2-core CI machine: 99.6 mm -> 42.7 mm after 240 steps (0.43x)
     assert trained < 0.6 * untrained
     assert metrics.results["val"]["prec_4mm"] > 1.5 * untrained_prec
-    assert trainer.checkpoint_callback.last_model_path
+    last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    assert last.is_file() and torch.load(last, weights_only=True)["global_step"] == trainer.global_step
+
+    # the test pipeline on the trained weights: depth maps -> fused point cloud -> DTU accuracy / completeness (mm)
+    # against the synthetic scan's official-format ground truth, better than the untrained network's
+    import json
+
+    from mvsmamba.data.synthetic.dtu_eval_gt import write_dtu_eval_ground_truth
+    from mvsmamba.tasks import evaluate
+
+    out = Path(cfg.paths.output_dir)
+    gt = write_dtu_eval_ground_truth(out / "dtu_gt", ["scan8"], image_size=(128, 128), n_views=49)
+    clouds = {}
+    for name, ckpt in (("trained", last), ("untrained", "null")):
+        evaluate(compose_config("eval", [
+            f"aggregation={aggregation}", *TINY, f"ckpt_path={ckpt}", f"eval.output_dir={out / name}",
+            f"eval.dtu_gt_dir={gt}", "+trainer.limit_test_batches=4", "data.eval_batch_size=4",
+            # a lenient filter, so that the untrained network's cloud is not empty
+            "fusion=standard", "fusion.min_sources=2", "fusion.confidence_threshold=0.0"]))
+        record = json.loads((out / "results.json").read_text())
+        clouds[name] = record["point_clouds"]["dtu"]["scan8"]
+        assert (out / name / "predictions" / "scan8" / "depth_est" / "00000000.png").is_file()
+        assert (out / name / "points" / "scan8.ply").is_file() and record["fusion"]["scan8"]["points"] > 0
+        assert "method=standard" in clouds[name]["fusion"]
+    print(f"DTU protocol on the fused cloud: {clouds}")
+    for key in ("acc", "comp", "overall"):
+        assert 0 < clouds["trained"][key] < 20
+    assert clouds["trained"]["overall"] < clouds["untrained"]["overall"]

@@ -1,14 +1,25 @@
 depth_metrics:
   _target_: mvsmamba.callbacks.DepthMetricsCallback
   thresholds: [1.0, 2.0, 4.0]
+# the best epoch by validation MAE
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: "epoch_{epoch:03d}"
   monitor: val/mae
   mode: min
-  save_last: true
+  save_last: false
   auto_insert_metric_name: false
+# checkpoints/last.ckpt after every epoch, whatever the metric did (what ckpt_path=last resumes). Lightning's
+# save_last only refreshes last.ckpt when a new best was saved, which would resume from an older epoch.
+last_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  every_n_epochs: 1
+  enable_version_counter: false
 # SIGTERM / SIGUSR1 (SLURM pre-emption): save checkpoints/last.ckpt at the next batch boundary, then exit
 preemption:
   _target_: mvsmamba.callbacks.PreemptionCheckpoint
