@@ -16,6 +16,26 @@ FILES = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCh
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 
 
+def damage_file(path, data, kinds, garbage, garble_rows=None) -> str:
+    """Damage the text file ``path`` in one of ``kinds`` (drawn): drop a line, replace a token of a line (one of
+    ``garble_rows``, default any) by a ``garbage`` string, drop a token, truncate, or leave it; returns the kind."""
+    lines = path.read_text().splitlines()
+    kind = data.draw(st.sampled_from(kinds))
+    row = data.draw(st.sampled_from(garble_rows if kind == "garble" and garble_rows else range(len(lines))))
+    tokens = lines[row].split() or [""]
+    position = data.draw(st.integers(0, len(tokens) - 1))
+    edits = {
+        "drop_line": lambda: lines[:row] + lines[row + 1:],
+        "garble": lambda: lines[:row] + [" ".join(tokens[:position] + [data.draw(st.sampled_from(garbage))]
+                                                  + tokens[position + 1:])] + lines[row + 1:],
+        "drop_token": lambda: lines[:row] + [" ".join(tokens[:position] + tokens[position + 1:])] + lines[row + 1:],
+        "truncate": lambda: lines[:row],
+        "none": lambda: lines,
+    }
+    path.write_text("\n".join(edits[kind]()) + "\n")
+    return kind
+
+
 @st.composite
 def cameras(draw):
     rotation, _ = np.linalg.qr(np.array(draw(st.lists(finite, min_size=9, max_size=9))).reshape(3, 3) + 5 * np.eye(3))
@@ -41,24 +61,15 @@ def _same_camera(a: Camera, b: Camera) -> bool:
 def test_a_damaged_camera_file_is_rejected_naming_it_or_reads_back_exactly(tmp_path, camera, data):
     path = tmp_path / "00000003_cam.txt"
     write_cam_file(path, camera)
-    lines = path.read_text().splitlines()
-    damage = data.draw(st.sampled_from(["drop_line", "garble_number", "truncate", "none"]))
-    if damage == "drop_line":
-        del lines[data.draw(st.integers(0, len(lines) - 1))]
-    elif damage == "garble_number":
-        numeric = [i for i, line in enumerate(lines) if line.strip() and line.split()[0][0] in "-0123456789"]
-        row = data.draw(st.sampled_from(numeric))
-        tokens = lines[row].split()
-        tokens[data.draw(st.integers(0, len(tokens) - 1))] = data.draw(st.sampled_from(["nan?", "1,5", "x", "--1"]))
-        lines[row] = " ".join(tokens)
-    elif damage == "truncate":
-        lines = lines[:data.draw(st.integers(0, len(lines) - 1))]
-    path.write_text("\n".join(lines) + "\n")
+    numeric = [i for i, line in enumerate(path.read_text().splitlines())
+               if line.strip() and line.split()[0][0] in "-0123456789"]
+    damage = damage_file(path, data, ("drop_line", "garble", "truncate", "none"), ["nan?", "1,5", "x", "--1"],
+                         garble_rows=numeric)
     try:
         back = read_cam_file(path)
     except MVSDataError as error:
         assert str(path) in str(error)
-        if damage == "garble_number":
+        if damage == "garble":
             assert "line" in str(error)
         return
     # what parses must be exactly what was written (a dropped blank separator line is harmless)
@@ -93,20 +104,7 @@ def pair_lists(draw):
 def test_a_damaged_pair_file_is_rejected_naming_it_and_the_line_or_reads_back_exactly(tmp_path, pairs, data):
     path = tmp_path / "pair.txt"
     write_pair_file(path, pairs)
-    lines = path.read_text().splitlines()
-    damage = data.draw(st.sampled_from(["drop_line", "garble", "drop_token", "none"]))
-    row = data.draw(st.integers(0, len(lines) - 1))
-    if damage == "drop_line":
-        del lines[row]
-    elif damage == "garble":
-        tokens = lines[row].split()
-        tokens[data.draw(st.integers(0, len(tokens) - 1))] = data.draw(st.sampled_from(["a", "1.5", "-", "3x"]))
-        lines[row] = " ".join(tokens)
-    elif damage == "drop_token":
-        tokens = lines[row].split()
-        del tokens[data.draw(st.integers(0, len(tokens) - 1))]
-        lines[row] = " ".join(tokens)
-    path.write_text("\n".join(lines) + "\n")
+    damage = damage_file(path, data, ("drop_line", "garble", "drop_token", "none"), ["a", "1.5e", "-", "3x"])
     try:
         back = read_pair_file(path)
     except MVSDataError as error:
