@@ -259,8 +259,12 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
             write_scan_pairs(predictions / scan, dataset.scan_pairs(scan))
         record["predictions"] = str(predictions)
         if eval_cfg.get("fuse", True):
-            record["fusion"] = {scan: {k: r[k] for k in ("ply", "points", "fusion")}
-                                for scan, r in fuse_predictions(cfg, predictions, points, scans).items()}
+            from mvsmamba.loggers import log_point_cloud
+
+            fused = fuse_predictions(cfg, predictions, points, scans)
+            for scan, r in fused.items():  # 3D objects for the loggers that show them (wandb, tensorboard)
+                log_point_cloud(trainer.loggers, r["ply"], f"points/{scan}")
+            record["fusion"] = {scan: {k: r[k] for k in ("ply", "points", "fusion")} for scan, r in fused.items()}
             record["point_clouds"] = point_cloud_metrics(cfg, points, scans)
     n_params = sum(p.numel() for p in model.net.parameters())
     write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback), **record)

@@ -60,7 +60,7 @@ def test_test_only_sets_predict_through_the_eval_task(compose_config, tmp_path, 
     assert [ref for ref, _ in pairs] == [0, 1] and all(s in (0, 1) for _, sources in pairs for s, _ in sources)
 
 
-def test_eval_writes_maps_fuses_them_and_a_rerun_skips_what_is_written(compose_config, tmp_path):
+def test_eval_writes_maps_fuses_them_and_a_rerun_skips_what_is_written(compose_config, tmp_path, monkeypatch):
     import json
 
     from mvsmamba.data.io import read_cam_file, read_pfm
@@ -71,7 +71,14 @@ def test_eval_writes_maps_fuses_them_and_a_rerun_skips_what_is_written(compose_c
                  # untrained weights: a lenient filter so that the cloud is not empty
                  "fusion=standard", "fusion.min_sources=1", "fusion.confidence_threshold=0.0",
                  "fusion.max_relative_diff=0.5", "fusion.max_dist=20"]
-    evaluate(compose_config("eval", overrides))
+    pytest.importorskip("tensorboard")
+    logged = []
+    from mvsmamba import loggers
+
+    real = loggers.log_point_cloud
+    monkeypatch.setattr(loggers, "log_point_cloud", lambda *a, **k: logged.append(real(*a, **k)))
+    evaluate(compose_config("eval", [*overrides, "logger=tensorboard"]))
+    assert logged == [1]  # the fused cloud went to TensorBoard as a 3D object
     folder = tmp_path / "eval" / "predictions" / "scan1"
     depth = read_pfm(folder / "depth_est" / "00000002.pfm")
     cam = read_cam_file(folder / "cams" / "00000002_cam.txt")
