@@ -165,8 +165,8 @@ def _skip_written(datamodule, predictions: Path) -> list[int]:
     from mvsmamba.callbacks.predictions import is_written
 
     dataset = _test_dataset(datamodule)
-    keep = [i for i in range(len(dataset)) if not is_written(predictions / dataset.sample_key(i)[0],
-                                                             dataset.sample_key(i)[1])]
+    keys = [dataset.sample_key(i) for i in range(len(dataset))]
+    keep = [i for i, (scan, ref) in enumerate(keys) if not is_written(predictions / scan, ref)]
     if len(keep) < len(dataset):
         log.info("%d of %d views already written under %s (eval.overwrite=true redoes them)",
                  len(dataset) - len(keep), len(dataset), predictions)
