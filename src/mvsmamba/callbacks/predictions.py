@@ -1,4 +1,5 @@
-"""Write what the test loop predicts in the MVSNet output layout, ready for fusion (:mod:`mvsmamba.fusion`).
+"""Write what the test loop predicts in the MVSNet output layout that :mod:`mvsmamba.fusion.scan` reads
+(its :func:`~mvsmamba.fusion.scan.view_paths` names the files).
 
 Per scan folder under ``output_dir``: ``depth_est/{ref:08d}.pfm`` (depth, scene units) and ``.png`` (colour map with
 a colour bar), ``confidence/{ref:08d}.pfm`` (final stage) and ``_stage1..3.pfm`` (earlier stages at full size, for
@@ -12,28 +13,18 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-import numpy as np
-import torch
 from lightning.pytorch.callbacks import Callback
 
 from mvsmamba.data.io import Camera, write_cam_file, write_image, write_pair_file, write_pfm
+from mvsmamba.fusion.scan import CONFIDENCE_FILES, confidence_path, view_paths
 
-STAGE_SUFFIXES = ("_stage1", "_stage2", "_stage3", "")  # the last stage's map has no suffix
-
-
-def prediction_paths(scan_dir: str | Path, ref: int) -> dict[str, Path]:
-    """The files :class:`PredictionWriter` writes for reference view ``ref`` of one scan folder."""
-    scan_dir = Path(scan_dir)
-    name = f"{ref:08d}"
-    return {"depth": scan_dir / "depth_est" / f"{name}.pfm", "depth_png": scan_dir / "depth_est" / f"{name}.png",
-            "confidence": scan_dir / "confidence" / f"{name}.pfm",
-            "confidence_png": scan_dir / "confidence" / f"{name}.png",
-            "cam": scan_dir / "cams" / f"{name}_cam.txt", "image": scan_dir / "images" / f"{name}.jpg"}
+#: the four stages' confidence files, coarsest first (the last stage's has no suffix)
+STAGE_SUFFIXES = CONFIDENCE_FILES["stage_product"]
 
 
 def is_written(scan_dir: str | Path, ref: int) -> bool:
     """Whether an earlier run already wrote view ``ref`` (the files fusion needs)."""
-    paths = prediction_paths(scan_dir, ref)
+    paths = view_paths(scan_dir, ref)
     return all(paths[k].is_file() for k in ("depth", "confidence", "cam", "image"))
 
 
@@ -64,10 +55,10 @@ class PredictionWriter(Callback):
         ranges = batch["depth_values"].double().cpu().numpy()
         images = batch["imgs"][:, 0].permute(0, 2, 3, 1).float().cpu().numpy()
         for i, (scan, ref) in enumerate(zip(batch["scan"], batch["ref_view"].tolist())):
-            paths = prediction_paths(self.scan_dir(scan), int(ref))
+            paths = view_paths(self.scan_dir(scan), int(ref))
             write_pfm(paths["depth"], depth[i])
             for suffix, confidence in zip(STAGE_SUFFIXES, stages[i]):
-                write_pfm(paths["confidence"].with_name(f"{int(ref):08d}{suffix}.pfm"), confidence)
+                write_pfm(confidence_path(self.scan_dir(scan), int(ref), suffix), confidence)
             lo, hi = float(ranges[i, 0]), float(ranges[i, -1])
             write_cam_file(paths["cam"], Camera(extrinsics[i], intrinsics[i], lo, (hi - lo) / 192, 192, hi))
             write_image(paths["image"], images[i])
@@ -89,4 +80,4 @@ def write_scan_pairs(scan_dir: Path, pairs: list[tuple[int, list[tuple[int, floa
     return path
 
 
-__all__ = ["PredictionWriter", "is_written", "prediction_paths", "write_scan_pairs"]
+__all__ = ["PredictionWriter", "is_written", "write_scan_pairs"]

@@ -15,7 +15,7 @@ from torch.utils.data import DataLoader, Dataset, default_collate
 
 from mvsmamba.data.io import MVSDataError
 from mvsmamba.data.registry import get_dataset
-from mvsmamba.data.sampling import EpochKeyed, EpochSampler, ResumableDataLoader
+from mvsmamba.data.sampling import DatasetWrapper, EpochKeyed, EpochSampler, ResumableDataLoader
 
 SPLITS = ("train", "val", "test")
 
@@ -51,16 +51,10 @@ BAD_SAMPLE_ERRORS = (MVSDataError, FileNotFoundError)
 BAD_SAMPLES_KEY = "bad_samples"
 
 
-class SkipBadSamples(Dataset):
+class SkipBadSamples(DatasetWrapper):
     """Wraps a data set so that a sample whose files are broken becomes ``{"bad_samples": [message]}`` instead of an
     exception; :func:`collate_skipping` drops such samples from the batch and keeps their messages under
     ``"bad_samples"``, so the count survives DataLoader worker processes."""
-
-    def __init__(self, dataset: Dataset):
-        self.dataset = dataset
-
-    def __len__(self) -> int:
-        return len(self.dataset)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict:
         try:
@@ -68,11 +62,6 @@ class SkipBadSamples(Dataset):
         except BAD_SAMPLE_ERRORS as error:
             index = key[1] if isinstance(key, tuple) else key
             return {BAD_SAMPLES_KEY: [f"sample {index}: {error}"]}
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "dataset":  # not yet set (unpickling in a worker)
-            raise AttributeError(name)
-        return getattr(self.dataset, name)
 
 
 def collate_skipping(samples: list[dict]) -> dict:

@@ -53,15 +53,24 @@ class EpochSampler(Sampler):
         return self.num_samples
 
 
-class EpochKeyed(Dataset):
-    """Takes the ``(epoch, index)`` keys of :class:`EpochSampler`: sets the wrapped data set's epoch (if it has
-    ``set_epoch``) and returns its sample ``index``; a plain integer key reads the sample as it is."""
+class DatasetWrapper(Dataset):
+    """A data set in front of ``dataset``: same length, and its attributes (samples, scan_pairs, ...) show through."""
 
     def __init__(self, dataset: Dataset):
         self.dataset = dataset
 
     def __len__(self) -> int:
         return len(self.dataset)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "dataset":  # not yet set (unpickling in a worker)
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+
+class EpochKeyed(DatasetWrapper):
+    """Takes the ``(epoch, index)`` keys of :class:`EpochSampler`: sets the wrapped data set's epoch (if it has
+    ``set_epoch``) and returns its sample ``index``; a plain integer key reads the sample as it is."""
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict:
         if isinstance(key, tuple):
@@ -70,11 +79,6 @@ class EpochKeyed(Dataset):
             if set_epoch is not None:
                 set_epoch(epoch)
         return self.dataset[key]
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "dataset":  # not yet set (unpickling in a worker)
-            raise AttributeError(name)
-        return getattr(self.dataset, name)
 
 
 class ResumableDataLoader(DataLoader):

@@ -30,7 +30,7 @@ from mvsmamba.fusion.dynamic import dtu_dynamic_fusion, tanks_dynamic_fusion
 from mvsmamba.fusion.ply import write_ply, write_sidecar
 from mvsmamba.fusion.standard import StandardFusion
 
-__all__ = ["fuse_scan", "load_view", "CONFIDENCE_FILES", "FUSIONS", "main"]
+__all__ = ["fuse_scan", "load_view", "view_paths", "CONFIDENCE_FILES", "FUSIONS", "main"]
 
 PathLike = str | Path
 
@@ -39,6 +39,20 @@ CONFIDENCE_FILES = {
     "final": ("",),
     "stage_product": ("_stage1", "_stage2", "_stage3", ""),
 }
+
+
+def view_paths(scan_dir: PathLike, view: int) -> dict[str, Path]:
+    """The files of view ``view`` in a prediction folder (layout above; ``*_png`` are the pictures beside the maps,
+    ``confidence`` the final stage's, other stages by :func:`confidence_path`)."""
+    scan_dir, name = Path(scan_dir), f"{view:08d}"
+    return {"depth": scan_dir / "depth_est" / f"{name}.pfm", "depth_png": scan_dir / "depth_est" / f"{name}.png",
+            "confidence": confidence_path(scan_dir, view), "confidence_png": scan_dir / "confidence" / f"{name}.png",
+            "cam": scan_dir / "cams" / f"{name}_cam.txt", "image": scan_dir / "images" / f"{name}.jpg"}
+
+
+def confidence_path(scan_dir: PathLike, view: int, suffix: str = "") -> Path:
+    """``confidence/{view:08d}{suffix}.pfm``: suffix "" for the final stage, "_stage1".."_stage3" for the others."""
+    return Path(scan_dir) / "confidence" / f"{view:08d}{suffix}.pfm"
 
 
 def _resized(array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -52,15 +66,15 @@ def load_view(scan_dir: PathLike, view: int, confidence: str = "final", device: 
     """Read view ``view`` of ``scan_dir`` (layout above) as a :class:`FusionView` on ``device``."""
     if confidence not in CONFIDENCE_FILES:
         raise ValueError(f"confidence must be one of {sorted(CONFIDENCE_FILES)}, got {confidence!r}")
-    scan_dir = Path(scan_dir)
-    depth = read_pfm(scan_dir / "depth_est" / f"{view:08d}.pfm")
+    paths = view_paths(scan_dir, view)
+    depth = read_pfm(paths["depth"])
     if depth.ndim != 2:
-        raise MVSDataError(f"{scan_dir / 'depth_est' / f'{view:08d}.pfm'}: expected a one-channel depth map")
+        raise MVSDataError(f"{paths['depth']}: expected a one-channel depth map")
     conf = np.ones_like(depth)
     for suffix in CONFIDENCE_FILES[confidence]:
-        conf = conf * _resized(read_pfm(scan_dir / "confidence" / f"{view:08d}{suffix}.pfm"), depth.shape)
-    cam = read_cam_file(scan_dir / "cams" / f"{view:08d}_cam.txt")
-    image = _resized(read_image(scan_dir / "images" / f"{view:08d}.jpg"), depth.shape)
+        conf = conf * _resized(read_pfm(confidence_path(scan_dir, view, suffix)), depth.shape)
+    cam = read_cam_file(paths["cam"])
+    image = _resized(read_image(paths["image"]), depth.shape)
     image8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)  # a quarter of the float memory
 
     def tensor(a):
