@@ -4,6 +4,8 @@ The source has a plain C interface (no torch headers), so ``g++`` compiles it in
 is cached under ``$MVSMAMBA_KERNEL_CACHE`` (default ``~/.cache/mvsmamba/kernels``), keyed by the source, the flags
 and the CPU, and loaded with ctypes. Without a compiler, or with ``MVSMAMBA_CPU_KERNEL=0``, :func:`load` returns None
 and the caller falls back to the pure-PyTorch backend. ``python -m mvsmamba.ssm.cpu_kernel`` builds it ahead of time.
+``MVSMAMBA_KERNEL_FLAGS`` adds compiler flags (part of the cache key), e.g. ``-mno-avx512f`` to build the AVX2 paths
+on an AVX-512 machine, as the tests do.
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ SOURCE = Path(__file__).with_name("csrc") / "selective_scan_cpu.cpp"
 _FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-fopenmp-simd", "-fPIC", "-shared",
           "-std=c++17", "-pthread"]
 _THREAD_FLAGS = (["-fopenmp"], [])
-_FUNCTIONS = ("mvsmamba_scan_forward_f32", "mvsmamba_scan_forward_f64",
+_FUNCTIONS = ("mvsmamba_scan_forward_f32", "mvsmamba_scan_forward_f64", "mvsmamba_scan_forward_lanes_f32",
               "mvsmamba_scan_backward_f32", "mvsmamba_scan_backward_f64")
 
 
@@ -41,9 +43,13 @@ def _cpu_identity() -> str:
         return platform.processor()
 
 
+def _flags() -> list[str]:
+    return [*_FLAGS, *os.environ.get("MVSMAMBA_KERNEL_FLAGS", "").split()]
+
+
 def _library_path(compiler: str) -> Path:
     key = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), " ".join([compiler, *_FLAGS, str(_THREAD_FLAGS)]).encode(),
+    for part in (SOURCE.read_bytes(), " ".join([compiler, *_flags(), str(_THREAD_FLAGS)]).encode(),
                  platform.machine().encode(),
                  _cpu_identity().encode()):
         key.update(part)
@@ -70,7 +76,7 @@ def build() -> Path:
     with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
         partial = Path(scratch) / target.name
         for threading in _THREAD_FLAGS:
-            result = subprocess.run([compiler, *_FLAGS, *threading, str(SOURCE), "-o", str(partial)],
+            result = subprocess.run([compiler, *_flags(), *threading, str(SOURCE), "-o", str(partial)],
                                     capture_output=True, text=True)
             if result.returncode == 0:
                 os.replace(partial, target)

@@ -446,23 +446,29 @@ _KERNEL_DTYPES = {torch.float32: "f32", torch.float64: "f64"}
 _KERNEL_MAX_STATE = 256  # the kernel's stack buffers
 
 
-def _kernel_call(name: str, dtype: torch.dtype, *args) -> None:
-    """Call kernel function ``name`` (forward/backward) for ``dtype``; tensors and None become pointers, bools and
-    ints C integers; the thread count (torch's) is appended."""
-    library = cpu_kernel.load()
+def _kernel_status(function: str, *args) -> int:
+    """Call kernel function ``mvsmamba_scan_<function>`` and return its status; tensors and None become pointers,
+    bools and ints C integers; the thread count (torch's) is appended."""
     converted = [ctypes.c_int(a) if isinstance(a, bool)
                  else cpu_kernel.pointer(a) if a is None or isinstance(a, Tensor) else ctypes.c_int64(a)
                  for a in args]
-    status = getattr(library, f"mvsmamba_scan_{name}_{_KERNEL_DTYPES[dtype]}")(
-        *converted, ctypes.c_int(torch.get_num_threads()))
+    return getattr(cpu_kernel.load(), f"mvsmamba_scan_{function}")(*converted, ctypes.c_int(torch.get_num_threads()))
+
+
+def _kernel_call(name: str, dtype: torch.dtype, *args) -> None:
+    """Call kernel function ``name`` (forward/backward) for ``dtype``, which must accept its arguments."""
+    status = _kernel_status(f"{name}_{_KERNEL_DTYPES[dtype]}", *args)
     if status != 0:
         raise RuntimeError(f"selective_scan: the cpu kernel's {name} refused its arguments (status {status})")
 
 
 class _KernelScan(torch.autograd.Function):
-    """The whole scan on the C++ kernel: forward(u, delta, A, B_t, C_t, D, z, delta_bias, delta_softplus) with
+    """The whole scan on the C++ kernel: forward(u, delta, A, B, C, D, z, delta_bias, delta_softplus) with
     u, delta, z (batch, dim, L), A (dim, N), B_t, C_t (batch, G, L, N) (time-major), D, delta_bias (dim,) or None,
-    all contiguous and of one dtype -> y (batch, dim, L) and the last state (batch, dim, N)."""
+    all contiguous and of one dtype -> y (batch, dim, L) and the last state (batch, dim, N).
+
+    The forward runs the kernel's channels-in-lanes path where it applies (float32, N = 16, whole vectors of
+    channels per group) and otherwise the per-channel one."""
 
     @staticmethod
     def forward(ctx, u, delta, A, B_t, C_t, D, z, delta_bias, delta_softplus):
@@ -473,8 +479,11 @@ class _KernelScan(torch.autograd.Function):
         checkpoints = u.new_empty(batch, dim, n_chunks, d_state) if any(ctx.needs_input_grad) else None
         y = u.new_empty(batch, dim, length)
         last_state = u.new_empty(batch, dim, d_state)
-        _kernel_call("forward", u.dtype, u, delta, A, B_t, C_t, D, z, delta_bias, y, last_state, checkpoints, *sizes)
-        ctx.save_for_backward(u, delta, A, B_t, C_t, D, z, delta_bias, checkpoints)
+        outputs = (y, last_state, checkpoints)
+        inputs = (u, delta, A, B_t, C_t, D, z, delta_bias)
+        if u.dtype != torch.float32 or _kernel_status("forward_lanes_f32", *inputs, *outputs, *sizes) != 0:
+            _kernel_call("forward", u.dtype, *inputs, *outputs, *sizes)
+        ctx.save_for_backward(*inputs, checkpoints)
         ctx.sizes = sizes
         ctx.set_materialize_grads(False)
         return y, last_state

@@ -226,6 +226,288 @@ void state_loop<float, 16>(float* h, const float* A, const float* B, const float
 }
 #endif
 
+// ---- float forward with channels in the vector lanes ------------------------------------------------------------
+// The per-channel loop above spends most of its time on one horizontal read-out sum per step. Here W channels of one
+// group share a register: lane l holds channel d0 + l, and state n of all W channels is register h[n]. B_t[n] and
+// C_t[n] are the same for every lane (one group), so they are broadcasts; the read-out C . h is a vertical FMA
+// chain; exp is a table-based exp2 of about eight instructions, and softplus, the D skip and the silu(z) gate are
+// computed in the same (time, lane) layout. Each chunk's rows of delta, u and z are brought into that layout with
+// W x W in-register transposes, and y goes back the same way.
+#if defined(__AVX512F__) || defined(MVSMAMBA_AVX2)
+constexpr float kLog2e = 1.44269504088896341f;
+
+#ifdef __AVX512F__
+struct Lanes {
+  static constexpr int W = 16;
+  using V = __m512;
+  static V zero() { return _mm512_setzero_ps(); }
+  static V set(float x) { return _mm512_set1_ps(x); }
+  static V load(const float* p) { return _mm512_load_ps(p); }
+  static V loadu(const float* p) { return _mm512_loadu_ps(p); }
+  static void store(float* p, V v) { _mm512_store_ps(p, v); }
+  static void storeu(float* p, V v) { _mm512_storeu_ps(p, v); }
+  static V broadcast(const float* p) { return _mm512_set1_ps(*p); }
+  static V mul(V a, V b) { return _mm512_mul_ps(a, b); }
+  static V add(V a, V b) { return _mm512_add_ps(a, b); }
+  static V fma(V a, V b, V c) { return _mm512_fmadd_ps(a, b, c); }
+  static V max(V a, V b) { return _mm512_max_ps(a, b); }
+  static V min(V a, V b) { return _mm512_min_ps(a, b); }
+  static V negative_abs(V x) { return _mm512_or_ps(x, _mm512_set1_ps(-0.0f)); }
+  static V select_above(V x, float limit, V above, V below) {  // x > limit ? above : below
+    return _mm512_mask_blend_ps(_mm512_cmp_ps_mask(x, _mm512_set1_ps(limit), _CMP_GT_OQ), below, above);
+  }
+  // 1 / x: the 14-bit estimate and one Newton step (relative error about 2^-27)
+  static V reciprocal(V x) {
+    const V r = _mm512_rcp14_ps(x);
+    return _mm512_mul_ps(r, _mm512_fnmadd_ps(x, r, _mm512_set1_ps(2.0f)));
+  }
+
+  // 2^(x a2) = 2^floor(n) * 2^(k/32) * 2^f with n = round(32 x a2) / 32 = floor(n) + k/32 and |f| <= 1/64: the
+  // tables hold 2^(k/32) and its products with the coefficients of a degree-2 minimax polynomial for 2^f - 1
+  // (relative error 5e-8), so that the polynomial is two FMAs. scalef gives 0 and inf beyond the float range.
+  struct Exp2 {
+    V low, high, low1, high1, low2, high2;
+    Exp2() {
+      alignas(64) float table[3][32];
+      for (int k = 0; k < 32; ++k) {
+        const double power = std::exp2(k / 32.0);
+        table[0][k] = static_cast<float>(power);
+        table[1][k] = static_cast<float>(power * 0.6931573152542114);
+        table[2][k] = static_cast<float>(power * 0.24022690951824188);
+      }
+      low = _mm512_load_ps(table[0]), high = _mm512_load_ps(table[0] + 16);
+      low1 = _mm512_load_ps(table[1]), high1 = _mm512_load_ps(table[1] + 16);
+      low2 = _mm512_load_ps(table[2]), high2 = _mm512_load_ps(table[2] + 16);
+    }
+    V operator()(V x, V a2) const {
+      const V magic = _mm512_set1_ps(393216.0f);  // 1.5 * 2^18, where the spacing of floats is 1/32
+      const V shifted = _mm512_fmadd_ps(x, a2, magic);
+      const V n = _mm512_sub_ps(shifted, magic);
+      const V f = _mm512_fmsub_ps(x, a2, n);
+      const __m512i k = _mm512_castps_si512(shifted);  // its low 5 bits are k
+      const V q = _mm512_fmadd_ps(f, _mm512_permutex2var_ps(low2, k, high2), _mm512_permutex2var_ps(low1, k, high1));
+      return _mm512_scalef_ps(_mm512_fmadd_ps(f, q, _mm512_permutex2var_ps(low, k, high)), n);
+    }
+  };
+
+  // rows[0..15] -> their transpose, in place (unpack within 128-bit blocks, then move the blocks)
+  static void transpose(V* r) {
+    V u[16];
+    for (int i = 0; i < 16; i += 4) {
+      const V t0 = _mm512_unpacklo_ps(r[i], r[i + 1]), t1 = _mm512_unpackhi_ps(r[i], r[i + 1]);
+      const V t2 = _mm512_unpacklo_ps(r[i + 2], r[i + 3]), t3 = _mm512_unpackhi_ps(r[i + 2], r[i + 3]);
+      u[i] = _mm512_shuffle_ps(t0, t2, 0x44), u[i + 1] = _mm512_shuffle_ps(t0, t2, 0xEE);
+      u[i + 2] = _mm512_shuffle_ps(t1, t3, 0x44), u[i + 3] = _mm512_shuffle_ps(t1, t3, 0xEE);
+    }
+    for (int k = 0; k < 4; ++k) {  // u[i + k] holds columns k, k + 4, k + 8, k + 12 of rows i..i+3
+      const V v = _mm512_shuffle_f32x4(u[k], u[4 + k], 0x88), w = _mm512_shuffle_f32x4(u[k], u[4 + k], 0xDD);
+      const V v2 = _mm512_shuffle_f32x4(u[8 + k], u[12 + k], 0x88), w2 = _mm512_shuffle_f32x4(u[8 + k], u[12 + k], 0xDD);
+      r[k] = _mm512_shuffle_f32x4(v, v2, 0x88), r[k + 8] = _mm512_shuffle_f32x4(v, v2, 0xDD);
+      r[k + 4] = _mm512_shuffle_f32x4(w, w2, 0x88), r[k + 12] = _mm512_shuffle_f32x4(w, w2, 0xDD);
+    }
+  }
+};
+#else
+struct Lanes {
+  static constexpr int W = 8;
+  using V = __m256;
+  static V zero() { return _mm256_setzero_ps(); }
+  static V set(float x) { return _mm256_set1_ps(x); }
+  static V load(const float* p) { return _mm256_load_ps(p); }
+  static V loadu(const float* p) { return _mm256_loadu_ps(p); }
+  static void store(float* p, V v) { _mm256_store_ps(p, v); }
+  static void storeu(float* p, V v) { _mm256_storeu_ps(p, v); }
+  static V broadcast(const float* p) { return _mm256_broadcast_ss(p); }
+  static V mul(V a, V b) { return _mm256_mul_ps(a, b); }
+  static V add(V a, V b) { return _mm256_add_ps(a, b); }
+  static V fma(V a, V b, V c) { return _mm256_fmadd_ps(a, b, c); }
+  static V max(V a, V b) { return _mm256_max_ps(a, b); }
+  static V min(V a, V b) { return _mm256_min_ps(a, b); }
+  static V negative_abs(V x) { return _mm256_or_ps(x, _mm256_set1_ps(-0.0f)); }
+  static V select_above(V x, float limit, V above, V below) {
+    return _mm256_blendv_ps(below, above, _mm256_cmp_ps(x, _mm256_set1_ps(limit), _CMP_GT_OQ));
+  }
+  static V reciprocal(V x) {  // 12-bit estimate and one Newton step (relative error about 2^-23)
+    const V r = _mm256_rcp_ps(x);
+    return _mm256_mul_ps(r, _mm256_fnmadd_ps(x, r, _mm256_set1_ps(2.0f)));
+  }
+
+  // as the AVX-512 one with a table of 2^(k/8), a degree-3 polynomial on |f| <= 1/16 (relative error 3e-8) and
+  // the power of two added to the exponent bits; arguments are clamped to [-127, 127] (so 2^127 stands for inf)
+  // and results below 2^-125 are 0
+  struct Exp2 {
+    V table;
+    Exp2() {
+      alignas(32) float values[8];
+      for (int k = 0; k < 8; ++k) values[k] = static_cast<float>(std::exp2(k / 8.0));
+      table = _mm256_load_ps(values);
+    }
+    V operator()(V x, V a2) const {
+      const V y = _mm256_min_ps(_mm256_max_ps(_mm256_mul_ps(x, a2), _mm256_set1_ps(-127.0f)), _mm256_set1_ps(127.0f));
+      const V magic = _mm256_set1_ps(1572864.0f);  // 1.5 * 2^20, where the spacing of floats is 1/8
+      const V shifted = _mm256_add_ps(y, magic);
+      const V n = _mm256_sub_ps(shifted, magic);
+      const V f = _mm256_sub_ps(y, n);
+      const __m256i eighths = _mm256_sub_epi32(_mm256_castps_si256(shifted), _mm256_castps_si256(magic));
+      const V fraction = _mm256_permutevar8x32_ps(table, eighths);  // low 3 bits = k
+      V p = _mm256_fmadd_ps(_mm256_set1_ps(0.0554962232708931f), f, _mm256_set1_ps(0.2402576357126236f));
+      p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(0.6931472420692444f));
+      p = _mm256_mul_ps(p, f);
+      const V mantissa = _mm256_fmadd_ps(p, fraction, fraction);
+      const __m256i power = _mm256_slli_epi32(_mm256_srai_epi32(eighths, 3), 23);
+      const V value = _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(mantissa), power));
+      return _mm256_and_ps(value, _mm256_cmp_ps(n, _mm256_set1_ps(-125.0f), _CMP_GE_OQ));
+    }
+  };
+
+  static void transpose(V* r) {
+    const V t0 = _mm256_unpacklo_ps(r[0], r[1]), t1 = _mm256_unpackhi_ps(r[0], r[1]);
+    const V t2 = _mm256_unpacklo_ps(r[2], r[3]), t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    const V t4 = _mm256_unpacklo_ps(r[4], r[5]), t5 = _mm256_unpackhi_ps(r[4], r[5]);
+    const V t6 = _mm256_unpacklo_ps(r[6], r[7]), t7 = _mm256_unpackhi_ps(r[6], r[7]);
+    const V u0 = _mm256_shuffle_ps(t0, t2, 0x44), u1 = _mm256_shuffle_ps(t0, t2, 0xEE);
+    const V u2 = _mm256_shuffle_ps(t1, t3, 0x44), u3 = _mm256_shuffle_ps(t1, t3, 0xEE);
+    const V u4 = _mm256_shuffle_ps(t4, t6, 0x44), u5 = _mm256_shuffle_ps(t4, t6, 0xEE);
+    const V u6 = _mm256_shuffle_ps(t5, t7, 0x44), u7 = _mm256_shuffle_ps(t5, t7, 0xEE);
+    r[0] = _mm256_permute2f128_ps(u0, u4, 0x20), r[1] = _mm256_permute2f128_ps(u1, u5, 0x20);
+    r[2] = _mm256_permute2f128_ps(u2, u6, 0x20), r[3] = _mm256_permute2f128_ps(u3, u7, 0x20);
+    r[4] = _mm256_permute2f128_ps(u0, u4, 0x31), r[5] = _mm256_permute2f128_ps(u1, u5, 0x31);
+    r[6] = _mm256_permute2f128_ps(u2, u6, 0x31), r[7] = _mm256_permute2f128_ps(u3, u7, 0x31);
+  }
+};
+#endif
+
+// Applies when every block of W channels lies in one group.
+inline bool lanes_apply(const Problem& p) { return p.dim % Lanes::W == 0 && (p.dim / p.groups) % Lanes::W == 0; }
+
+// rows[l * stride + j] (W rows, `steps` columns) -> lanes[j * pitch + l], W x W tiles at a time
+inline void rows_to_lanes(const float* rows, int64_t stride, int64_t steps, float* lanes, int64_t pitch) {
+  constexpr int W = Lanes::W;
+  int64_t j = 0;
+  for (; j + W <= steps; j += W) {
+    Lanes::V tile[W];
+    for (int l = 0; l < W; ++l) tile[l] = Lanes::loadu(rows + l * stride + j);
+    Lanes::transpose(tile);
+    for (int k = 0; k < W; ++k) Lanes::store(lanes + (j + k) * pitch, tile[k]);
+  }
+  for (; j < steps; ++j)
+    for (int l = 0; l < W; ++l) lanes[j * pitch + l] = rows[l * stride + j];
+}
+
+// the inverse: lanes[j * pitch + l] -> rows[l * stride + j]
+inline void lanes_to_rows(const float* lanes, int64_t pitch, int64_t steps, float* rows, int64_t stride) {
+  constexpr int W = Lanes::W;
+  int64_t j = 0;
+  for (; j + W <= steps; j += W) {
+    Lanes::V tile[W];
+    for (int k = 0; k < W; ++k) tile[k] = Lanes::load(lanes + (j + k) * pitch);
+    Lanes::transpose(tile);
+    for (int l = 0; l < W; ++l) Lanes::storeu(rows + l * stride + j, tile[l]);
+  }
+  for (; j < steps; ++j)
+    for (int l = 0; l < W; ++l) rows[l * stride + j] = lanes[j * pitch + l];
+}
+
+// torch's softplus (threshold 20) for x = delta + bias: max(x, 0) + log1p(e), e = exp(-|x|) in (0, 1], as
+// 2 atanh(s), s = e / (2 + e), by its odd series to s^13 (relative error below 1e-8)
+inline Lanes::V softplus_lanes(Lanes::V x, const Lanes::Exp2& exp2) {
+  using L = Lanes;
+  const L::V e = exp2(L::negative_abs(x), L::set(kLog2e));
+  const L::V s = L::mul(e, L::reciprocal(L::add(e, L::set(2.0f)))), s2 = L::mul(s, s);
+  L::V p = L::fma(L::set(1.0f / 13.0f), s2, L::set(1.0f / 11.0f));
+  p = L::fma(p, s2, L::set(1.0f / 9.0f));
+  p = L::fma(p, s2, L::set(1.0f / 7.0f));
+  p = L::fma(p, s2, L::set(1.0f / 5.0f));
+  p = L::fma(p, s2, L::set(1.0f / 3.0f));
+  p = L::fma(p, s2, L::set(1.0f));
+  const L::V soft = L::fma(L::add(s, s), p, L::max(x, L::zero()));
+  return L::select_above(x, 20.0f, x, soft);
+}
+
+// z * sigmoid(z), with z clamped to [-88, 88] inside the exp so that it stays finite
+inline Lanes::V silu_lanes(Lanes::V z, const Lanes::Exp2& exp2) {
+  using L = Lanes;
+  const L::V clamped = L::min(L::max(z, L::set(-88.0f)), L::set(88.0f));
+  return L::mul(z, L::reciprocal(L::add(L::set(1.0f), exp2(clamped, L::set(-kLog2e)))));
+}
+// Keeps the thread's denormals-are-zero and flush-to-zero modes on while it lives: a decay far below the float
+// range would otherwise make every later multiplication with that state take a microcode assist.
+class FlushDenormals {
+ public:
+  FlushDenormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040); }
+  ~FlushDenormals() { _mm_setcsr(saved_); }
+
+ private:
+  unsigned saved_;
+};
+
+template <int NS>
+void forward_lanes(const float* u, const float* delta, const float* A, const float* B, const float* C,
+                   const float* D, const float* z, const float* delta_bias, float* out, float* last,
+                   float* checkpoints, const Problem& p, int threads) {
+  using L = Lanes;
+  using V = L::V;
+  constexpr int W = L::W;
+  const int64_t length = p.length, per_group = p.dim / p.groups, n_chunks = p.n_chunks(), blocks = p.dim / W;
+  const L::Exp2 exp2;
+  parallel_for(p.batch * blocks, threads, [&](int64_t task) {
+    const FlushDenormals flush;
+    const int64_t b = task / blocks, d0 = (task % blocks) * W, g = d0 / per_group;
+    const float* B_g = B + (b * p.groups + g) * length * NS;
+    const float* C_g = C + (b * p.groups + g) * length * NS;
+    const int64_t first = b * p.dim + d0;  // the block's first channel
+    alignas(64) float a2[NS][W], state[NS][W], lane_bias[W], lane_skip[W];
+    alignas(64) float delta_t[kMaxChunk][W], u_t[kMaxChunk][W], z_t[kMaxChunk][W], y_t[kMaxChunk][W];
+    for (int l = 0; l < W; ++l) {
+      for (int n = 0; n < NS; ++n) a2[n][l] = A[(d0 + l) * NS + n] * kLog2e;
+      lane_bias[l] = delta_bias ? delta_bias[d0 + l] : 0.0f;
+      lane_skip[l] = D ? D[d0 + l] : 0.0f;
+    }
+    const V bias = L::load(lane_bias), skip = L::load(lane_skip);
+    V h[NS];
+    for (int n = 0; n < NS; ++n) h[n] = L::zero();
+    auto copy_state = [&](float* target, int64_t stride) {  // h -> target[lane * stride + n]
+      for (int n = 0; n < NS; ++n) L::store(state[n], h[n]);
+      for (int l = 0; l < W; ++l)
+        for (int n = 0; n < NS; ++n) target[l * stride + n] = state[n][l];
+    };
+    for (int64_t c = 0; c < n_chunks; ++c) {
+      const int64_t t0 = c * p.chunk, steps = std::min(p.chunk, length - t0), rows = first * length + t0;
+      if (checkpoints) copy_state(checkpoints + (first * n_chunks + c) * NS, n_chunks * NS);
+      rows_to_lanes(delta + rows, length, steps, delta_t[0], W);
+      rows_to_lanes(u + rows, length, steps, u_t[0], W);
+      if (z) rows_to_lanes(z + rows, length, steps, z_t[0], W);
+      // the next chunk's rows of delta, u and z are fetched into L2 while this one is scanned, a few lines a step
+      const int64_t next = t0 + p.chunk, next_steps = std::min(p.chunk, length - next);
+      const int64_t lines = next_steps > 0 ? (next_steps + 15) / 16 : 0, prefetches = 3 * W * lines;
+      int64_t issued = 0;
+      for (int64_t j = 0; j < steps; ++j) {
+        for (const int64_t stop = (j + 1) * prefetches / steps; issued < stop; ++issued) {
+          const int64_t array = issued / (W * lines), l = issued / lines % W, line = issued % lines;
+          const float* source = array == 0 ? delta : array == 1 ? u : z;
+          if (source) __builtin_prefetch(source + (first + l) * length + next + line * 16, 0, 2);
+        }
+        const V raw = L::add(L::load(delta_t[j]), bias), u_j = L::load(u_t[j]);
+        const V step = p.softplus ? softplus_lanes(raw, exp2) : raw, in = L::mul(step, u_j);
+        const float* b_t = B_g + (t0 + j) * NS;
+        const float* c_t = C_g + (t0 + j) * NS;
+        V y_even = L::zero(), y_odd = L::zero();  // two read-out chains, half as long
+#pragma GCC unroll 16
+        for (int n = 0; n < NS; ++n) {
+          h[n] = L::fma(exp2(step, L::load(a2[n])), h[n], L::mul(in, L::broadcast(b_t + n)));
+          if (n % 2 == 0) y_even = L::fma(h[n], L::broadcast(c_t + n), y_even);
+          else y_odd = L::fma(h[n], L::broadcast(c_t + n), y_odd);
+        }
+        const V y = L::fma(skip, u_j, L::add(y_even, y_odd));
+        L::store(y_t[j], z ? L::mul(y, silu_lanes(L::load(z_t[j]), exp2)) : y);
+      }
+      lanes_to_rows(y_t[0], W, steps, out + rows, length);
+    }
+    if (last) copy_state(last + first * NS, NS);
+  });
+}
+#endif
+
 template <typename T, int NS>
 void forward(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, const T* z,
              const T* delta_bias, T* out, T* last, T* checkpoints, const Problem& p, int threads) {
@@ -413,5 +695,23 @@ extern "C" {
 
 MVSMAMBA_DEFINE(f32, float)
 MVSMAMBA_DEFINE(f64, double)
+
+// The forward with channels in the vector lanes, same arguments as mvsmamba_scan_forward_f32. Returns 0, or 1
+// where it does not apply (N != 16, blocks of W channels crossing groups, a build without AVX2): the caller then
+// uses mvsmamba_scan_forward_f32.
+int mvsmamba_scan_forward_lanes_f32(const float* u, const float* delta, const float* A, const float* B,
+                                    const float* C, const float* D, const float* z, const float* delta_bias,
+                                    float* out, float* last, float* checkpoints, int64_t batch, int64_t dim,
+                                    int64_t length, int64_t n_state, int64_t groups, int64_t chunk, int softplus,
+                                    int threads) {
+#if defined(__AVX512F__) || defined(MVSMAMBA_AVX2)
+  const Problem problem{batch, dim, length, n_state, groups, chunk, softplus != 0};
+  if (n_state != 16 || chunk > kMaxChunk || !lanes_apply(problem)) return 1;
+  forward_lanes<16>(u, delta, A, B, C, D, z, delta_bias, out, last, checkpoints, problem, threads);
+  return 0;
+#else
+  return 1;
+#endif
+}
 
 }  // extern "C"

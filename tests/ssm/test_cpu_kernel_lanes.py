@@ -1,0 +1,151 @@
+"""The C++ kernel's float32 forward with channels in the vector lanes (16 channels per AVX-512 register, 8 per AVX2
+one), held to the sequential reference: ragged tiles and chunks, every option, extreme arguments, and the AVX2 and
+plain builds of the same source compiled on this machine."""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from mvsmamba.ssm import cpu_kernel, selective_scan_reference
+from mvsmamba.ssm.selective_scan import selective_scan_cpu
+
+from test_selective_scan import assert_matches, compare_backends, make_inputs
+
+scan_module = importlib.import_module("mvsmamba.ssm.selective_scan")
+pytestmark = pytest.mark.skipif(cpu_kernel.load() is None, reason=f"no cpu kernel: {cpu_kernel.unavailable_reason()}")
+
+
+@pytest.fixture
+def kernel_calls(monkeypatch):
+    """The kernel functions the scan called, with the status each returned."""
+    calls = []
+    original = scan_module._kernel_status
+
+    def spy(function, *args):
+        status = original(function, *args)
+        calls.append((function, status))
+        return status
+
+    monkeypatch.setattr(scan_module, "_kernel_status", spy)
+    return calls
+
+
+def lanes_ran(calls) -> bool:
+    return ("forward_lanes_f32", 0) in calls
+
+
+@pytest.mark.parametrize("length", [1, 15, 16, 17, 64, 65, 203])
+def test_lanes_forward_and_gradients_match_reference(length, kernel_calls):
+    # 32 channels in 2 groups: whole vectors of channels per group at both widths; lengths around the 8/16-step
+    # transpose tiles and the 64-step chunks
+    compare_backends(make_inputs(dim=32, length=length, d_state=16, groups=2), backend="cpu")
+    assert lanes_ran(kernel_calls)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [dict(use_z=False, use_D=False, use_bias=False), dict(use_z=False), dict(groups=None), dict(groups=4, c_groups=2)],
+    ids=["bare", "no-z", "shared-BC", "different-groups"],
+)
+@pytest.mark.parametrize("delta_softplus", [False, True])
+def test_lanes_forward_across_options(options, delta_softplus, kernel_calls):
+    inputs = make_inputs(dim=64, length=70, d_state=16, **{"groups": 2, **options})
+    compare_backends(inputs, delta_softplus=delta_softplus, backend="cpu")
+    compare_backends(inputs, delta_softplus=delta_softplus, return_last_state=False, backend="cpu")
+    assert lanes_ran(kernel_calls)
+
+
+def test_shapes_the_lanes_do_not_take_fall_back_to_the_per_channel_loop(kernel_calls):
+    # 8 channels per group is less than one AVX-512 vector: the per-channel path, with the same results
+    inputs = make_inputs(dim=24, length=40, d_state=16, groups=3)
+    compare_backends(inputs, backend="cpu")
+    assert ("forward_f32", 0) in kernel_calls
+
+
+def extreme_inputs():
+    """Decays far below the float range, softplus far into both tails and past its threshold, z in the
+    saturated range of the sigmoid."""
+    inputs = make_inputs(batch=1, dim=32, length=300, d_state=16, groups=2, seed=3)
+    gen = torch.Generator().manual_seed(4)
+    inputs["delta"] = 60.0 * torch.randn(inputs["u"].shape, generator=gen)  # softplus(x) for |x| up to ~250
+    inputs["A"] = -torch.logspace(-3, 2, 16).expand(32, 16).contiguous()  # dt |A| from ~0 to ~2.5e4
+    inputs["z"] = 40.0 * torch.randn(inputs["u"].shape, generator=gen)
+    return inputs
+
+
+def test_lanes_extreme_arguments_stay_finite_and_match(kernel_calls):
+    inputs = extreme_inputs()
+    y, last = selective_scan_cpu(**inputs, delta_softplus=True, return_last_state=True)
+    ref_y, ref_last = selective_scan_reference(**{k: v.double() if v is not None else None for k, v in inputs.items()},
+                                               delta_softplus=True, return_last_state=True)
+    assert lanes_ran(kernel_calls)
+    assert torch.isfinite(y).all() and torch.isfinite(last).all()
+    assert_matches(y.double(), ref_y, rel=1e-5, what="y")
+    assert_matches(last.double(), ref_last, rel=1e-5, what="last_state")
+
+
+def test_lanes_exp_is_accurate_per_step():
+    # one step from h = 0 and then one from a known state isolates exp(dt A): y_1 = C (exp(dt A) h_0 + dt B u)
+    dim, n = 16, 16
+    A = -torch.linspace(0.01, 40.0, n).expand(dim, n).contiguous()
+    delta = torch.linspace(0.001, 3.0, dim)[None, :, None].expand(1, dim, 2).contiguous()
+    u = torch.ones(1, dim, 2)
+    B = torch.zeros(1, 1, n, 2)
+    B[..., 0] = 1.0  # h_0 = dt_0 * 1, nothing added at step 1
+    C = torch.zeros(1, 1, n, 2)
+    C[..., 1] = 1.0
+    y = selective_scan_cpu(u, delta, A, B, C)
+    expected = (delta[0, :, 0, None].double() * torch.exp(delta[0, :, 1, None].double() * A.double())).sum(-1)
+    torch.testing.assert_close(y[0, :, 1].double(), expected, rtol=2e-7, atol=0)
+
+
+_PROBE = """
+import json, sys, torch
+sys.path.insert(0, {tests!r})
+from mvsmamba.ssm import cpu_kernel, selective_scan_reference
+from test_selective_scan import make_inputs, run_with_grads
+from mvsmamba.ssm.selective_scan import selective_scan_cpu
+import importlib
+module = importlib.import_module("mvsmamba.ssm.selective_scan")
+assert cpu_kernel.load() is not None, cpu_kernel.unavailable_reason()
+calls = []
+original = module._kernel_status
+module._kernel_status = lambda f, *a: calls.append((f, original(f, *a))) or calls[-1][1]
+errors = {{}}
+for length in (5, 64, 131):
+    inputs = make_inputs(dim=32, length=length, d_state=16, groups=2)
+    ref, ref_grads = run_with_grads(selective_scan_reference, inputs, delta_softplus=True)
+    out, grads = run_with_grads(selective_scan_cpu, inputs, delta_softplus=True)
+    for name, a, b in [("y", out[0], ref[0]), ("last", out[1], ref[1])] + [(k, grads[k], ref_grads[k]) for k in grads]:
+        errors[f"{{name}}@{{length}}"] = ((a - b).abs().max() / b.abs().max()).item()
+print(json.dumps({{"errors": errors, "lanes": ["forward_lanes_f32", 0] in [list(c) for c in calls]}}))
+"""
+
+
+@pytest.mark.parametrize("flags, lanes", [("-mno-avx512f", True), ("-mno-avx512f -mno-avx2 -mno-fma", False)],
+                         ids=["avx2", "plain"])
+def test_other_instruction_sets_build_and_match(flags, lanes, tmp_path):
+    # the AVX2 lanes and the plain C++ loops, built from the same source with the instruction sets switched off
+    env = dict(os.environ, MVSMAMBA_KERNEL_FLAGS=flags, MVSMAMBA_KERNEL_CACHE=str(tmp_path))
+    tests = os.path.dirname(__file__)
+    done = subprocess.run([sys.executable, "-c", _PROBE.format(tests=tests)], env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["lanes"] is lanes
+    worst = max(result["errors"].values())
+    assert worst <= 2e-5, result["errors"]
+
+
+def test_the_kernel_leaves_the_threads_float_modes_as_it_found_them():
+    # the lanes path switches flush-to-zero on inside its tasks; torch's own work on the same threads afterwards
+    # must still produce denormals
+    selective_scan_cpu(**make_inputs(dim=64, length=300, d_state=16, groups=2), delta_softplus=True)
+    tiny = torch.full((1 << 22,), 1e-38) / 100.0  # large enough to run on every intra-op thread
+    assert (tiny > 0).all()
