@@ -108,6 +108,12 @@ def _bandwidth_gb_s() -> float:
     return 2 * source.numel() * 4 / best / 1e9
 
 
+def _seconds(work) -> float:
+    start = time.perf_counter()
+    work()
+    return time.perf_counter() - start
+
+
 def _time_once(inputs: dict, backend: str, threads: int) -> float:
     default = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -140,6 +146,12 @@ def time_scan(shape: tuple[int, int, int, int], backends: tuple[str, ...], repea
     d_state = inputs["A"].shape[1]
     traffic = 4 * (4 * batch * dim * length + 2 * batch * groups * d_state * length)
     result["bandwidth_estimate_s"] = traffic / (bandwidth_gb_s * 1e9)
+    # part of every call: the fresh output's first touch (page faults and zeroing by the OS; glibc maps
+    # allocations above 32 MB anew each time), measured as filling a new tensor of y's size minus an old one
+    old = torch.empty(batch, dim, length)
+    fill_new = statistics.median(_seconds(lambda: torch.empty(batch, dim, length).fill_(1.0)) for _ in range(repeats))
+    fill_old = statistics.median(_seconds(lambda: old.fill_(1.0)) for _ in range(repeats))
+    result["output_first_touch_s"] = max(0.0, fill_new - fill_old)
     result["state_updates"] = batch * dim * length * d_state
     return result
 
@@ -206,7 +218,8 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"  {name:14s} (batch, dim, L, groups)={shape}: "
                   + ", ".join(f"{b} {figures[b]:.3f} s" for b in backends)
                   + f"; {figures['speedup_over_loop']:.0f}x the loop, {figures['over_bandwidth_estimate']:.1f}x the "
-                  f"bandwidth estimate {figures['bandwidth_estimate_s'] * 1e3:.1f} ms")
+                  f"bandwidth estimate {figures['bandwidth_estimate_s'] * 1e3:.1f} ms; of the call, "
+                  f"{figures['output_first_touch_s'] * 1e3:.1f} ms is the new output's first touch")
     print(json.dumps(result))
     return result
 
