@@ -1,4 +1,4 @@
-"""The cost regularizer's oneDNN paths (conv3d through mkldnn, the spatial-only transposed convolution as a 2-D one)
+"""The cost regularizer's 2-D path (the hypotheses folded into the batch)
 against PyTorch's own Conv3d/ConvTranspose3d modules: outputs, gradients and batch-norm statistics."""
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import mvsmamba.models.regularizer as regularizer
 from mvsmamba.models.regularizer import CostRegularizer
 
 
-def run(module, volume, monkeypatch, onednn: bool):
+def run(module, volume, monkeypatch, slices: bool):
     """Logits, the gradients of a fixed projection of them (input and every parameter) and the BN buffers after
     one training forward."""
-    monkeypatch.setattr(regularizer, "_onednn_applies", regularizer._onednn_applies if onednn else lambda *a: False)
+    monkeypatch.setattr(regularizer, "_slices_apply", regularizer._slices_apply if slices else lambda *a: False)
     module = copy.deepcopy(module).train()
     x = volume.clone().requires_grad_()
     logits = module(x)
@@ -25,12 +25,12 @@ def run(module, volume, monkeypatch, onednn: bool):
 
 
 @pytest.mark.parametrize("batch, groups, depth, height, width", [(1, 8, 8, 32, 40), (2, 4, 4, 16, 24), (1, 4, 1, 16, 16)])
-def test_onednn_paths_equal_the_plain_modules(batch, groups, depth, height, width, monkeypatch):
+def test_slices_path_equals_the_plain_modules(batch, groups, depth, height, width, monkeypatch):
     torch.manual_seed(0)
     module = CostRegularizer(groups, 8)
     volume = torch.randn(batch, groups, depth, height, width)
-    fast, fast_grads, fast_buffers = run(module, volume, monkeypatch, onednn=True)
-    plain, plain_grads, plain_buffers = run(module, volume, monkeypatch, onednn=False)
+    fast, fast_grads, fast_buffers = run(module, volume, monkeypatch, slices=True)
+    plain, plain_grads, plain_buffers = run(module, volume, monkeypatch, slices=False)
     assert fast.shape == (batch, depth, height, width)
     torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-5)
     for name, grad in plain_grads.items():
@@ -41,13 +41,13 @@ def test_onednn_paths_equal_the_plain_modules(batch, groups, depth, height, widt
         torch.testing.assert_close(fast_buffers[name], buffer, msg=name)
 
 
-def test_onednn_is_taken_on_cpu_float32_only(monkeypatch):
+def test_slices_path_is_taken_on_cpu_float32_only(monkeypatch):
     volume = torch.zeros(1, 4, 2, 8, 8)
     weight = torch.zeros(1)
-    assert regularizer._onednn_applies(volume, weight) is torch.backends.mkldnn.is_available()
-    assert not regularizer._onednn_applies(volume.double(), weight.double())
+    assert regularizer._slices_apply(volume, weight) is torch.backends.mkldnn.is_available()
+    assert not regularizer._slices_apply(volume.double(), weight.double())
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        assert not regularizer._onednn_applies(volume, weight)
+        assert not regularizer._slices_apply(volume, weight)
 
 
 def test_bfloat16_autocast_still_runs_the_regularizer():

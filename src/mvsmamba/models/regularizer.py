@@ -6,34 +6,38 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def _onednn_applies(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """True for float32 CPU work outside autocast, where oneDNN (mkldnn) can run the convolution directly."""
+def _slices_apply(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    """True for float32 CPU work outside autocast. There the regularizer runs as 2-D convolutions over the
+    hypotheses folded into the batch: PyTorch sends 3-D convolutions of a batch-1 volume, forward and backward, to
+    its slow reference loop (its oneDNN test sizes a 5-D input by N*C*D*H, small for a few hypotheses), 3-20x slower
+    here, while 2-D ones of batch B*D go to oneDNN."""
     return (x.device.type == "cpu" and x.dtype == torch.float32 and weight.dtype == torch.float32
             and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
             and not torch.is_autocast_enabled("cpu"))
 
 
-def conv3d(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
-    """``conv(x)``, through oneDNN on CPU. PyTorch's own choice sends these volumes at batch 1 to its slow reference
-    loop (it sizes a 5-D input by N*C*D*H, which is small for a few hypotheses), 10-20x slower here."""
-    if _onednn_applies(x, conv.weight) and conv.padding_mode == "zeros" and not isinstance(conv.padding, str):
-        return torch.mkldnn_convolution(x, conv.weight, conv.bias, conv.padding, conv.stride, conv.dilation,
-                                        conv.groups)
-    return conv(x)
+def _conv_slices(x: torch.Tensor, conv: nn.Conv3d, depth: int) -> torch.Tensor:
+    """``conv`` (stride 1 and "same" padding in depth) on slices x (B*D, C, H, W) -> (B*D, O, H', W'). A kernel
+    deeper than 1 sees each slice stacked with its neighbours (zeros beyond the ends) as one 2-D convolution."""
+    kernel_depth = conv.kernel_size[0]
+    if conv.stride[0] != 1 or conv.dilation[0] != 1 or 2 * conv.padding[0] != kernel_depth - 1:
+        raise ValueError(f"{conv}: slices need stride 1 and 'same' padding in depth")
+    weight = conv.weight
+    if kernel_depth > 1:
+        slices, channels, height, width = x.shape
+        pad = conv.padding[0]
+        volume = F.pad(x.view(slices // depth, depth, channels, height, width), (0, 0, 0, 0, 0, 0, pad, pad))
+        x = torch.cat([volume[:, k:k + depth] for k in range(kernel_depth)], dim=2)
+        x = x.view(slices, kernel_depth * channels, height, width)
+        weight = weight.transpose(1, 2).reshape(weight.shape[0], kernel_depth * channels, *weight.shape[3:])
+    else:
+        weight = weight[:, :, 0]
+    return F.conv2d(x, weight, conv.bias, conv.stride[1:], conv.padding[1:], conv.dilation[1:], conv.groups)
 
 
-def conv_transpose3d(x: torch.Tensor, conv: nn.ConvTranspose3d) -> torch.Tensor:
-    """``conv(x)`` for a spatial-only (1 x k x k) transposed convolution, as a 2-D one over the hypotheses folded
-    into the batch on CPU (PyTorch's 3-D choice at batch 1 is the slow reference loop, as in :func:`conv3d`)."""
-    spatial_only = (conv.kernel_size[0] == 1 and conv.stride[0] == 1 and conv.padding[0] == 0
-                    and conv.output_padding[0] == 0 and conv.dilation[0] == 1)
-    if not (spatial_only and _onednn_applies(x, conv.weight)):
-        return conv(x)
-    batch, channels, depth, height, width = x.shape
-    flat = x.transpose(1, 2).reshape(batch * depth, channels, height, width)
-    y = F.conv_transpose2d(flat, conv.weight[:, :, 0], conv.bias, conv.stride[1:], conv.padding[1:],
-                           conv.output_padding[1:], conv.groups, conv.dilation[1:])
-    return y.view(batch, depth, *y.shape[1:]).transpose(1, 2).contiguous()
+def _batch_norm_slices(x: torch.Tensor, norm: nn.BatchNorm3d) -> torch.Tensor:
+    """BatchNorm3d over (B, C, D, H, W) is the same per-channel normalisation of the slices (B*D, C, H, W)."""
+    return norm(x.unsqueeze(2)).squeeze(2)
 
 
 class ConvBnReLU3D(nn.Module):
@@ -43,15 +47,21 @@ class ConvBnReLU3D(nn.Module):
         self.bn = nn.BatchNorm3d(out_channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.bn(conv3d(x, self.conv)), inplace=True)
+        return F.relu(self.bn(self.conv(x)), inplace=True)
+
+    def forward_slices(self, x: torch.Tensor, depth: int) -> torch.Tensor:
+        """The same on slices (B*D, C, H, W) of a volume with D hypotheses."""
+        return F.relu(_batch_norm_slices(_conv_slices(x, self.conv, depth), self.bn), inplace=True)
 
 
 class _UpConvBnReLU3D(nn.Sequential):
-    """[ConvTranspose3d, BatchNorm3d, ReLU] (the release's layer indices 0, 1, 2), with the transposed convolution
-    through :func:`conv_transpose3d`."""
+    """[ConvTranspose3d (1 x 3 x 3), BatchNorm3d, ReLU]: the release's layer indices 0, 1, 2."""
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self[2](self[1](conv_transpose3d(x, self[0])))
+    def forward_slices(self, x: torch.Tensor, depth: int) -> torch.Tensor:
+        conv = self[0]
+        y = F.conv_transpose2d(x, conv.weight[:, :, 0], conv.bias, conv.stride[1:], conv.padding[1:],
+                               conv.output_padding[1:], conv.groups, conv.dilation[1:])
+        return self[2](_batch_norm_slices(y, self[1]))
 
 
 def _down(cin: int, cout: int, stride: int) -> ConvBnReLU3D:
@@ -89,6 +99,8 @@ class CostRegularizer(nn.Module):
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
         """volume (B, G, D, H, W), H and W multiples of 8 -> logits (B, D, H, W)."""
+        if _slices_apply(volume, self.conv0.conv.weight):
+            return self.forward_slices(volume)
         conv0 = self.conv0(volume)
         conv2 = self.conv2(self.conv1(conv0))
         conv4 = self.conv4(self.conv3(conv2))
@@ -96,4 +108,18 @@ class CostRegularizer(nn.Module):
         x = conv4 + self.conv7(x)
         x = conv2 + self.conv9(x)
         x = conv0 + self.conv11(x)
-        return conv3d(x, self.prob).squeeze(1)
+        return self.prob(x).squeeze(1)
+
+    def forward_slices(self, volume: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` with the hypotheses folded into the batch, as 2-D convolutions (see :func:`_slices_apply`);
+        the same parameters and the same results."""
+        batch, groups, depth, height, width = volume.shape
+        x = volume.transpose(1, 2).reshape(batch * depth, groups, height, width)
+        conv0 = self.conv0.forward_slices(x, depth)
+        conv2 = self.conv2.forward_slices(self.conv1.forward_slices(conv0, depth), depth)
+        conv4 = self.conv4.forward_slices(self.conv3.forward_slices(conv2, depth), depth)
+        x = self.conv6.forward_slices(self.conv5.forward_slices(conv4, depth), depth)
+        x = conv4 + self.conv7.forward_slices(x, depth)
+        x = conv2 + self.conv9.forward_slices(x, depth)
+        x = conv0 + self.conv11.forward_slices(x, depth)
+        return _conv_slices(x, self.prob, depth).view(batch, depth, height, width)
