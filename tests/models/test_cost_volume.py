@@ -61,6 +61,8 @@ def test_group_correlation_is_the_mean_inner_product_per_group(channels, groups)
     per = channels // groups
     expected = (warped.view(2, groups, per, 3, 6, 5) * reference.view(2, groups, per, 1, 6, 5)).mean(2)
     torch.testing.assert_close(cost, expected, rtol=1e-6, atol=1e-6)
+    with torch.no_grad():  # the accumulating loop that inference takes
+        torch.testing.assert_close(group_correlation(reference, warped, groups), expected, rtol=1e-6, atol=1e-6)
     weights = torch.randn(cost.shape, generator=gen)
     grads = torch.autograd.grad((cost * weights).sum(), [reference, warped])
     expected_grads = torch.autograd.grad((expected * weights).sum(), [reference, warped])

@@ -58,7 +58,10 @@ def group_correlation(reference: torch.Tensor, warped: torch.Tensor, groups: int
     per_group = channels // groups
     ref = reference.view(batch, groups, per_group, 1, height, width)
     src = warped.view(batch, groups, per_group, num, height, width)
-    # accumulated channel by channel, so no (B, C, D, H, W) product is formed: 5x faster than (src * ref).mean(2)
+    if torch.is_grad_enabled() and (src.requires_grad or ref.requires_grad):
+        # the loop below would cost a zero-filled full-size gradient per channel in the backward
+        return (src * ref).mean(2)
+    # without autograd, accumulated channel by channel: no (B, C, D, H, W) product, 5x faster than the mean
     cost = src[:, :, 0] * ref[:, :, 0]
     for k in range(1, per_group):
         cost = cost.addcmul_(src[:, :, k], ref[:, :, k])

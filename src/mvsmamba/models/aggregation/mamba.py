@@ -59,9 +59,12 @@ def _tokens(feature: torch.Tensor) -> torch.Tensor:
     return feature.flatten(2).transpose(1, 2)
 
 
-def _image(tokens: torch.Tensor, h: int, w: int) -> torch.Tensor:
-    """(B, H*W, C) -> (B, C, H, W)."""
-    return tokens.transpose(1, 2).reshape(tokens.shape[0], -1, h, w)
+def _image(tokens: torch.Tensor, h: int, w: int, like: torch.Tensor) -> torch.Tensor:
+    """(B, H*W, C) -> (B, C, H, W) in the memory format of ``like`` (the module's input): a format that changed here
+    would be inherited by every later convolution, upsampling and sum of the FPN, and paid for in strided copies."""
+    image = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, h, w)
+    channels_last = like.is_contiguous(memory_format=torch.channels_last) and not like.is_contiguous()
+    return image.contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
 
 
 class DMModule(DirectionalMamba):
@@ -97,7 +100,7 @@ class DMModule(DirectionalMamba):
         tokens = torch.cat([_tokens(reference), _tokens(source)], dim=1)
         # merge sums the directions; a full-resolution scan (VMamba) visits each token in all of them
         merged = merge(super().forward(scan(tokens, indices)), indices, tokens.shape[1])
-        return _image(merged[:, : h * w], h, w), _image(merged[:, h * w:], h, w)
+        return _image(merged[:, : h * w], h, w, reference), _image(merged[:, h * w:], h, w, source)
 
 
 class SDMModule(DirectionalMamba):
@@ -127,7 +130,7 @@ class SDMModule(DirectionalMamba):
         if self.token_layout == "authors":
             n, k, length, _ = outputs.shape
             outputs = outputs.reshape(n, k, channels, length).transpose(2, 3)
-        return _image(merge(outputs, indices, hp * wp), hp, wp)[:, :, :h, :w]
+        return _image(merge(outputs, indices, hp * wp), hp, wp, feature)[:, :, :h, :w]
 
 
 @register_aggregation("mamba")
