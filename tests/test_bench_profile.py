@@ -36,6 +36,17 @@ def test_profile_reports_parameters_memory_and_time(capsys):
     assert result["resolution"] == "64x64" and '"params": 983228' in capsys.readouterr().out
 
 
+def test_every_variant_builds_as_training_composes_it():
+    # variants that extend another through a defaults list (the concatenation ablations) get its settings: the
+    # configs are composed by Hydra, not read as plain YAML
+    counts = {path.stem: sum(p.numel() for p in profile.build_net(path.stem).parameters())
+              for path in sorted(profile.AGGREGATION_CONFIGS.glob("*.yaml"))}
+    assert len(counts) >= 20
+    assert counts["dm_sdm"] == counts["concat_reference_static"] == 1_310_652 and counts["none"] == 983_228
+    dm = profile.build_net("concat_reference_static").feature.aggregation.dm["0"]
+    assert dm.dynamic is False and dm.reference_first is True
+
+
 def test_profile_lists_the_configs_on_a_bad_name():
     with pytest.raises(ValueError, match="dm_sdm"):
         profile.build_net("no_such_variant")

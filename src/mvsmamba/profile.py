@@ -31,15 +31,23 @@ AGGREGATION_CONFIGS = Path(__file__).resolve().parents[2] / "conf" / "aggregatio
 
 
 def build_net(aggregation: str = "dm_sdm") -> MVSMambaNet:
-    """The network with the default model settings and the aggregation of ``conf/aggregation/<aggregation>.yaml``."""
+    """The network of ``python src/train.py aggregation=<aggregation>``: the training config composed by Hydra (so
+    variants that extend another through a defaults list get its settings too) and its ``model.net`` built."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
     from hydra.utils import instantiate
-    from omegaconf import OmegaConf
 
     path = AGGREGATION_CONFIGS / f"{aggregation}.yaml"
     if not path.exists():
         known = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
         raise ValueError(f"unknown aggregation {aggregation!r}; configs in {AGGREGATION_CONFIGS}: {known}")
-    return MVSMambaNet(aggregation=instantiate(OmegaConf.load(path)))
+    overrides = [f"aggregation={aggregation}"]
+    if GlobalHydra.instance().is_initialized():  # inside a Hydra application: its config search path
+        config = compose(config_name="train", overrides=overrides)
+    else:
+        with initialize_config_dir(config_dir=str(AGGREGATION_CONFIGS.parent), version_base=None):
+            config = compose(config_name="train", overrides=overrides)
+    return instantiate(config.model.net)
 
 
 def synthetic_batch(batch: int = 1, views: int = 5, height: int = 512, width: int = 640,
