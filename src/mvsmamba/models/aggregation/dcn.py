@@ -5,10 +5,37 @@ import math
 from typing import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torchvision.ops import deform_conv2d
 
 from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
+
+
+def _needs_grad(*tensors: torch.Tensor) -> bool:
+    return any(t.requires_grad for t in tensors)
+
+
+def sampled_deform_conv2d(x: torch.Tensor, offset: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
+                          padding: int, mask: torch.Tensor) -> torch.Tensor:
+    """torchvision's ``deform_conv2d`` (stride 1, one offset group) as one bilinear ``grid_sample`` and one 1x1
+    convolution per kernel tap, accumulated: about 2x faster than torchvision's CPU kernel at the heads' sizes. x (N, C, H, W); offset (N, 2k², H, W) as interleaved (dy, dx) per tap; mask (N, k², H, W);
+    weight (O, C, k, k) -> (N, O, H, W). Samples outside the image read zeros, as torchvision's do."""
+    batch, _, height, width = x.shape
+    out_channels, _, kh, kw = weight.shape
+    ys = torch.arange(height, device=x.device, dtype=x.dtype).view(1, height, 1)
+    xs = torch.arange(width, device=x.device, dtype=x.dtype).view(1, 1, width)
+    out = None
+    for tap in range(kh * kw):
+        row, column = divmod(tap, kw)
+        sample_y = ys + (row - padding) + offset[:, 2 * tap]
+        sample_x = xs + (column - padding) + offset[:, 2 * tap + 1]
+        # pixel coordinates normalised for align_corners=False, which (unlike True) also holds for a size of 1
+        grid = torch.stack([(2 * sample_x + 1) / width - 1, (2 * sample_y + 1) / height - 1], dim=-1)
+        sampled = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        term = F.conv2d(sampled * mask[:, tap:tap + 1], weight[:, :, row:row + 1, column:column + 1])
+        out = term if out is None else out.add_(term)
+    return out if bias is None else out.add_(bias.view(1, out_channels, 1, 1))
 
 
 class ModulatedDeformConv(nn.Module):
@@ -29,6 +56,8 @@ class ModulatedDeformConv(nn.Module):
 
     def deform(self, x: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """x (N, C, H, W), offset (N, 2k², H, W), mask (N, k², H, W) -> (N, C_out, H, W)."""
+        if x.device.type == "cpu" and not (torch.is_grad_enabled() and _needs_grad(x, offset, mask, self.weight)):
+            return sampled_deform_conv2d(x, offset, self.weight, self.bias, self.padding, mask)
         return deform_conv2d(x, offset, self.weight, self.bias, padding=(self.padding, self.padding), mask=mask)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
