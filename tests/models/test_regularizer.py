@@ -13,11 +13,11 @@ from mvsmamba.models.regularizer import CostRegularizer
 
 def run(module, volume, monkeypatch, slices: bool):
     """Logits, the gradients of a fixed projection of them (input and every parameter) and the BN buffers after
-    one training forward."""
-    monkeypatch.setattr(regularizer, "_slices_apply", regularizer._slices_apply if slices else lambda *a: False)
+    one training forward, through the slices or through PyTorch's own 3-D modules."""
+    monkeypatch.setattr(regularizer, "_slices_apply", lambda *a: False)
     module = copy.deepcopy(module).train()
     x = volume.clone().requires_grad_()
-    logits = module(x)
+    logits = module.forward_slices(x) if slices else module(x)
     weights = torch.randn(logits.shape, generator=torch.Generator().manual_seed(1))
     (logits * weights).sum().backward()
     grads = {"input": x.grad, **{name: p.grad for name, p in module.named_parameters()}}
@@ -41,11 +41,12 @@ def test_slices_path_equals_the_plain_modules(batch, groups, depth, height, widt
         torch.testing.assert_close(fast_buffers[name], buffer, msg=name)
 
 
-def test_slices_path_is_taken_on_cpu_float32_only(monkeypatch):
+def test_slices_path_is_taken_for_batch_1_cpu_float32_only(monkeypatch):
     volume = torch.zeros(1, 4, 2, 8, 8)
     weight = torch.zeros(1)
     assert regularizer._slices_apply(volume, weight) is torch.backends.mkldnn.is_available()
     assert not regularizer._slices_apply(volume.double(), weight.double())
+    assert not regularizer._slices_apply(torch.zeros(2, 4, 2, 8, 8), weight)  # PyTorch's own oneDNN path is faster
     with torch.autocast("cpu", dtype=torch.bfloat16):
         assert not regularizer._slices_apply(volume, weight)
 

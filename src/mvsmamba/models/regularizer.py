@@ -7,11 +7,12 @@ from torch import nn
 
 
 def _slices_apply(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """True for float32 CPU work outside autocast. There the regularizer runs as 2-D convolutions over the
-    hypotheses folded into the batch: PyTorch sends 3-D convolutions of a batch-1 volume, forward and backward, to
-    its slow reference loop (its oneDNN test sizes a 5-D input by N*C*D*H, small for a few hypotheses), 3-20x slower
-    here, while 2-D ones of batch B*D go to oneDNN."""
-    return (x.device.type == "cpu" and x.dtype == torch.float32 and weight.dtype == torch.float32
+    """True for a batch-1 float32 CPU volume outside autocast. There the regularizer runs as 2-D convolutions over
+    the hypotheses folded into the batch: PyTorch sends 3-D convolutions of a batch-1 volume, forward and backward,
+    to its slow reference loop (its oneDNN test sizes a 5-D input by N*C*D*H, small for a few hypotheses), 3x slower
+    for the whole regularizer here, while 2-D ones of batch D go to oneDNN. From batch 2 on PyTorch itself picks
+    oneDNN, which is then 10-60 % faster than the slices."""
+    return (x.shape[0] == 1 and x.device.type == "cpu" and x.dtype == torch.float32 and weight.dtype == torch.float32
             and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
             and not torch.is_autocast_enabled("cpu"))
 
