@@ -118,9 +118,7 @@ def _time_once(inputs: dict, backend: str, threads: int) -> float:
     default = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        start = time.perf_counter()
-        selective_scan(**inputs, delta_softplus=True, backend=backend)
-        return time.perf_counter() - start
+        return _seconds(lambda: selective_scan(**inputs, delta_softplus=True, backend=backend))
     finally:
         torch.set_num_threads(default)
 

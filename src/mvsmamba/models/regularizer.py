@@ -102,25 +102,22 @@ class CostRegularizer(nn.Module):
         """volume (B, G, D, H, W), H and W multiples of 8 -> logits (B, D, H, W)."""
         if _slices_apply(volume, self.conv0.conv.weight):
             return self.forward_slices(volume)
-        conv0 = self.conv0(volume)
-        conv2 = self.conv2(self.conv1(conv0))
-        conv4 = self.conv4(self.conv3(conv2))
-        x = self.conv6(self.conv5(conv4))
-        x = conv4 + self.conv7(x)
-        x = conv2 + self.conv9(x)
-        x = conv0 + self.conv11(x)
-        return self.prob(x).squeeze(1)
+        return self.prob(self._unet(volume, lambda layer, x: layer(x))).squeeze(1)
 
     def forward_slices(self, volume: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` with the hypotheses folded into the batch, as 2-D convolutions (see :func:`_slices_apply`);
         the same parameters and the same results."""
         batch, groups, depth, height, width = volume.shape
-        x = volume.transpose(1, 2).reshape(batch * depth, groups, height, width)
-        conv0 = self.conv0.forward_slices(x, depth)
-        conv2 = self.conv2.forward_slices(self.conv1.forward_slices(conv0, depth), depth)
-        conv4 = self.conv4.forward_slices(self.conv3.forward_slices(conv2, depth), depth)
-        x = self.conv6.forward_slices(self.conv5.forward_slices(conv4, depth), depth)
-        x = conv4 + self.conv7.forward_slices(x, depth)
-        x = conv2 + self.conv9.forward_slices(x, depth)
-        x = conv0 + self.conv11.forward_slices(x, depth)
+        slices = volume.transpose(1, 2).reshape(batch * depth, groups, height, width)
+        x = self._unet(slices, lambda layer, x: layer.forward_slices(x, depth))
         return _conv_slices(x, self.prob, depth).view(batch, depth, height, width)
+
+    def _unet(self, x: torch.Tensor, apply) -> torch.Tensor:
+        """The U-Net's wiring up to the probability conv, each layer run as ``apply(layer, input)``."""
+        conv0 = apply(self.conv0, x)
+        conv2 = apply(self.conv2, apply(self.conv1, conv0))
+        conv4 = apply(self.conv4, apply(self.conv3, conv2))
+        x = apply(self.conv6, apply(self.conv5, conv4))
+        x = conv4 + apply(self.conv7, x)
+        x = conv2 + apply(self.conv9, x)
+        return conv0 + apply(self.conv11, x)

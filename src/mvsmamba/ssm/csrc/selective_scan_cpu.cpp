@@ -408,8 +408,8 @@ inline void lanes_to_rows(const float* lanes, int64_t pitch, int64_t steps, floa
     for (int l = 0; l < W; ++l) rows[l * stride + j] = lanes[j * pitch + l];
 }
 
-// torch's softplus (threshold 20) for x = delta + bias: max(x, 0) + log1p(e), e = exp(-|x|) in (0, 1], as
-// 2 atanh(s), s = e / (2 + e), by its odd series to s^13 (relative error below 1e-8)
+// softplus() above, W lanes at a time: max(x, 0) + log1p(e), e = exp(-|x|) in (0, 1], as 2 atanh(s),
+// s = e / (2 + e), by the same odd series to s^13 (relative error below 1e-8); threshold 20 as torch's
 inline Lanes::V softplus_lanes(Lanes::V x, const Lanes::Exp2& exp2) {
   using L = Lanes;
   const L::V e = exp2(L::negative_abs(x), L::set(kLog2e));
