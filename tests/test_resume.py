@@ -19,12 +19,15 @@ RUN = ["data.generator.image_size=[64,64]", "data.generator.n_views=12", "data.t
        "test=false", "~logger", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
        "~callbacks.lr_monitor", "data.train_options.color_jitter=true"]
 
+#: the optimizer step after which the killed runs receive their signal: the middle of the second epoch
+STOP_STEP = 6
+
 
 def start(tmp: Path, name: str, *extra: str) -> subprocess.Popen:
     out = tmp / "logs" / "train" / "runs" / name
     args = [sys.executable, "src/train.py", *RUN, f"paths.data_dir={tmp / 'data'}", f"paths.log_dir={tmp / 'logs'}",
             f"hydra.run.dir={out}", *extra]
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests")])}
     return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -68,20 +71,22 @@ def assert_same(resumed: tuple[dict, dict], reference: tuple[dict, dict]) -> Non
 def test_a_killed_run_resumes_to_the_uninterrupted_result(uninterrupted, how):
     tmp, reference = uninterrupted
     name = f"killed_{how}"
-    process = start(tmp, name)
-    # the first epoch's last.ckpt is written: the signal lands in epoch 2's steps (or its validation)
-    wait_for(tmp / "logs" / "train" / "runs" / name / "checkpoints" / "last.ckpt", process)
+    # the run parks after step 6 (the middle of epoch 2, after epoch 1's last.ckpt): the signal lands there
+    marker = tmp / f"{name}.step"
+    process = start(tmp, name, "+callbacks.gate._target_=signal_gate.WaitForSignalAt",
+                    f"+callbacks.gate.step={STOP_STEP}", f"+callbacks.gate.marker={marker}")
+    wait_for(marker, process)
     process.send_signal(getattr(signal, how))
     code, output = finish(process)
     last = tmp / "logs" / "train" / "runs" / name / "checkpoints" / "last.ckpt"
-    if how == "SIGKILL":
+    saved = torch.load(last, map_location="cpu", weights_only=False)  # never truncated
+    if how == "SIGKILL":  # nothing is saved on the way out: the resume starts from epoch 1's last.ckpt
         assert code == -signal.SIGKILL
+        assert saved["global_step"] == 4
     else:  # a stop signal saves last.ckpt at the next batch boundary and exits with 143
         assert code == 143, output[-3000:]
         assert "resume with ckpt_path=last" in output
-        saved = torch.load(last, map_location="cpu", weights_only=False)
-        assert 4 < saved["global_step"] <= 8, saved["global_step"]
-    torch.load(last, map_location="cpu", weights_only=False)  # never truncated
+        assert saved["global_step"] == STOP_STEP  # mid-epoch: the resume must restore the data order
     resumed_name = f"resumed_{how}"
     # ckpt_path=last: the newest last.ckpt of this task's runs, i.e. the killed run's
     os.utime(last)
