@@ -1,7 +1,6 @@
 """The synthetic DTU-like generator: layout, caching, depth range, pairs, determinism."""
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -92,10 +91,8 @@ def test_caching_and_regeneration(tmp_path):
     generate_dtu_like(root, **params)
     image = root / "Rectified" / "scan1_train" / "rect_001_0_r5000.png"
     stamp, pixels = image.stat().st_mtime_ns, read_image(image)
-    start = time.perf_counter()
     assert ensure_synthetic_dtu(root, **params) == root
-    assert time.perf_counter() - start < 0.5
-    assert image.stat().st_mtime_ns == stamp
+    assert image.stat().st_mtime_ns == stamp  # a cache hit: nothing rewritten (no wall-clock bound on shared CI)
     # Other parameters regenerate, and only what the new manifest describes remains.
     ensure_synthetic_dtu(root, **{**params, "seed": 1, "lights": 2})
     assert json.loads((root / "synthetic_dtu.json").read_text())["seed"] == 1
