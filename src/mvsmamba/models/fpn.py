@@ -78,7 +78,10 @@ class FeatureNet(nn.Module):
         laterals = (self.inner1, self.inner2, self.inner3)
         heads = (self.out2, self.out3, self.out4)
         for scale, (lateral, head) in enumerate(zip(laterals, heads), start=1):
-            intra = _upsample2(intra) + lateral(encoder[scale])
+            # the sum is taken in place on the lateral's fresh output (its backward needs no output): at full
+            # resolution each (B*V, 64, H, W) buffer is 400 MB at 5 views of 512x640, and a CPU process pays for
+            # every new one in page faults
+            intra = lateral(encoder[scale]).add_(_upsample2(intra))
             intra = self.aggregation.decoder(scale, intra)
             outputs[f"stage{scale + 1}"] = head(intra)
         outputs = self.aggregation.outputs(outputs, views)
