@@ -458,6 +458,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
     const int64_t first = b * p.dim + d0;  // the block's first channel
     alignas(64) float a2[NS][W], state[NS][W], lane_bias[W], lane_skip[W];
     alignas(64) float delta_t[kMaxChunk][W], u_t[kMaxChunk][W], z_t[kMaxChunk][W], y_t[kMaxChunk][W];
+    alignas(64) float in_t[kMaxChunk][W];
     for (int l = 0; l < W; ++l) {
       for (int n = 0; n < NS; ++n) a2[n][l] = A[(d0 + l) * NS + n] * kLog2e;
       lane_bias[l] = delta_bias ? delta_bias[d0 + l] : 0.0f;
@@ -480,6 +481,16 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
       // the next chunk's rows of delta, u and z are fetched into L2 while this one is scanned, a few lines a step
       const int64_t next = t0 + p.chunk, next_steps = std::min(p.chunk, length - next);
       const int64_t lines = next_steps > 0 ? (next_steps + 15) / 16 : 0, prefetches = 3 * W * lines;
+      // The step sizes, the scan's input and the gate come first, for the whole chunk: they do not depend on the
+      // state, and inside the recurrence their long softplus chain sits before each step's exps (about 5 % of
+      // the call on one thread here). The results are bit for bit those of the fused loop.
+      for (int64_t j = 0; j < steps; ++j) {
+        const V raw = L::add(L::load(delta_t[j]), bias);
+        const V step = p.softplus ? softplus_lanes(raw, exp2) : raw;
+        L::store(delta_t[j], step);
+        L::store(in_t[j], L::mul(step, L::load(u_t[j])));
+        if (z) L::store(z_t[j], silu_lanes(L::load(z_t[j]), exp2));
+      }
       int64_t issued = 0;
       for (int64_t j = 0; j < steps; ++j) {
         for (const int64_t stop = (j + 1) * prefetches / steps; issued < stop; ++issued) {
@@ -487,8 +498,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
           const float* source = array == 0 ? delta : array == 1 ? u : z;
           if (source) __builtin_prefetch(source + (first + l) * length + next + line * 16, 0, 2);
         }
-        const V raw = L::add(L::load(delta_t[j]), bias), u_j = L::load(u_t[j]);
-        const V step = p.softplus ? softplus_lanes(raw, exp2) : raw, in = L::mul(step, u_j);
+        const V step = L::load(delta_t[j]), in = L::load(in_t[j]);
         const float* b_t = B_g + (t0 + j) * NS;
         const float* c_t = C_g + (t0 + j) * NS;
         V y_even = L::zero(), y_odd = L::zero();  // two read-out chains, half as long
@@ -498,8 +508,8 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
           if (n % 2 == 0) y_even = L::fma(h[n], L::broadcast(c_t + n), y_even);
           else y_odd = L::fma(h[n], L::broadcast(c_t + n), y_odd);
         }
-        const V y = L::fma(skip, u_j, L::add(y_even, y_odd));
-        L::store(y_t[j], z ? L::mul(y, silu_lanes(L::load(z_t[j]), exp2)) : y);
+        const V y = L::fma(skip, L::load(u_t[j]), L::add(y_even, y_odd));
+        L::store(y_t[j], z ? L::mul(y, L::load(z_t[j])) : y);
       }
       lanes_to_rows(y_t[0], W, steps, out + rows, length);
     }
