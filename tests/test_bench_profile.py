@@ -3,7 +3,8 @@ import pytest
 
 from mvsmamba import bench, profile
 
-TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0"]
+# --system-allocator: keeping freed memory is process-wide, and these run inside the test process
+TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0", "--system-allocator"]
 
 
 def test_bench_prints_and_returns_the_ratios(capsys):
@@ -20,6 +21,7 @@ def test_bench_prints_and_returns_the_ratios(capsys):
         assert scan["speedup_over_loop"] > 0 and scan["bandwidth_estimate_s"] > 0  # a figure, not a target here
     assert result["machine"]["torch_threads"] >= 1
     assert "x the loop" in printed
+    assert result["setting"]["retain_freed_memory"] is False and "glibc's default" in printed
 
 
 def test_bench_scan_shapes_follow_the_modules():
@@ -30,7 +32,7 @@ def test_bench_scan_shapes_follow_the_modules():
 
 def test_profile_reports_parameters_memory_and_time(capsys):
     result = profile.main(["--aggregation", "none", "--height", "64", "--width", "64", "--views", "2",
-                           "--repeats", "1", "--warmup", "0", "--device", "cpu"])
+                           "--repeats", "1", "--warmup", "0", "--device", "cpu", "--system-allocator"])
     assert result["params"] == 983_228
     assert result["time_per_sample_s"] > 0 and result["peak_memory_gb"] > 0
     assert result["resolution"] == "64x64" and '"params": 983228' in capsys.readouterr().out

@@ -19,6 +19,7 @@ import time
 
 import torch
 
+from mvsmamba.host_memory import retain_freed_memory
 from mvsmamba.profile import AGGREGATION_CONFIGS, MODES, build_net, measure_peak_memory, synthetic_batch, timed
 from mvsmamba.ssm.selective_scan import selective_scan
 
@@ -174,23 +175,29 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--skip", default="", help="comma-separated parts to leave out: inference,training,memory,scan")
+    parser.add_argument("--system-allocator", action="store_true",
+                        help="leave glibc malloc as it is (default: keep freed memory, as train.py and eval.py do)")
     args = parser.parse_args(argv)
+    retained = not args.system_allocator and retain_freed_memory()
     variants = all_variants if args.variants == "all" else args.variants.split(",")
     if BASELINE not in variants:
         variants = [BASELINE, *variants]
     skip = set(filter(None, args.skip.split(",")))
     setting = dict(views=args.views, height=args.height, width=args.width)
-    result = {"machine": machine(), "setting": {**setting, "repeats": args.repeats, "dtype": "float32"}}
+    result = {"machine": machine(), "setting": {**setting, "repeats": args.repeats, "dtype": "float32",
+                                                "retain_freed_memory": retained}}
     print(f"{result['machine']['cpu']}, {result['machine']['cores']} cores, torch {result['machine']['torch']} "
           f"({result['machine']['torch_threads']} threads); {args.views} views at {args.height}x{args.width}, "
-          f"median of {args.repeats}, variants interleaved")
+          f"median of {args.repeats}, variants interleaved; freed memory "
+          + ("kept in the process" if retained else "returned to the OS (glibc's default)"))
     for mode in ("inference", "training"):
         if mode not in skip:
             result[mode] = time_variants(variants, mode, repeats=args.repeats, warmup=args.warmup,
                                          device=args.device, **setting)
             _print_table(f"{mode} (batch 1)", result[mode])
     if "memory" not in skip:
-        result["memory"] = {mode: {name: measure_peak_memory(name, mode, device=args.device, **setting)
+        result["memory"] = {mode: {name: measure_peak_memory(name, mode, device=args.device, retain=retained,
+                                                             **setting)
                                    for name in variants} for mode in MODES}
         print("\npeak memory GB (process peak RSS on CPU; its rise over the RSS before the first step)")
         for mode, per_variant in result["memory"].items():

@@ -20,6 +20,7 @@ from typing import Callable
 import torch
 
 from mvsmamba.callbacks.efficiency import peak_memory_gb
+from mvsmamba.host_memory import retain_freed_memory
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.mvsmamba import STAGES
 
@@ -162,9 +163,11 @@ def _memory_child(aggregation: str, mode: str, views: int, height: int, width: i
 
 
 def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 5, height: int = 512,
-                        width: int = 640, batch_size: int = 1, device: str = "cpu") -> dict:
+                        width: int = 640, batch_size: int = 1, device: str = "cpu", retain: bool = True) -> dict:
     """Peak memory (GB) of ``mode`` for one config: CUDA max allocated, or on CPU the peak RSS of a subprocess
-    (``peak_memory_gb``) and its rise over the RSS just before the first step (``peak_above_start_gb``)."""
+    (``peak_memory_gb``) and its rise over the RSS just before the first step (``peak_above_start_gb``), with
+    freed memory kept in the process (:func:`~mvsmamba.host_memory.retain_freed_memory`, as the entry points do)
+    unless ``retain`` is False."""
     if torch.device(device).type == "cuda":
         torch.manual_seed(0)
         net = build_net(aggregation).to(device)
@@ -175,7 +178,7 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
         return {"peak_memory_gb": peak_memory_gb(torch.device(device))}
     command = [sys.executable, "-m", "mvsmamba.profile", "--memory-child", "--aggregation", aggregation,
                "--mode", mode, "--views", str(views), "--height", str(height), "--width", str(width),
-               "--batch-size", str(batch_size)]
+               "--batch-size", str(batch_size), *([] if retain else ["--system-allocator"])]
     # the child imports this very package, also when it is not installed but on sys.path
     package_root = str(Path(__file__).resolve().parents[1])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
@@ -184,8 +187,10 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
 
 
 def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int = 832, width: int = 1152,
-                       repeats: int = 3, warmup: int = 1, device: str = "cpu", mode: str = "inference") -> dict:
-    """Parameters, peak memory (GB) and median seconds per 5-view sample (warm-up excluded) of one config."""
+                       repeats: int = 3, warmup: int = 1, device: str = "cpu", mode: str = "inference",
+                       retain: bool = True) -> dict:
+    """Parameters, peak memory (GB) and median seconds per 5-view sample (warm-up excluded) of one config; the
+    times are taken in this process, whose allocator the caller has set (``retain`` is for the memory child)."""
     torch.manual_seed(0)
     net = build_net(aggregation).to(device)
     times = time_steps(net, synthetic_batch(1, views, height, width, device), repeats, warmup, mode)
@@ -194,7 +199,7 @@ def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int 
         "resolution": f"{height}x{width}", "views": views, "threads": torch.get_num_threads(),
         "params": sum(p.numel() for p in net.parameters()),
         "time_per_sample_s": statistics.median(times), "times_s": times,
-        **measure_peak_memory(aggregation, mode, views, height, width, 1, device),
+        **measure_peak_memory(aggregation, mode, views, height, width, 1, device, retain),
     }
 
 
@@ -210,12 +215,16 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--mode", choices=sorted(MODES), default="inference")
     parser.add_argument("--batch-size", type=int, default=1, help=argparse.SUPPRESS)
     parser.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--system-allocator", action="store_true",
+                        help="leave glibc malloc as it is (default: keep freed memory, as train.py and eval.py do)")
     args = parser.parse_args(argv)
+    if not args.system_allocator:
+        retain_freed_memory()
     if args.memory_child:
         result = _memory_child(args.aggregation, args.mode, args.views, args.height, args.width, args.batch_size)
     else:
         result = efficiency_profile(args.aggregation, args.views, args.height, args.width, args.repeats,
-                                    args.warmup, args.device, args.mode)
+                                    args.warmup, args.device, args.mode, not args.system_allocator)
     print(json.dumps(result))
     return result
 

@@ -1,0 +1,52 @@
+"""How the process gets its CPU memory from the OS.
+
+glibc's malloc maps every block above 32 MB afresh and gives it back on free, so each large CPU tensor costs one page
+fault per 4 KB page on its first touch, every time it is allocated. A 5-view 512x640 inference allocates about 2.5 GB
+of such tensors; on the 2-core VM of README's figures those faults were about half of the time of an inference
+(none: 2.94 s with the default, 1.53 s with freed memory kept). :func:`retain_freed_memory` keeps freed memory in the
+process for reuse instead, at the price of a higher peak RSS (about 25 % there, from fragmentation).
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import platform
+
+log = logging.getLogger(__name__)
+
+# mallopt parameters (glibc's malloc.h)
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_MAX = -4
+_NEVER_TRIM = -1  # mallopt(3): "setting M_TRIM_THRESHOLD to -1 disables trimming completely"
+
+__all__ = ["retain_freed_memory"]
+
+
+def _glibc() -> ctypes.CDLL | None:
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+    return libc if hasattr(libc, "mallopt") else None
+
+
+def retain_freed_memory() -> bool:
+    """Make glibc malloc serve every block from its heaps (no mmap per large block) and never trim them, so the
+    memory of freed tensors is reused without new page faults. Applies to the whole process from now on (and to
+    processes it forks, such as data-loader workers); allocations made before keep their mapping.
+
+    Returns True where it took effect; False (and nothing changes) off glibc, e.g. on macOS, Windows or musl, whose
+    allocators keep freed memory of their own accord or cannot be told to.
+    """
+    libc = _glibc()
+    if libc is None:
+        return False
+    libc.mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    libc.mallopt.restype = ctypes.c_int
+    applied = libc.mallopt(_M_MMAP_MAX, 0) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, _NEVER_TRIM) == 1
+    if not applied:
+        log.warning("glibc refused the malloc settings that keep freed memory; large tensors stay mapped afresh")
+    return applied
