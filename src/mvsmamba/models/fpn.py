@@ -66,6 +66,11 @@ class FeatureNet(nn.Module):
         """imgs (B, V, 3, H, W) -> dict stage1..stage4 of (B, V, C_s, H/8..H, W/8..W); cameras go to the aggregation."""
         batch, views = imgs.shape[:2]
         x = imgs.flatten(0, 1)
+        if x.device.type == "cpu":
+            # oneDNN's CPU convolutions run on channels-last tensors without reordering each one to its blocked
+            # layout and back; every later convolution inherits the format. Measured on the 2-core CI machine at
+            # 5x512x640: inference 19-25 % faster, a training step 9-17 % (none, dm_sdm)
+            x = x.contiguous(memory_format=torch.channels_last)
         conv0 = self.conv0(x)
         conv1 = self.conv1(conv0)
         conv2 = self.conv2(conv1)
