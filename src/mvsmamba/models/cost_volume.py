@@ -77,6 +77,9 @@ def fused_cost_volume(reference: torch.Tensor, sources: list[torch.Tensor], refe
     Shapes: reference (B, C, H, W); sources[k] (B, C, H, W); *_proj (B, 4, 4); depth (B, D, H, W). -> (B, G, D, H, W).
     """
     channels, height, width = reference.shape[1:]
+    # grid_sample returns the warped sources channels-first whatever their format; a channels-last reference
+    # (the FPN's format on CPU) would make every per-channel read of the correlation strided: 3-6x slower
+    reference = reference.contiguous()
     grid = _pixel_grid(height, width, depth.device, depth.dtype)
     with torch.no_grad():
         reference_inverse = torch.linalg.inv(reference_proj)
