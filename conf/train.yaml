@@ -17,9 +17,9 @@ task_name: train
 # seeds initialisation, data order, view sampling and augmentation
 seed: 0
 # keep the memory of freed tensors in the process (glibc malloc on Linux; elsewhere nothing changes) instead of
-# mapping every tensor above 32 MB afresh: CPU runs spend up to half their time on those page faults otherwise.
-# Costs peak RSS (README, Speed); false gives glibc's default back
-retain_freed_memory: true
+# mapping every tensor above 32 MB afresh: a CPU training step at 5x512x640 gains 14-19 %, for 30-37 % more peak
+# RSS (README, Speed). Off for training, where the peak decides what fits; eval.py has it on
+retain_freed_memory: false
 # views at validation/test time (null: data.n_views), e.g. 5 on DTU, 21 on Tanks-and-Temples
 eval:
   n_views: null

@@ -21,7 +21,8 @@ def test_bench_prints_and_returns_the_ratios(capsys):
         assert scan["speedup_over_loop"] > 0 and scan["bandwidth_estimate_s"] > 0  # a figure, not a target here
     assert result["machine"]["torch_threads"] >= 1
     assert "x the loop" in printed
-    assert result["setting"]["retain_freed_memory"] is False and "glibc's default" in printed
+    assert result["setting"]["retain_freed_memory"] == {"inference": False, "training": False}
+    assert "inference glibc default, training glibc default" in printed
 
 
 def test_bench_scan_shapes_follow_the_modules():

@@ -15,7 +15,9 @@ ON_GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 ROUNDS = """
 import resource, sys, torch
 from mvsmamba.host_memory import retain_freed_memory
-applied = retain_freed_memory() if sys.argv[1] == "retain" else False
+applied = retain_freed_memory() if sys.argv[1] != "default" else False
+if sys.argv[1] == "restored":  # kept, then glibc's limits put back
+    applied = retain_freed_memory(False)
 faults = []
 for _ in range(30):
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -44,6 +46,8 @@ def test_freed_tensors_are_reused_without_new_page_faults():
     assert applied
     # kept: the first rounds still grow the heap (glibc's bins settle after a few frees), then none faults
     assert sum(kept[-10:]) < 0.05 * PAGES, kept
+    applied, restored = rounds("restored")
+    assert applied and all(f >= 0.9 * PAGES for f in restored[-10:]), restored
 
 
 def test_off_glibc_nothing_changes(monkeypatch):
@@ -63,8 +67,13 @@ def test_the_entry_points_follow_the_config_key(monkeypatch, setting):
     assert calls == ([1] if setting else [])
 
 
-@pytest.mark.parametrize("name", ["train", "eval"])
-def test_train_and_eval_keep_freed_memory_by_default(name):
+@pytest.mark.parametrize("name, kept", [("train", False), ("eval", True)])
+def test_eval_keeps_freed_memory_by_default_and_training_does_not(name, kept):
     from pathlib import Path
     config = OmegaConf.load(Path(__file__).resolve().parents[1] / "conf" / f"{name}.yaml")
-    assert config.retain_freed_memory is True
+    assert config.retain_freed_memory is kept
+
+
+def test_the_bench_follows_the_entry_points():
+    from mvsmamba import bench
+    assert bench._entry_point_retains("eval") is True and bench._entry_point_retains("train") is False

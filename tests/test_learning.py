@@ -28,7 +28,7 @@ def test_validation_error_falls_well_below_the_untrained_network(compose_config,
     trainer.fit(model, datamodule=datamodule)
     trained = metrics.results["val"]["mae"]
     print(f"val MAE untrained {untrained:.1f} mm -> trained {trained:.1f} mm")
-    # measured on the 2-core CI machine: 99.6 mm -> 42.7 mm after 240 steps (0.43x)
+    # measured on the 2-core CI machine: 99.6 mm -> 40.2 mm after 240 steps (0.40x)
     assert trained < 0.6 * untrained
     assert metrics.results["val"]["prec_4mm"] > 1.5 * untrained_prec
     last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"

@@ -163,6 +163,13 @@ def _print_table(title: str, figures: dict) -> None:
               f"{f.get('ratio_cpu', math.nan):9.2f}")
 
 
+def _entry_point_retains(config: str) -> bool:
+    """``retain_freed_memory`` of conf/<config>.yaml (train or eval)."""
+    from omegaconf import OmegaConf
+
+    return bool(OmegaConf.load(AGGREGATION_CONFIGS.parent / f"{config}.yaml").get("retain_freed_memory", False))
+
+
 def main(argv: list[str] | None = None) -> dict:
     all_variants = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
     parser = argparse.ArgumentParser(prog="python -m mvsmamba.bench", description=__doc__.splitlines()[0])
@@ -176,27 +183,35 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--skip", default="", help="comma-separated parts to leave out: inference,training,memory,scan")
     parser.add_argument("--system-allocator", action="store_true",
-                        help="leave glibc malloc as it is (default: keep freed memory, as train.py and eval.py do)")
+                        help="glibc malloc's default for every part (default: each mode as its entry point has it: "
+                             "inference keeps freed memory as eval.py does, training not, as train.py)")
     args = parser.parse_args(argv)
-    retained = not args.system_allocator and retain_freed_memory()
+    # per mode, what the entry point's config says (conf/eval.yaml for inference and the scan, conf/train.yaml)
+    retain = {mode: not args.system_allocator and _entry_point_retains(config)
+              for mode, config in (("inference", "eval"), ("training", "train"))}
+
+    def allocator_for(mode: str) -> bool:
+        """Set the process's allocator for ``mode``; whether freed memory is kept."""
+        return retain_freed_memory(retain[mode]) and retain[mode]
     variants = all_variants if args.variants == "all" else args.variants.split(",")
     if BASELINE not in variants:
         variants = [BASELINE, *variants]
     skip = set(filter(None, args.skip.split(",")))
     setting = dict(views=args.views, height=args.height, width=args.width)
     result = {"machine": machine(), "setting": {**setting, "repeats": args.repeats, "dtype": "float32",
-                                                "retain_freed_memory": retained}}
+                                                "retain_freed_memory": retain}}
     print(f"{result['machine']['cpu']}, {result['machine']['cores']} cores, torch {result['machine']['torch']} "
           f"({result['machine']['torch_threads']} threads); {args.views} views at {args.height}x{args.width}, "
-          f"median of {args.repeats}, variants interleaved; freed memory "
-          + ("kept in the process" if retained else "returned to the OS (glibc's default)"))
+          f"median of {args.repeats}, variants interleaved; freed memory: "
+          + ", ".join(f"{mode} {'kept in the process' if kept else 'glibc default'}" for mode, kept in retain.items()))
     for mode in ("inference", "training"):
         if mode not in skip:
+            allocator_for(mode)
             result[mode] = time_variants(variants, mode, repeats=args.repeats, warmup=args.warmup,
                                          device=args.device, **setting)
             _print_table(f"{mode} (batch 1)", result[mode])
     if "memory" not in skip:
-        result["memory"] = {mode: {name: measure_peak_memory(name, mode, device=args.device, retain=retained,
+        result["memory"] = {mode: {name: measure_peak_memory(name, mode, device=args.device, retain=retain[mode],
                                                              **setting)
                                    for name in variants} for mode in MODES}
         print("\npeak memory GB (process peak RSS on CPU; its rise over the RSS before the first step)")
@@ -210,6 +225,7 @@ def main(argv: list[str] | None = None) -> dict:
                 print(f"  {mode:9s} {name:24s} {m['peak_memory_gb']:6.2f} (x{m['ratio']:.2f})"
                       + ("" if rise is None else f"  rise {rise:6.2f} (x{m['ratio_above_start']:.2f})"))
     if "scan" not in skip:
+        allocator_for("inference")
         bandwidth = _bandwidth_gb_s()
         backends = ("cpu", "chunked", "reference") if args.device == "cpu" else ("auto", "chunked")
         result["scan"] = {"bandwidth_gb_s": bandwidth}

@@ -2,9 +2,11 @@
 
 glibc's malloc maps every block above 32 MB afresh and gives it back on free, so each large CPU tensor costs one page
 fault per 4 KB page on its first touch, every time it is allocated. A 5-view 512x640 inference allocates about 2.5 GB
-of such tensors; on the 2-core VM of README's figures those faults were about half of the time of an inference
-(none: 2.94 s with the default, 1.53 s with freed memory kept). :func:`retain_freed_memory` keeps freed memory in the
-process for reuse instead, at the price of a higher peak RSS (about 25 % there, from fragmentation).
+of such tensors; on the 2-core VM of README's figures those faults were a third of the time of an inference
+(`none`: 2.72 s with the default, 1.83 s with freed memory kept). :func:`retain_freed_memory` keeps freed memory in the
+process for reuse instead, at the price of a higher peak RSS (20-37 % there, from fragmentation, and it varies
+from run to run). eval.py keeps freed memory by default; train.py does not (a step gains 14-19 %, but the peak RSS
+of a training run is what decides whether it fits).
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ log = logging.getLogger(__name__)
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_MAX = -4
 _NEVER_TRIM = -1  # mallopt(3): "setting M_TRIM_THRESHOLD to -1 disables trimming completely"
+_DEFAULT_MMAP_MAX, _DEFAULT_TRIM_THRESHOLD = 65536, 128 * 1024
 
 __all__ = ["retain_freed_memory"]
 
@@ -33,10 +36,11 @@ def _glibc() -> ctypes.CDLL | None:
     return libc if hasattr(libc, "mallopt") else None
 
 
-def retain_freed_memory() -> bool:
+def retain_freed_memory(enabled: bool = True) -> bool:
     """Make glibc malloc serve every block from its heaps (no mmap per large block) and never trim them, so the
-    memory of freed tensors is reused without new page faults. Applies to the whole process from now on (and to
-    processes it forks, such as data-loader workers); allocations made before keep their mapping.
+    memory of freed tensors is reused without new page faults; ``enabled=False`` puts glibc's default limits back
+    (mmap above the threshold, trim above 128 KB). Applies to the whole process from now on (and to processes it
+    forks, such as data-loader workers); allocations made before keep their mapping.
 
     Returns True where it took effect; False (and nothing changes) off glibc, e.g. on macOS, Windows or musl, whose
     allocators keep freed memory of their own accord or cannot be told to.
@@ -46,7 +50,8 @@ def retain_freed_memory() -> bool:
         return False
     libc.mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     libc.mallopt.restype = ctypes.c_int
-    applied = libc.mallopt(_M_MMAP_MAX, 0) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, _NEVER_TRIM) == 1
+    mmap_max, trim = (0, _NEVER_TRIM) if enabled else (_DEFAULT_MMAP_MAX, _DEFAULT_TRIM_THRESHOLD)
+    applied = libc.mallopt(_M_MMAP_MAX, mmap_max) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, trim) == 1
     if not applied:
-        log.warning("glibc refused the malloc settings that keep freed memory; large tensors stay mapped afresh")
+        log.warning("glibc refused the malloc settings %s", {"mmap_max": mmap_max, "trim_threshold": trim})
     return applied
