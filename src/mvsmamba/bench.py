@@ -204,7 +204,9 @@ def main(argv: list[str] | None = None) -> dict:
           f"({result['machine']['torch_threads']} threads); {args.views} views at {args.height}x{args.width}, "
           f"median of {args.repeats}, variants interleaved; freed memory: "
           + ", ".join(f"{mode} {'kept in the process' if kept else 'glibc default'}" for mode, kept in retain.items()))
-    for mode in ("inference", "training"):
+    # training first: it runs with glibc's own default (train.py's), which a process that already kept freed memory
+    # for the inference could only approximate
+    for mode in ("training", "inference"):
         if mode not in skip:
             allocator_for(mode)
             result[mode] = time_variants(variants, mode, repeats=args.repeats, warmup=args.warmup,

@@ -21,7 +21,10 @@ log = logging.getLogger(__name__)
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_MAX = -4
 _NEVER_TRIM = -1  # mallopt(3): "setting M_TRIM_THRESHOLD to -1 disables trimming completely"
-_DEFAULT_MMAP_MAX, _DEFAULT_TRIM_THRESHOLD = 65536, 128 * 1024
+_M_MMAP_THRESHOLD = -3
+# glibc's defaults once its dynamic threshold has settled for tensors this size: blocks above 32 MB mapped, the
+# heap trimmed above 64 MB free (setting any of them by hand stops the dynamic adjustment, so this is the end state)
+_DEFAULT_MMAP_MAX, _SETTLED_MMAP_THRESHOLD, _SETTLED_TRIM_THRESHOLD = 65536, 32 * 1024 * 1024, 64 * 1024 * 1024
 
 __all__ = ["retain_freed_memory"]
 
@@ -38,9 +41,9 @@ def _glibc() -> ctypes.CDLL | None:
 
 def retain_freed_memory(enabled: bool = True) -> bool:
     """Make glibc malloc serve every block from its heaps (no mmap per large block) and never trim them, so the
-    memory of freed tensors is reused without new page faults; ``enabled=False`` puts glibc's default limits back
-    (mmap above the threshold, trim above 128 KB). Applies to the whole process from now on (and to processes it
-    forks, such as data-loader workers); allocations made before keep their mapping.
+    memory of freed tensors is reused without new page faults; ``enabled=False`` puts glibc's limits back as its
+    dynamic threshold settles for large tensors (mmap above 32 MB, trim above 64 MB). Applies to the whole process
+    from now on (and to processes it forks, such as data-loader workers); allocations made before keep their mapping.
 
     Returns True where it took effect; False (and nothing changes) off glibc, e.g. on macOS, Windows or musl, whose
     allocators keep freed memory of their own accord or cannot be told to.
@@ -50,8 +53,10 @@ def retain_freed_memory(enabled: bool = True) -> bool:
         return False
     libc.mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     libc.mallopt.restype = ctypes.c_int
-    mmap_max, trim = (0, _NEVER_TRIM) if enabled else (_DEFAULT_MMAP_MAX, _DEFAULT_TRIM_THRESHOLD)
-    applied = libc.mallopt(_M_MMAP_MAX, mmap_max) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, trim) == 1
+    settings = ({_M_MMAP_MAX: 0, _M_TRIM_THRESHOLD: _NEVER_TRIM} if enabled else
+                {_M_MMAP_MAX: _DEFAULT_MMAP_MAX, _M_MMAP_THRESHOLD: _SETTLED_MMAP_THRESHOLD,
+                 _M_TRIM_THRESHOLD: _SETTLED_TRIM_THRESHOLD})
+    applied = all(libc.mallopt(parameter, value) == 1 for parameter, value in settings.items())
     if not applied:
-        log.warning("glibc refused the malloc settings %s", {"mmap_max": mmap_max, "trim_threshold": trim})
+        log.warning("glibc refused the malloc settings %s (mallopt parameter: value)", settings)
     return applied
