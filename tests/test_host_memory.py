@@ -15,9 +15,7 @@ ON_GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 ROUNDS = """
 import resource, sys, torch
 from mvsmamba.host_memory import retain_freed_memory
-applied = retain_freed_memory() if sys.argv[1] != "default" else False
-if sys.argv[1] == "restored":  # kept, then glibc's limits put back
-    applied = retain_freed_memory(False)
+applied = retain_freed_memory() if sys.argv[1] == "retain" else False
 faults = []
 for _ in range(30):
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -46,8 +44,6 @@ def test_freed_tensors_are_reused_without_new_page_faults():
     assert applied
     # kept: the first rounds still grow the heap (glibc's bins settle after a few frees), then none faults
     assert sum(kept[-10:]) < 0.05 * PAGES, kept
-    applied, restored = rounds("restored")
-    assert applied and all(f >= 0.9 * PAGES for f in restored[-10:]), restored
 
 
 def test_off_glibc_nothing_changes(monkeypatch):
@@ -61,7 +57,7 @@ def test_off_glibc_nothing_changes(monkeypatch):
 @pytest.mark.parametrize("setting", [True, False, None])
 def test_the_entry_points_follow_the_config_key(monkeypatch, setting):
     calls = []
-    monkeypatch.setattr(tasks, "retain_freed_memory", lambda: calls.append(1) or True)
+    monkeypatch.setattr(host_memory, "retain_freed_memory", lambda: calls.append(1) or True)
     cfg = OmegaConf.create({} if setting is None else {"retain_freed_memory": setting})
     assert tasks.run(lambda c: "done", cfg) == "done"
     assert calls == ([1] if setting else [])
@@ -74,6 +70,6 @@ def test_eval_keeps_freed_memory_by_default_and_training_does_not(name, kept):
     assert config.retain_freed_memory is kept
 
 
-def test_the_bench_follows_the_entry_points():
-    from mvsmamba import bench
-    assert bench._entry_point_retains("eval") is True and bench._entry_point_retains("train") is False
+def test_the_bench_and_profile_follow_the_entry_points():
+    from mvsmamba import profile
+    assert profile.retains_freed_memory("inference") is True and profile.retains_freed_memory("training") is False

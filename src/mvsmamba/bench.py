@@ -20,7 +20,8 @@ import time
 import torch
 
 from mvsmamba.host_memory import retain_freed_memory
-from mvsmamba.profile import AGGREGATION_CONFIGS, MODES, build_net, measure_peak_memory, synthetic_batch, timed
+from mvsmamba.profile import (AGGREGATION_CONFIGS, MODES, build_net, measure_peak_memory, retains_freed_memory,
+                              synthetic_batch, timed)
 from mvsmamba.ssm.selective_scan import selective_scan
 
 __all__ = ["machine", "main", "scan_shapes", "time_scan", "time_variants"]
@@ -163,13 +164,6 @@ def _print_table(title: str, figures: dict) -> None:
               f"{f.get('ratio_cpu', math.nan):9.2f}")
 
 
-def _entry_point_retains(config: str) -> bool:
-    """``retain_freed_memory`` of conf/<config>.yaml (train or eval)."""
-    from omegaconf import OmegaConf
-
-    return bool(OmegaConf.load(AGGREGATION_CONFIGS.parent / f"{config}.yaml").get("retain_freed_memory", False))
-
-
 def main(argv: list[str] | None = None) -> dict:
     all_variants = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
     parser = argparse.ArgumentParser(prog="python -m mvsmamba.bench", description=__doc__.splitlines()[0])
@@ -186,13 +180,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="glibc malloc's default for every part (default: each mode as its entry point has it: "
                              "inference keeps freed memory as eval.py does, training not, as train.py)")
     args = parser.parse_args(argv)
-    # per mode, what the entry point's config says (conf/eval.yaml for inference and the scan, conf/train.yaml)
-    retain = {mode: not args.system_allocator and _entry_point_retains(config)
-              for mode, config in (("inference", "eval"), ("training", "train"))}
-
-    def allocator_for(mode: str) -> bool:
-        """Set the process's allocator for ``mode``; whether freed memory is kept."""
-        return retain_freed_memory(retain[mode]) and retain[mode]
+    # per mode, as its entry point runs it (the scan as inference)
+    retain = {mode: not args.system_allocator and retains_freed_memory(mode) for mode in MODES}
     variants = all_variants if args.variants == "all" else args.variants.split(",")
     if BASELINE not in variants:
         variants = [BASELINE, *variants]
@@ -204,11 +193,11 @@ def main(argv: list[str] | None = None) -> dict:
           f"({result['machine']['torch_threads']} threads); {args.views} views at {args.height}x{args.width}, "
           f"median of {args.repeats}, variants interleaved; freed memory: "
           + ", ".join(f"{mode} {'kept in the process' if kept else 'glibc default'}" for mode, kept in retain.items()))
-    # training first: it runs with glibc's own default (train.py's), which a process that already kept freed memory
-    # for the inference could only approximate
+    # training first: keeping freed memory cannot be undone for the rest of the process
     for mode in ("training", "inference"):
         if mode not in skip:
-            allocator_for(mode)
+            if retain[mode]:
+                retain_freed_memory()
             result[mode] = time_variants(variants, mode, repeats=args.repeats, warmup=args.warmup,
                                          device=args.device, **setting)
             _print_table(f"{mode} (batch 1)", result[mode])
@@ -227,7 +216,8 @@ def main(argv: list[str] | None = None) -> dict:
                 print(f"  {mode:9s} {name:24s} {m['peak_memory_gb']:6.2f} (x{m['ratio']:.2f})"
                       + ("" if rise is None else f"  rise {rise:6.2f} (x{m['ratio_above_start']:.2f})"))
     if "scan" not in skip:
-        allocator_for("inference")
+        if retain["inference"]:
+            retain_freed_memory()
         bandwidth = _bandwidth_gb_s()
         backends = ("cpu", "chunked", "reference") if args.device == "cpu" else ("auto", "chunked")
         result["scan"] = {"bandwidth_gb_s": bandwidth}

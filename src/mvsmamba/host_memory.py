@@ -17,16 +17,12 @@ import platform
 
 log = logging.getLogger(__name__)
 
-# mallopt parameters (glibc's malloc.h)
-_M_TRIM_THRESHOLD = -1
-_M_MMAP_MAX = -4
-_NEVER_TRIM = -1  # mallopt(3): "setting M_TRIM_THRESHOLD to -1 disables trimming completely"
-_M_MMAP_THRESHOLD = -3
-# glibc's defaults once its dynamic threshold has settled for tensors this size: blocks above 32 MB mapped, the
-# heap trimmed above 64 MB free (setting any of them by hand stops the dynamic adjustment, so this is the end state)
-_DEFAULT_MMAP_MAX, _SETTLED_MMAP_THRESHOLD, _SETTLED_TRIM_THRESHOLD = 65536, 32 * 1024 * 1024, 64 * 1024 * 1024
+# mallopt parameters (glibc's malloc.h): no block gets its own mapping, and the heap is never trimmed
+# (mallopt(3): "setting M_TRIM_THRESHOLD to -1 disables trimming completely")
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+_KEEP_FREED = {_M_MMAP_MAX: 0, _M_TRIM_THRESHOLD: -1}
 
-__all__ = ["retain_freed_memory"]
+__all__ = ["configure", "retain_freed_memory"]
 
 
 def _glibc() -> ctypes.CDLL | None:
@@ -39,11 +35,10 @@ def _glibc() -> ctypes.CDLL | None:
     return libc if hasattr(libc, "mallopt") else None
 
 
-def retain_freed_memory(enabled: bool = True) -> bool:
+def retain_freed_memory() -> bool:
     """Make glibc malloc serve every block from its heaps (no mmap per large block) and never trim them, so the
-    memory of freed tensors is reused without new page faults; ``enabled=False`` puts glibc's limits back as its
-    dynamic threshold settles for large tensors (mmap above 32 MB, trim above 64 MB). Applies to the whole process
-    from now on (and to processes it forks, such as data-loader workers); allocations made before keep their mapping.
+    memory of freed tensors is reused without new page faults. Applies to the whole process from now on, for good
+    (and to processes it forks, such as data-loader workers); allocations made before keep their mapping.
 
     Returns True where it took effect; False (and nothing changes) off glibc, e.g. on macOS, Windows or musl, whose
     allocators keep freed memory of their own accord or cannot be told to.
@@ -53,10 +48,13 @@ def retain_freed_memory(enabled: bool = True) -> bool:
         return False
     libc.mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     libc.mallopt.restype = ctypes.c_int
-    settings = ({_M_MMAP_MAX: 0, _M_TRIM_THRESHOLD: _NEVER_TRIM} if enabled else
-                {_M_MMAP_MAX: _DEFAULT_MMAP_MAX, _M_MMAP_THRESHOLD: _SETTLED_MMAP_THRESHOLD,
-                 _M_TRIM_THRESHOLD: _SETTLED_TRIM_THRESHOLD})
-    applied = all(libc.mallopt(parameter, value) == 1 for parameter, value in settings.items())
+    applied = all(libc.mallopt(parameter, value) == 1 for parameter, value in _KEEP_FREED.items())
     if not applied:
-        log.warning("glibc refused the malloc settings %s (mallopt parameter: value)", settings)
+        log.warning("glibc refused the malloc settings %s (mallopt parameter: value)", _KEEP_FREED)
     return applied
+
+
+def configure(cfg) -> bool:
+    """What an entry point's config (``retain_freed_memory``, conf/train.yaml and conf/eval.yaml) asks of the
+    process's memory; whether freed memory is now kept."""
+    return bool(cfg.get("retain_freed_memory", False)) and retain_freed_memory()

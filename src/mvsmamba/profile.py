@@ -24,7 +24,8 @@ from mvsmamba.host_memory import retain_freed_memory
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.mvsmamba import STAGES
 
-__all__ = ["AGGREGATION_CONFIGS", "MODES", "build_net", "efficiency_profile", "measure_peak_memory",
+__all__ = ["AGGREGATION_CONFIGS", "ENTRY_POINTS", "MODES", "build_net", "efficiency_profile", "measure_peak_memory",
+           "retains_freed_memory",
            "synthetic_batch", "time_steps", "timed"]
 
 #: conf/aggregation/*.yaml of the checkout this package runs from
@@ -162,12 +163,26 @@ def _memory_child(aggregation: str, mode: str, views: int, height: int, width: i
     return {"peak_memory_gb": peak, "peak_above_start_gb": None if before is None else peak - before}
 
 
+#: the entry point that runs each mode, whose config says whether freed memory is kept
+ENTRY_POINTS = {"inference": "eval", "training": "train"}
+
+
+def retains_freed_memory(mode: str) -> bool:
+    """``retain_freed_memory`` of the config of the entry point that runs ``mode`` (conf/eval.yaml, conf/train.yaml)."""
+    from omegaconf import OmegaConf
+
+    config = OmegaConf.load(AGGREGATION_CONFIGS.parent / f"{ENTRY_POINTS[mode]}.yaml")
+    return bool(config.get("retain_freed_memory", False))
+
+
 def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 5, height: int = 512,
-                        width: int = 640, batch_size: int = 1, device: str = "cpu", retain: bool = True) -> dict:
+                        width: int = 640, batch_size: int = 1, device: str = "cpu",
+                        retain: bool | None = None) -> dict:
     """Peak memory (GB) of ``mode`` for one config: CUDA max allocated, or on CPU the peak RSS of a subprocess
-    (``peak_memory_gb``) and its rise over the RSS just before the first step (``peak_above_start_gb``), with
-    freed memory kept in the process (:func:`~mvsmamba.host_memory.retain_freed_memory`, as the entry points do)
-    unless ``retain`` is False."""
+    (``peak_memory_gb``) and its rise over the RSS just before the first step (``peak_above_start_gb``). ``retain``:
+    whether the subprocess keeps freed memory (:mod:`mvsmamba.host_memory`); None, as the mode's entry point does."""
+    if retain is None:
+        retain = retains_freed_memory(mode)
     if torch.device(device).type == "cuda":
         torch.manual_seed(0)
         net = build_net(aggregation).to(device)
@@ -178,7 +193,7 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
         return {"peak_memory_gb": peak_memory_gb(torch.device(device))}
     command = [sys.executable, "-m", "mvsmamba.profile", "--memory-child", "--aggregation", aggregation,
                "--mode", mode, "--views", str(views), "--height", str(height), "--width", str(width),
-               "--batch-size", str(batch_size), *([] if retain else ["--system-allocator"])]
+               "--batch-size", str(batch_size), "--keep-freed-memory" if retain else "--system-allocator"]
     # the child imports this very package, also when it is not installed but on sys.path
     package_root = str(Path(__file__).resolve().parents[1])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
@@ -188,7 +203,7 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
 
 def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int = 832, width: int = 1152,
                        repeats: int = 3, warmup: int = 1, device: str = "cpu", mode: str = "inference",
-                       retain: bool = True) -> dict:
+                       retain: bool | None = None) -> dict:
     """Parameters, peak memory (GB) and median seconds per 5-view sample (warm-up excluded) of one config; the
     times are taken in this process, whose allocator the caller has set (``retain`` is for the memory child)."""
     torch.manual_seed(0)
@@ -216,15 +231,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--batch-size", type=int, default=1, help=argparse.SUPPRESS)
     parser.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--system-allocator", action="store_true",
-                        help="leave glibc malloc as it is (default: keep freed memory, as train.py and eval.py do)")
+                        help="glibc malloc's default (default: the mode's entry point's, i.e. freed memory kept "
+                             "for inference as eval.py does, not for training, as train.py)")
+    parser.add_argument("--keep-freed-memory", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if not args.system_allocator:
+    retain = args.keep_freed_memory or (not args.system_allocator and retains_freed_memory(args.mode))
+    if retain:
         retain_freed_memory()
     if args.memory_child:
         result = _memory_child(args.aggregation, args.mode, args.views, args.height, args.width, args.batch_size)
     else:
         result = efficiency_profile(args.aggregation, args.views, args.height, args.width, args.repeats,
-                                    args.warmup, args.device, args.mode, not args.system_allocator)
+                                    args.warmup, args.device, args.mode, retain)
     print(json.dumps(result))
     return result
 

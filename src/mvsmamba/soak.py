@@ -78,7 +78,7 @@ def soak(steps: int = 2000, every: int = 50, overrides: Sequence[str] = (), work
     from omegaconf import open_dict
 
     import mvsmamba.config  # noqa: F401  (config resolvers)
-    from mvsmamba.host_memory import retain_freed_memory
+    from mvsmamba import host_memory
     from mvsmamba.tasks import build
 
     workdir = Path(workdir or tempfile.mkdtemp(prefix="mvsmamba-soak-"))
@@ -91,8 +91,7 @@ def soak(steps: int = 2000, every: int = 50, overrides: Sequence[str] = (), work
     with open_dict(cfg):
         cfg.paths.root_dir, cfg.paths.data_dir = str(workdir), str(workdir / "data")
         cfg.paths.log_dir, cfg.paths.output_dir = str(workdir / "logs"), str(workdir / "out")
-    if cfg.get("retain_freed_memory", False):  # as src/train.py: the memory a user's training run would show
-        retain_freed_memory()
+    host_memory.configure(cfg)  # as src/train.py: the memory a user's training run would show
     datamodule, model, trainer = build(cfg)
     sampler = MemorySampler(every)
     trainer.callbacks.append(sampler)

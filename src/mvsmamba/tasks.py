@@ -17,7 +17,7 @@ from rich.table import Table
 from mvsmamba.callbacks import DepthMetricsCallback, EfficiencyCallback
 from mvsmamba.checkpoints import CheckpointError
 from mvsmamba.data import MVSDataError
-from mvsmamba.host_memory import retain_freed_memory
+from mvsmamba import host_memory
 
 log = logging.getLogger(__name__)
 
@@ -32,8 +32,7 @@ PREEMPTED_EXIT_STATUS = 143
 def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
     """Run an entry point's task; bad input ends the process with a one-line message and exit status 1, a stop
     signal (checkpoint saved by :class:`~mvsmamba.callbacks.PreemptionCheckpoint`) with status 143."""
-    if cfg.get("retain_freed_memory", False):
-        retain_freed_memory()
+    host_memory.configure(cfg)
     try:
         return task(cfg)
     except INPUT_ERRORS as error:
