@@ -462,28 +462,35 @@ def _kernel_call(name: str, dtype: torch.dtype, *args) -> None:
         raise RuntimeError(f"selective_scan: the cpu kernel's {name} refused its arguments (status {status})")
 
 
+def _time_major(x: Tensor) -> Tensor:
+    """(batch, G, N, L) -> (batch, G, L, N), contiguous: the layout of the per-channel kernels."""
+    return x.transpose(-1, -2).contiguous()
+
+
 class _KernelScan(torch.autograd.Function):
     """The whole scan on the C++ kernel: forward(u, delta, A, B, C, D, z, delta_bias, delta_softplus) with
-    u, delta, z (batch, dim, L), A (dim, N), B_t, C_t (batch, G, L, N) (time-major), D, delta_bias (dim,) or None,
-    all contiguous and of one dtype -> y (batch, dim, L) and the last state (batch, dim, N).
+    u, delta, z (batch, dim, L), A (dim, N), B, C (batch, G, N, L), D, delta_bias (dim,) or None, all contiguous
+    and of one dtype -> y (batch, dim, L) and the last state (batch, dim, N).
 
     The forward runs the kernel's channels-in-lanes path where it applies (float32, N = 16, whole vectors of
-    channels per group) and otherwise the per-channel one."""
+    channels per group), which reads B and C as they are; the per-channel forward and the backward take them
+    time-major, (batch, G, L, N), transposed here when they run."""
 
     @staticmethod
-    def forward(ctx, u, delta, A, B_t, C_t, D, z, delta_bias, delta_softplus):
+    def forward(ctx, u, delta, A, B, C, D, z, delta_bias, delta_softplus):
         batch, dim, length = u.shape
-        groups, d_state = B_t.shape[1], A.shape[1]
+        groups, d_state = B.shape[1], A.shape[1]
         sizes = (batch, dim, length, d_state, groups, _KERNEL_CHUNK, bool(delta_softplus))
         n_chunks = -(-length // _KERNEL_CHUNK)
         checkpoints = u.new_empty(batch, dim, n_chunks, d_state) if any(ctx.needs_input_grad) else None
         y = u.new_empty(batch, dim, length)
         last_state = u.new_empty(batch, dim, d_state)
         outputs = (y, last_state, checkpoints)
-        inputs = (u, delta, A, B_t, C_t, D, z, delta_bias)
-        if u.dtype != torch.float32 or _kernel_status("forward_lanes_f32", *inputs, *outputs, *sizes) != 0:
-            _kernel_call("forward", u.dtype, *inputs, *outputs, *sizes)
-        ctx.save_for_backward(*inputs, checkpoints)
+        if u.dtype != torch.float32 or _kernel_status("forward_lanes_f32", u, delta, A, B, C, D, z, delta_bias,
+                                                      *outputs, *sizes) != 0:
+            _kernel_call("forward", u.dtype, u, delta, A, _time_major(B), _time_major(C), D, z, delta_bias,
+                         *outputs, *sizes)
+        ctx.save_for_backward(u, delta, A, B, C, D, z, delta_bias, checkpoints)
         ctx.sizes = sizes
         ctx.set_materialize_grads(False)
         return y, last_state
@@ -491,7 +498,8 @@ class _KernelScan(torch.autograd.Function):
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_y, grad_last):
-        u, delta, A, B_t, C_t, D, z, delta_bias, checkpoints = ctx.saved_tensors
+        u, delta, A, B, C, D, z, delta_bias, checkpoints = ctx.saved_tensors
+        B_t, C_t = _time_major(B), _time_major(C)
         batch, dim, _, d_state = ctx.sizes[:4]
         grad_y = u.new_zeros(u.shape) if grad_y is None else grad_y.to(u.dtype).contiguous()
         grad_last = None if grad_last is None else grad_last.to(u.dtype).contiguous()
@@ -503,7 +511,8 @@ class _KernelScan(torch.autograd.Function):
         grad_bias = None if delta_bias is None else u.new_empty(batch, dim)
         _kernel_call("backward", u.dtype, u, delta, A, B_t, C_t, D, z, delta_bias, checkpoints, grad_y, grad_last,
                      grad_u, grad_delta, grad_A, grad_B_t, grad_C_t, grad_D, grad_z, grad_bias, *ctx.sizes)
-        return (grad_u, grad_delta, grad_A.sum(0), grad_B_t, grad_C_t, None if D is None else grad_D.sum(0), grad_z,
+        return (grad_u, grad_delta, grad_A.sum(0), grad_B_t.transpose(-1, -2), grad_C_t.transpose(-1, -2),
+                None if D is None else grad_D.sum(0), grad_z,
                 None if delta_bias is None else grad_bias.sum(0), None)
 
 
@@ -539,10 +548,9 @@ def selective_scan_cpu(
         return None if x is None else x.to(dtype).contiguous()
 
     groups = _shared_groups(B, C)
-    B_t = _grouped(B.to(dtype), groups).transpose(-1, -2).contiguous()
-    C_t = _grouped(C.to(dtype), groups).transpose(-1, -2).contiguous()
-    y, last_state = _KernelScan.apply(ready(u), ready(delta), ready(A), B_t, C_t, ready(D), ready(z),
-                                      ready(delta_bias), delta_softplus)
+    y, last_state = _KernelScan.apply(ready(u), ready(delta), ready(A), ready(_grouped(B, groups)),
+                                      ready(_grouped(C, groups)), ready(D), ready(z), ready(delta_bias),
+                                      delta_softplus)
     y = y.to(u.dtype)
     return (y, last_state) if return_last_state else y
 

@@ -3,7 +3,8 @@
 //
 // Plain C ABI on raw pointers, loaded with ctypes: no torch headers, so it compiles in about a second.
 // Layouts (all contiguous): u, delta, z, out and their gradients (batch, dim, L); A (dim, N); D, delta_bias (dim);
-// B, C and their gradients (batch, G, L, N), time-major per group so the N states of one step are adjacent;
+// B, C and their gradients (batch, G, L, N), time-major per group so the N states of one step are adjacent (the
+// channels-in-lanes forward reads B and C as given, (batch, G, N, L));
 // last (batch, dim, N); checkpoints (batch, dim, n_chunks, N) = the state entering each chunk of `chunk` steps;
 // grad_A (batch, dim, N), grad_D and grad_delta_bias (batch, dim): per batch, summed by the caller.
 // Every channel is scanned step by step with its N states in registers, so no (batch, dim, L, N) tensor exists.
@@ -229,10 +230,14 @@ void state_loop<float, 16>(float* h, const float* A, const float* B, const float
 // ---- float forward with channels in the vector lanes ------------------------------------------------------------
 // The per-channel loop above spends most of its time on one horizontal read-out sum per step. Here W channels of one
 // group share a register: lane l holds channel d0 + l, and state n of all W channels is register h[n]. B_t[n] and
-// C_t[n] are the same for every lane (one group), so they are broadcasts; the read-out C . h is a vertical FMA
-// chain; exp is a table-based exp2 of about eight instructions, and softplus, the D skip and the silu(z) gate are
-// computed in the same (time, lane) layout. Each chunk's rows of delta, u and z are brought into that layout with
-// W x W in-register transposes, and y goes back the same way.
+// C_t[n] are the same for every lane (one group), so they are broadcasts, read straight from the (batch, G, N, L)
+// layout (a chunk's 2 x 16 rows of them stay in L1; no transposed copy is made). The read-out C . h is a vertical
+// FMA chain; exp is a table-based exp2 of eight instructions; softplus and the D skip are computed in the same
+// (time, lane) layout. Each chunk's rows of delta and u are brought into it with W x W in-register transposes; y
+// goes back the same way and is gated by silu(z) on z's own rows, so z is never transposed.
+// Per state and step: the exp, h = dA h + (dt u) B, y += C h, 11 vector instructions; the machine's two vector
+// ports bound the call, not memory (at 512x640, of its cycles: the state loop about 70 %, softplus and the scan
+// input 11-14 %, the transposes in 7 %, y's way back with the gate 10-15 %).
 #if defined(__AVX512F__) || defined(MVSMAMBA_AVX2)
 constexpr float kLog2e = 1.44269504088896341f;
 
@@ -262,31 +267,24 @@ struct Lanes {
     return _mm512_mul_ps(r, _mm512_fnmadd_ps(x, r, _mm512_set1_ps(2.0f)));
   }
 
-  // 2^(x a2) = 2^floor(n) * 2^(k/32) * 2^f with n = round(32 x a2) / 32 = floor(n) + k/32 and |f| <= 1/64: the
-  // tables hold 2^(k/32) and its products with the coefficients of a degree-2 minimax polynomial for 2^f - 1
-  // (relative error 5e-8), so that the polynomial is two FMAs. scalef gives 0 and inf beyond the float range.
+  // 2^(x a2) = 2^floor(n) * 2^(k/32) * 2^f with n = round(32 x a2) / 32 = floor(n) + k/32 and |f| <= 1/64: one
+  // table lookup of 2^(k/32) (a two-register permute) times 1 + f (c1 + c2 f), the degree-2 minimax polynomial for
+  // 2^f - 1 (relative error 5e-8). scalef gives 0 and inf beyond the float range.
   struct Exp2 {
-    V low, high, low1, high1, low2, high2;
+    V low, high;
     Exp2() {
-      alignas(64) float table[3][32];
-      for (int k = 0; k < 32; ++k) {
-        const double power = std::exp2(k / 32.0);
-        table[0][k] = static_cast<float>(power);
-        table[1][k] = static_cast<float>(power * 0.6931573152542114);
-        table[2][k] = static_cast<float>(power * 0.24022690951824188);
-      }
-      low = _mm512_load_ps(table[0]), high = _mm512_load_ps(table[0] + 16);
-      low1 = _mm512_load_ps(table[1]), high1 = _mm512_load_ps(table[1] + 16);
-      low2 = _mm512_load_ps(table[2]), high2 = _mm512_load_ps(table[2] + 16);
+      alignas(64) float table[32];
+      for (int k = 0; k < 32; ++k) table[k] = static_cast<float>(std::exp2(k / 32.0));
+      low = _mm512_load_ps(table), high = _mm512_load_ps(table + 16);
     }
     V operator()(V x, V a2) const {
       const V magic = _mm512_set1_ps(393216.0f);  // 1.5 * 2^18, where the spacing of floats is 1/32
       const V shifted = _mm512_fmadd_ps(x, a2, magic);
       const V n = _mm512_sub_ps(shifted, magic);
       const V f = _mm512_fmsub_ps(x, a2, n);
-      const __m512i k = _mm512_castps_si512(shifted);  // its low 5 bits are k
-      const V q = _mm512_fmadd_ps(f, _mm512_permutex2var_ps(low2, k, high2), _mm512_permutex2var_ps(low1, k, high1));
-      return _mm512_scalef_ps(_mm512_fmadd_ps(f, q, _mm512_permutex2var_ps(low, k, high)), n);
+      const V power = _mm512_permutex2var_ps(low, _mm512_castps_si512(shifted), high);  // low 5 bits are k
+      const V q = _mm512_fmadd_ps(f, _mm512_set1_ps(0.24022690951824188f), _mm512_set1_ps(0.6931573152542114f));
+      return _mm512_scalef_ps(_mm512_fmadd_ps(_mm512_mul_ps(power, f), q, power), n);
     }
   };
 
@@ -430,6 +428,28 @@ inline Lanes::V silu_lanes(Lanes::V z, const Lanes::Exp2& exp2) {
   const L::V clamped = L::min(L::max(z, L::set(-88.0f)), L::set(88.0f));
   return L::mul(z, L::reciprocal(L::add(L::set(1.0f), exp2(clamped, L::set(-kLog2e)))));
 }
+// lanes_to_rows with the gate: rows[l * stride + j] = lanes[j * pitch + l] * silu(z[l * stride + j]). The gate is
+// computed on rows of z as they are, so z is never transposed.
+inline void lanes_to_rows_gated(const float* lanes, int64_t pitch, int64_t steps, const float* z, float* rows,
+                                int64_t stride, const Lanes::Exp2& exp2) {
+  using L = Lanes;
+  constexpr int W = L::W;
+  int64_t j = 0;
+  for (; j + W <= steps; j += W) {
+    L::V tile[W];
+    for (int k = 0; k < W; ++k) tile[k] = L::load(lanes + (j + k) * pitch);
+    L::transpose(tile);
+    for (int l = 0; l < W; ++l)
+      L::storeu(rows + l * stride + j, L::mul(tile[l], silu_lanes(L::loadu(z + l * stride + j), exp2)));
+  }
+  for (; j < steps; ++j) {  // the last steps one at a time, with the same vector gate
+    alignas(64) float gate[W];
+    for (int l = 0; l < W; ++l) gate[l] = z[l * stride + j];
+    L::store(gate, silu_lanes(L::load(gate), exp2));
+    for (int l = 0; l < W; ++l) rows[l * stride + j] = lanes[j * pitch + l] * gate[l];
+  }
+}
+
 // Keeps the thread's denormals-are-zero and flush-to-zero modes on while it lives: a decay far below the float
 // range would otherwise make every later multiplication with that state take a microcode assist.
 class FlushDenormals {
@@ -457,7 +477,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
     const float* C_g = C + (b * p.groups + g) * length * NS;
     const int64_t first = b * p.dim + d0;  // the block's first channel
     alignas(64) float a2[NS][W], state[NS][W], lane_bias[W], lane_skip[W];
-    alignas(64) float delta_t[kMaxChunk][W], u_t[kMaxChunk][W], z_t[kMaxChunk][W], y_t[kMaxChunk][W];
+    alignas(64) float delta_t[kMaxChunk][W], u_t[kMaxChunk][W], y_t[kMaxChunk][W];
     alignas(64) float in_t[kMaxChunk][W];
     for (int l = 0; l < W; ++l) {
       for (int n = 0; n < NS; ++n) a2[n][l] = A[(d0 + l) * NS + n] * kLog2e;
@@ -466,8 +486,10 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
     }
     const V bias = L::load(lane_bias), skip = L::load(lane_skip);
     V h[NS];
+#pragma GCC unroll 16
     for (int n = 0; n < NS; ++n) h[n] = L::zero();
     auto copy_state = [&](float* target, int64_t stride) {  // h -> target[lane * stride + n]
+#pragma GCC unroll 16
       for (int n = 0; n < NS; ++n) L::store(state[n], h[n]);
       for (int l = 0; l < W; ++l)
         for (int n = 0; n < NS; ++n) target[l * stride + n] = state[n][l];
@@ -477,41 +499,52 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
       if (checkpoints) copy_state(checkpoints + (first * n_chunks + c) * NS, n_chunks * NS);
       rows_to_lanes(delta + rows, length, steps, delta_t[0], W);
       rows_to_lanes(u + rows, length, steps, u_t[0], W);
-      if (z) rows_to_lanes(z + rows, length, steps, z_t[0], W);
-      // the next chunk's rows of delta, u and z are fetched into L2 while this one is scanned, a few lines a step
+      // While this chunk is scanned, the next one's rows of delta, u and z are fetched into L2 and its rows of y are
+      // claimed for writing, a few lines a step (without the latter, lanes_to_rows waits on each line's read for
+      // ownership: about 10 % of the call). B and C need no help: each group's rows are reused by its blocks.
       const int64_t next = t0 + p.chunk, next_steps = std::min(p.chunk, length - next);
-      const int64_t lines = next_steps > 0 ? (next_steps + 15) / 16 : 0, prefetches = 3 * W * lines;
-      // The step sizes, the scan's input and the gate come first, for the whole chunk: they do not depend on the
-      // state, and inside the recurrence their long softplus chain sits before each step's exps (about 5 % of
-      // the call on one thread here). The results are bit for bit those of the fused loop.
+      const int64_t lines = next_steps > 0 ? (next_steps + 15) / 16 : 0;
+      // The step sizes and the scan's input come first, for the whole chunk: they do not depend on the state, and
+      // inside the recurrence their long softplus chain sits before each step's exps (about 5 % of the call on one
+      // thread here). The gate is applied as y goes back to rows.
       for (int64_t j = 0; j < steps; ++j) {
         const V raw = L::add(L::load(delta_t[j]), bias);
         const V step = p.softplus ? softplus_lanes(raw, exp2) : raw;
         L::store(delta_t[j], step);
         L::store(in_t[j], L::mul(step, L::load(u_t[j])));
-        if (z) L::store(z_t[j], silu_lanes(L::load(z_t[j]), exp2));
       }
-      int64_t issued = 0;
+      // the addresses first, then spread over the steps Bresenham-style (no division in the step loop)
+      const float* lines_ahead[4 * W * (kMaxChunk + 15) / 16];
+      int64_t planned = 0;
+      for (const float* source : {delta, u, z})
+        if (source)
+          for (int l = 0; l < W; ++l)
+            for (int64_t line = 0; line < lines; ++line)
+              lines_ahead[planned++] = source + (first + l) * length + next + line * 16;
+      const int64_t reads = planned;
+      for (int l = 0; l < W; ++l)
+        for (int64_t line = 0; line < lines; ++line)
+          lines_ahead[planned++] = out + (first + l) * length + next + line * 16;
+      int64_t issued = 0, credit = 0;
       for (int64_t j = 0; j < steps; ++j) {
-        for (const int64_t stop = (j + 1) * prefetches / steps; issued < stop; ++issued) {
-          const int64_t array = issued / (W * lines), l = issued / lines % W, line = issued % lines;
-          const float* source = array == 0 ? delta : array == 1 ? u : z;
-          if (source) __builtin_prefetch(source + (first + l) * length + next + line * 16, 0, 2);
-        }
+        for (credit += planned; credit >= steps && issued < planned; credit -= steps, ++issued)
+          if (issued < reads) __builtin_prefetch(lines_ahead[issued], 0, 2);
+          else __builtin_prefetch(lines_ahead[issued], 1, 2);
         const V step = L::load(delta_t[j]), in = L::load(in_t[j]);
-        const float* b_t = B_g + (t0 + j) * NS;
-        const float* c_t = C_g + (t0 + j) * NS;
+        const float* b_t = B_g + t0 + j;  // state n of step t at [n * length + t]
+        const float* c_t = C_g + t0 + j;
         V y_even = L::zero(), y_odd = L::zero();  // two read-out chains, half as long
 #pragma GCC unroll 16
         for (int n = 0; n < NS; ++n) {
-          h[n] = L::fma(exp2(step, L::load(a2[n])), h[n], L::mul(in, L::broadcast(b_t + n)));
-          if (n % 2 == 0) y_even = L::fma(h[n], L::broadcast(c_t + n), y_even);
-          else y_odd = L::fma(h[n], L::broadcast(c_t + n), y_odd);
+          h[n] = L::fma(exp2(step, L::load(a2[n])), h[n], L::mul(in, L::broadcast(b_t + n * length)));
+          if (n % 2 == 0) y_even = L::fma(h[n], L::broadcast(c_t + n * length), y_even);
+          else y_odd = L::fma(h[n], L::broadcast(c_t + n * length), y_odd);
         }
         const V y = L::fma(skip, L::load(u_t[j]), L::add(y_even, y_odd));
-        L::store(y_t[j], z ? L::mul(y, L::load(z_t[j])) : y);
+        L::store(y_t[j], y);
       }
-      lanes_to_rows(y_t[0], W, steps, out + rows, length);
+      if (z) lanes_to_rows_gated(y_t[0], W, steps, z + rows, out + rows, length, exp2);
+      else lanes_to_rows(y_t[0], W, steps, out + rows, length);
     }
     if (last) copy_state(last + first * NS, NS);
   });
