@@ -4,7 +4,8 @@ import pytest
 from mvsmamba import bench, profile
 
 # --system-allocator: keeping freed memory is process-wide, and these run inside the test process
-TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0", "--system-allocator"]
+TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0", "--system-allocator",
+        "--scan-seconds", "0"]
 
 
 def test_bench_prints_and_returns_the_ratios(capsys):
@@ -57,7 +58,8 @@ def test_profile_lists_the_configs_on_a_bad_name():
 
 @pytest.mark.slow
 def test_full_benchmark_meets_the_targets():
-    """Issue #6 on this machine: 512x640, 5 views, inference <= 1.3x and training <= 1.5x none, memory <= 1.2x."""
+    """Issue #6 on this machine: 512x640, 5 views, inference <= 1.3x and training <= 1.5x none, memory <= 1.2x; the
+    scan alone >= 20x the per-step loop and within 3x of its memory-bandwidth estimate."""
     result = bench.main(["--repeats", "5"])
     assert result["inference"]["dm_sdm"]["ratio"] <= 1.3
     assert result["training"]["dm_sdm"]["ratio"] <= 1.5
@@ -65,3 +67,4 @@ def test_full_benchmark_meets_the_targets():
         assert result["memory"][mode]["dm_sdm"]["ratio"] <= 1.2
     for shape in ("dm_per_source", "sdm_all_views"):
         assert result["scan"][shape]["speedup_over_loop"] >= 20
+        assert result["scan"][shape]["over_bandwidth_estimate"] <= 3

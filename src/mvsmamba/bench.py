@@ -98,15 +98,21 @@ def _scan_inputs(batch: int, dim: int, length: int, groups: int, d_state: int = 
             "delta_bias": 0.1 * randn(dim)}
 
 
-def _bandwidth_gb_s() -> float:
-    """Copy bandwidth of a 256 MB tensor (read + write bytes per second), best of 3."""
+def _repeat_for(measure, repeats: int, seconds: float) -> list[float]:
+    """Call ``measure`` (which returns its own seconds) at least ``repeats`` times and until ``seconds`` have passed:
+    a 3 ms call gets over a hundred samples, so one busy moment of a shared host cannot move its median."""
+    samples = []
+    while len(samples) < repeats or sum(samples) < seconds:
+        samples.append(measure())
+    return samples
+
+
+def _bandwidth_gb_s(seconds: float = 0.5) -> float:
+    """Copy bandwidth of a 256 MB tensor (read + write bytes per second): the best of at least 3 copies and
+    ``seconds`` of them, the machine's peak (the highest figure makes the scan's estimate the hardest to meet)."""
     source = torch.ones(64 * 1024 * 1024)
     target = torch.empty_like(source)
-    best = math.inf
-    for _ in range(3):
-        start = time.perf_counter()
-        target.copy_(source)
-        best = min(best, time.perf_counter() - start)
+    best = min(_repeat_for(lambda: _seconds(lambda: target.copy_(source)), 3, seconds))
     return 2 * source.numel() * 4 / best / 1e9
 
 
@@ -126,9 +132,9 @@ def _time_once(inputs: dict, backend: str, threads: int) -> float:
 
 
 def time_scan(shape: tuple[int, int, int, int], backends: tuple[str, ...], repeats: int,
-              bandwidth_gb_s: float) -> dict:
-    """Seconds of one selective scan (inference) per backend at ``shape`` (batch, dim, L, groups), the per-step
-    Python loop ("reference") among them, and the time the scan's own memory traffic would take at
+              bandwidth_gb_s: float, seconds: float = 0.5) -> dict:
+    """Seconds of one selective scan (inference) per backend at ``shape`` (batch, dim, L, groups), the median of at
+    least ``repeats`` calls and ``seconds`` of them; the per-step Python loop ("reference") among them, and the time the scan's own memory traffic would take at
     ``bandwidth_gb_s``: read u, delta, z, B, C once, write y once."""
     batch, dim, length, groups = shape
     inputs = _scan_inputs(batch, dim, length, groups)
@@ -142,7 +148,8 @@ def time_scan(shape: tuple[int, int, int, int], backends: tuple[str, ...], repea
                 result[backend] = min(_time_once(inputs, backend, n) for n in sorted({1, threads}))
                 continue
             _time_once(inputs, backend, threads)  # warm-up
-            result[backend] = statistics.median(_time_once(inputs, backend, threads) for _ in range(repeats))
+            result[backend] = statistics.median(_repeat_for(lambda: _time_once(inputs, backend, threads), repeats,
+                                                            seconds))
     d_state = inputs["A"].shape[1]
     traffic = 4 * (4 * batch * dim * length + 2 * batch * groups * d_state * length)
     result["bandwidth_estimate_s"] = traffic / (bandwidth_gb_s * 1e9)
@@ -175,6 +182,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--scan-seconds", type=float, default=0.5,
+                        help="least time each scan backend is sampled for (its median is over all those calls)")
     parser.add_argument("--skip", default="", help="comma-separated parts to leave out: inference,training,memory,scan")
     parser.add_argument("--system-allocator", action="store_true",
                         help="glibc malloc's default for every part (default: each mode as its entry point has it: "
@@ -218,12 +227,12 @@ def main(argv: list[str] | None = None) -> dict:
     if "scan" not in skip:
         if retain["inference"]:
             retain_freed_memory()
-        bandwidth = _bandwidth_gb_s()
+        bandwidth = _bandwidth_gb_s(args.scan_seconds)
         backends = ("cpu", "chunked", "reference") if args.device == "cpu" else ("auto", "chunked")
         result["scan"] = {"bandwidth_gb_s": bandwidth}
         print(f"\nselective scan alone (inference; copy bandwidth {bandwidth:.1f} GB/s)")
         for name, shape in scan_shapes(args.height, args.width, args.views).items():
-            figures = time_scan(shape, backends, args.repeats, bandwidth)
+            figures = time_scan(shape, backends, args.repeats, bandwidth, args.scan_seconds)
             fastest = min(figures[b] for b in backends if b != "reference")
             figures["speedup_over_loop"] = figures.get("reference", math.nan) / fastest
             figures["over_bandwidth_estimate"] = fastest / figures["bandwidth_estimate_s"]
