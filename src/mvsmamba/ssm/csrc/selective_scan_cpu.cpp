@@ -231,7 +231,8 @@ void state_loop<float, 16>(float* h, const float* A, const float* B, const float
 // The per-channel loop above spends most of its time on one horizontal read-out sum per step. Here W channels of one
 // group share a register: lane l holds channel d0 + l, and state n of all W channels is register h[n]. B_t[n] and
 // C_t[n] are the same for every lane (one group), so they are broadcasts, read straight from the (batch, G, N, L)
-// layout (a chunk's 2 x 16 rows of them stay in L1; no transposed copy is made). The read-out C . h is a vertical
+// layout (no transposed copy; copying each chunk's rows into a small buffer, so that rows L apart could not share an
+// L1 set, measured 5-12 % slower). The read-out C . h is a vertical
 // FMA chain; exp is a table-based exp2 of eight instructions; softplus and the D skip are computed in the same
 // (time, lane) layout. Each chunk's rows of delta and u are brought into it with W x W in-register transposes; y
 // goes back the same way and is gated by silu(z) on z's own rows, so z is never transposed.
