@@ -31,7 +31,7 @@ def test_ddp_cpu_config_is_two_gloo_processes(compose_config):
     assert gpu.strategy._target_.endswith("DDPStrategy")
 
 
-def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, monkeypatch):
+def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, monkeypatch, request):
     cfg = compose_config("train", TINY)
     hydra.utils.instantiate(cfg.data).prepare_data()  # generated once, before two processes could race for it
     run_dir = tmp_path / "ddp"
@@ -42,7 +42,11 @@ def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, mo
     assert result.returncode == 0, result.stderr[-3000:]
     distributed = json.loads((run_dir / "results.json").read_text())["metrics"]["test"]
 
-    torch.set_num_threads(1)  # the processes' thread count: the same float summation order inside the kernels
+    # the processes' thread count, for the same float summation order inside the kernels; given back afterwards (it
+    # is process-wide, and later tests would train on one thread)
+    threads, set_threads = torch.get_num_threads(), torch.set_num_threads
+    set_threads(1)
+    request.addfinalizer(lambda: set_threads(threads))
     monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
     datamodule, model, trainer = build(cfg)
     # our own checkpoint: it holds the Hydra optimizer factories, which a weights-only load refuses
