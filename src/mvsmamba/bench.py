@@ -134,8 +134,8 @@ def _time_once(inputs: dict, backend: str, threads: int) -> float:
 def time_scan(shape: tuple[int, int, int, int], backends: tuple[str, ...], repeats: int,
               bandwidth_gb_s: float, seconds: float = 0.5) -> dict:
     """Seconds of one selective scan (inference) per backend at ``shape`` (batch, dim, L, groups), the median of at
-    least ``repeats`` calls and ``seconds`` of them; the per-step Python loop ("reference") among them, and the time the scan's own memory traffic would take at
-    ``bandwidth_gb_s``: read u, delta, z, B, C once, write y once."""
+    least ``repeats`` calls and ``seconds`` of them; the per-step Python loop ("reference") among them; and the time
+    the scan's own memory traffic would take at ``bandwidth_gb_s``: read u, delta, z, B, C once, write y once."""
     batch, dim, length, groups = shape
     inputs = _scan_inputs(batch, dim, length, groups)
     result = {}

@@ -231,14 +231,13 @@ void state_loop<float, 16>(float* h, const float* A, const float* B, const float
 // The per-channel loop above spends most of its time on one horizontal read-out sum per step. Here W channels of one
 // group share a register: lane l holds channel d0 + l, and state n of all W channels is register h[n]. B_t[n] and
 // C_t[n] are the same for every lane (one group), so they are broadcasts, read straight from the (batch, G, N, L)
-// layout (no transposed copy; copying each chunk's rows into a small buffer, so that rows L apart could not share an
-// L1 set, measured 5-12 % slower). The read-out C . h is a vertical
-// FMA chain; exp is a table-based exp2 of eight instructions; softplus and the D skip are computed in the same
-// (time, lane) layout. Each chunk's rows of delta and u are brought into it with W x W in-register transposes; y
-// goes back the same way and is gated by silu(z) on z's own rows, so z is never transposed.
-// Per state and step: the exp, h = dA h + (dt u) B, y += C h, 11 vector instructions; the machine's two vector
-// ports bound the call, not memory (at 512x640, of its cycles: the state loop about 70 %, softplus and the scan
-// input 11-14 %, the transposes in 7 %, y's way back with the gate 10-15 %).
+// layout (no transposed copy; copying each chunk's rows into a small buffer, so that rows L apart could not share an L1
+// set, measured 5-12 % slower). The read-out C . h is a vertical FMA chain; exp is a table-based exp2 of eight
+// instructions; softplus and the D skip are computed in the same (time, lane) layout. Each chunk's rows of delta and u
+// are brought into it with W x W in-register transposes; y goes back the same way and is gated by silu(z) on z's own
+// rows, so z is never transposed. Per state and step: the exp, h = dA h + (dt u) B, y += C h, 11 vector instructions;
+// the machine's two vector ports bound the call, not memory (at 512x640, of its cycles: the state loop about 70 %,
+// softplus and the scan input 11-14 %, the transposes in 7 %, y's way back with the gate 10-15 %).
 #if defined(__AVX512F__) || defined(MVSMAMBA_AVX2)
 constexpr float kLog2e = 1.44269504088896341f;
 
@@ -393,20 +392,6 @@ inline void rows_to_lanes(const float* rows, int64_t stride, int64_t steps, floa
     for (int l = 0; l < W; ++l) lanes[j * pitch + l] = rows[l * stride + j];
 }
 
-// the inverse: lanes[j * pitch + l] -> rows[l * stride + j]
-inline void lanes_to_rows(const float* lanes, int64_t pitch, int64_t steps, float* rows, int64_t stride) {
-  constexpr int W = Lanes::W;
-  int64_t j = 0;
-  for (; j + W <= steps; j += W) {
-    Lanes::V tile[W];
-    for (int k = 0; k < W; ++k) tile[k] = Lanes::load(lanes + (j + k) * pitch);
-    Lanes::transpose(tile);
-    for (int l = 0; l < W; ++l) Lanes::storeu(rows + l * stride + j, tile[l]);
-  }
-  for (; j < steps; ++j)
-    for (int l = 0; l < W; ++l) rows[l * stride + j] = lanes[j * pitch + l];
-}
-
 // softplus() above, W lanes at a time: max(x, 0) + log1p(e), e = exp(-|x|) in (0, 1], as 2 atanh(s),
 // s = e / (2 + e), by the same odd series to s^13 (relative error below 1e-8); threshold 20 as torch's
 inline Lanes::V softplus_lanes(Lanes::V x, const Lanes::Exp2& exp2) {
@@ -429,10 +414,11 @@ inline Lanes::V silu_lanes(Lanes::V z, const Lanes::Exp2& exp2) {
   const L::V clamped = L::min(L::max(z, L::set(-88.0f)), L::set(88.0f));
   return L::mul(z, L::reciprocal(L::add(L::set(1.0f), exp2(clamped, L::set(-kLog2e)))));
 }
-// lanes_to_rows with the gate: rows[l * stride + j] = lanes[j * pitch + l] * silu(z[l * stride + j]). The gate is
-// computed on rows of z as they are, so z is never transposed.
-inline void lanes_to_rows_gated(const float* lanes, int64_t pitch, int64_t steps, const float* z, float* rows,
-                                int64_t stride, const Lanes::Exp2& exp2) {
+
+// the inverse of rows_to_lanes, lanes[j * pitch + l] -> rows[l * stride + j], times silu(z[l * stride + j]) where z
+// is given: the gate is computed on z's own rows, so z is never transposed
+inline void lanes_to_rows(const float* lanes, int64_t pitch, int64_t steps, float* rows, int64_t stride,
+                          const float* z, const Lanes::Exp2& exp2) {
   using L = Lanes;
   constexpr int W = L::W;
   int64_t j = 0;
@@ -441,13 +427,13 @@ inline void lanes_to_rows_gated(const float* lanes, int64_t pitch, int64_t steps
     for (int k = 0; k < W; ++k) tile[k] = L::load(lanes + (j + k) * pitch);
     L::transpose(tile);
     for (int l = 0; l < W; ++l)
-      L::storeu(rows + l * stride + j, L::mul(tile[l], silu_lanes(L::loadu(z + l * stride + j), exp2)));
+      L::storeu(rows + l * stride + j, z ? L::mul(tile[l], silu_lanes(L::loadu(z + l * stride + j), exp2)) : tile[l]);
   }
   for (; j < steps; ++j) {  // the last steps one at a time, with the same vector gate
     alignas(64) float gate[W];
-    for (int l = 0; l < W; ++l) gate[l] = z[l * stride + j];
-    L::store(gate, silu_lanes(L::load(gate), exp2));
-    for (int l = 0; l < W; ++l) rows[l * stride + j] = lanes[j * pitch + l] * gate[l];
+    for (int l = 0; l < W; ++l) gate[l] = z ? z[l * stride + j] : 0.0f;
+    if (z) L::store(gate, silu_lanes(L::load(gate), exp2));
+    for (int l = 0; l < W; ++l) rows[l * stride + j] = z ? lanes[j * pitch + l] * gate[l] : lanes[j * pitch + l];
   }
 }
 
@@ -544,8 +530,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
         const V y = L::fma(skip, L::load(u_t[j]), L::add(y_even, y_odd));
         L::store(y_t[j], y);
       }
-      if (z) lanes_to_rows_gated(y_t[0], W, steps, z + rows, out + rows, length, exp2);
-      else lanes_to_rows(y_t[0], W, steps, out + rows, length);
+      lanes_to_rows(y_t[0], W, steps, out + rows, length, z ? z + rows : nullptr, exp2);
     }
     if (last) copy_state(last + first * NS, NS);
   });
