@@ -5,7 +5,7 @@ from mvsmamba import bench, profile
 
 # --system-allocator: keeping freed memory is process-wide, and these run inside the test process
 TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0", "--system-allocator",
-        "--scan-seconds", "0"]
+        "--scan-seconds", "0", "--seconds", "0"]
 
 
 def test_bench_prints_and_returns_the_ratios(capsys):
@@ -15,7 +15,10 @@ def test_bench_prints_and_returns_the_ratios(capsys):
         assert set(result[mode]) == {"none", "dm_sdm"}
         figures = result[mode]["dm_sdm"]
         assert figures["median_s"] > 0 and figures["median_cpu_s"] > 0 and figures["ratio"] > 0
-        assert result[mode]["none"]["ratio"] == 1.0
+        assert len(figures["times_s"]) == 1  # one round: --repeats 1 and --seconds 0
+        # one round: its ratio is the ratio of the (one-sample) medians
+        assert figures["round_ratio"] == pytest.approx(figures["ratio"])
+        assert result[mode]["none"]["ratio"] == 1.0 and result[mode]["none"]["round_ratio"] == 1.0
         assert f"{mode} (batch 1)" in printed
     for shape in ("dm_per_source", "sdm_all_views"):
         scan = result["scan"][shape]
@@ -60,7 +63,7 @@ def test_profile_lists_the_configs_on_a_bad_name():
 def test_full_benchmark_meets_the_targets():
     """Issue #6 on this machine: 512x640, 5 views, inference <= 1.3x and training <= 1.5x none, memory <= 1.2x; the
     scan alone >= 20x the per-step loop and within 3x of its memory-bandwidth estimate."""
-    result = bench.main(["--repeats", "5"])
+    result = bench.main([])
     assert result["inference"]["dm_sdm"]["ratio"] <= 1.3
     assert result["training"]["dm_sdm"]["ratio"] <= 1.5
     for mode in ("inference", "training"):

@@ -2,9 +2,10 @@
 
 ``python -m mvsmamba.bench`` times inference and a training step (forward + loss + backward + Adam, batch 1) of every
 variant at 512x640 with 5 views, float32, in one process with the variants interleaved (none, dm_sdm, none, dm_sdm,
-...), and prints the median wall and process-CPU seconds and their ratios to ``none``, the peak memory of each (a
-fresh subprocess per variant and mode), and the selective scan alone at the shapes the DM and SDM modules produce
-against a per-step Python loop and a memory-bandwidth estimate. Threads: torch's default (``torch.get_num_threads()``).
+...) for at least ``--repeats`` rounds and ``--seconds``, and prints the median wall and process-CPU seconds, their
+ratios to ``none`` and the median ratio within a round, the peak memory of each (a fresh subprocess per variant and
+mode), and the selective scan alone at the shapes the DM and SDM modules produce against a per-step Python loop and a
+memory-bandwidth estimate. Threads: torch's default (``torch.get_num_threads()``).
 The last line is the whole result as JSON.
 """
 from __future__ import annotations
@@ -49,9 +50,10 @@ def _medians(samples: list[tuple[float, float]]) -> dict:
 
 
 def time_variants(variants: list[str], mode: str, views: int, height: int, width: int, repeats: int,
-                  warmup: int = 1, device: str = "cpu") -> dict:
-    """Per variant: median wall and CPU seconds of one ``mode`` step, the variants interleaved in every repeat; and
-    the ratios of those medians to ``none``'s."""
+                  warmup: int = 1, device: str = "cpu", seconds: float = 0.0) -> dict:
+    """Per variant: median wall and CPU seconds of one ``mode`` step, the variants interleaved in every round, for at
+    least ``repeats`` rounds and ``seconds`` of them; the ratios of those medians to ``none``'s, and the median of the
+    per-round ratios (each taken within seconds, so slow drifts of a shared host cancel in it)."""
     batch = synthetic_batch(1, views, height, width, device)
     steps = {}
     for name in variants:
@@ -61,15 +63,18 @@ def time_variants(variants: list[str], mode: str, views: int, height: int, width
         for step in steps.values():
             step()
     samples = {name: [] for name in variants}
-    for _ in range(repeats):
+    start = time.perf_counter()
+    while len(samples[variants[0]]) < repeats or time.perf_counter() - start < seconds:
         for name, step in steps.items():
             samples[name].append(timed(step, torch.device(device)))
     result = {name: _medians(s) for name, s in samples.items()}
     if BASELINE in result:
         base = result[BASELINE]
-        for figures in result.values():
+        for name, figures in result.items():
             figures["ratio"] = figures["median_s"] / base["median_s"]
             figures["ratio_cpu"] = figures["median_cpu_s"] / base["median_cpu_s"]
+            figures["round_ratio"] = statistics.median(
+                wall / base_wall for (wall, _), (base_wall, _) in zip(samples[name], samples[BASELINE]))
     return result
 
 
@@ -107,13 +112,19 @@ def _repeat_for(measure, repeats: int, seconds: float) -> list[float]:
     return samples
 
 
-def _bandwidth_gb_s(seconds: float = 0.5) -> float:
-    """Copy bandwidth of a 256 MB tensor (read + write bytes per second): the best of at least 3 copies and
-    ``seconds`` of them, the machine's peak (the highest figure makes the scan's estimate the hardest to meet)."""
-    source = torch.ones(64 * 1024 * 1024)
+_COPY_BYTES = 256 * 1024 * 1024
+
+
+def _copy_seconds(seconds: float = 0.5) -> list[float]:
+    """Seconds of copies of a 256 MB tensor (too large for any cache), at least 3 and ``seconds`` of them."""
+    source = torch.ones(_COPY_BYTES // 4)
     target = torch.empty_like(source)
-    best = min(_repeat_for(lambda: _seconds(lambda: target.copy_(source)), 3, seconds))
-    return 2 * source.numel() * 4 / best / 1e9
+    return _repeat_for(lambda: _seconds(lambda: target.copy_(source)), 3, seconds)
+
+
+def _gb_s(copy_seconds: float) -> float:
+    """Copy bandwidth, read + write bytes per second."""
+    return 2 * _COPY_BYTES / copy_seconds / 1e9
 
 
 def _seconds(work) -> float:
@@ -132,27 +143,35 @@ def _time_once(inputs: dict, backend: str, threads: int) -> float:
 
 
 def time_scan(shape: tuple[int, int, int, int], backends: tuple[str, ...], repeats: int,
-              bandwidth_gb_s: float, seconds: float = 0.5) -> dict:
-    """Seconds of one selective scan (inference) per backend at ``shape`` (batch, dim, L, groups), the median of at
-    least ``repeats`` calls and ``seconds`` of them; the per-step Python loop ("reference") among them; and the time
-    the scan's own memory traffic would take at ``bandwidth_gb_s``: read u, delta, z, B, C once, write y once."""
+              seconds: float = 0.5) -> dict:
+    """Seconds of one selective scan (inference) per backend at ``shape`` (batch, dim, L, groups): the median of at
+    least ``repeats`` calls and ``seconds`` of them, and their best under "best_s"; the per-step Python loop
+    ("reference") among them. And a memory-bandwidth estimate, the time the scan's own traffic (read u, delta, z, B, C
+    once, write y once) would take at the copy bandwidth measured for ``seconds`` right before and right after the
+    fast backends, so that both sample the same minutes of a shared host: "bandwidth_estimate_s" at the median copy
+    (to compare with the median scan), "best_bandwidth_estimate_s" at the best (with the best scan)."""
     batch, dim, length, groups = shape
     inputs = _scan_inputs(batch, dim, length, groups)
-    result = {}
+    result, best = {}, {}
     threads = torch.get_num_threads()
+    copies = _copy_seconds(seconds)
     with torch.inference_mode():
-        for backend in backends:
-            if backend == "reference":
-                # the loop's many small ops can be faster on one thread (no pool wake-up per op on a busy
-                # machine): it gets the better of 1 thread and the default, once each
-                result[backend] = min(_time_once(inputs, backend, n) for n in sorted({1, threads}))
-                continue
+        for backend in (b for b in backends if b != "reference"):
             _time_once(inputs, backend, threads)  # warm-up
-            result[backend] = statistics.median(_repeat_for(lambda: _time_once(inputs, backend, threads), repeats,
-                                                            seconds))
+            samples = _repeat_for(lambda: _time_once(inputs, backend, threads), repeats, seconds)
+            result[backend], best[backend] = statistics.median(samples), min(samples)
+        copies += _copy_seconds(seconds)
+        if "reference" in backends:
+            # the loop's many small ops can be faster on one thread (no pool wake-up per op on a busy machine): it
+            # gets the better of 1 thread and the default, once each
+            result["reference"] = best["reference"] = min(_time_once(inputs, "reference", n)
+                                                          for n in sorted({1, threads}))
+    result["best_s"] = best
     d_state = inputs["A"].shape[1]
     traffic = 4 * (4 * batch * dim * length + 2 * batch * groups * d_state * length)
-    result["bandwidth_estimate_s"] = traffic / (bandwidth_gb_s * 1e9)
+    result["bandwidth_gb_s"], result["best_bandwidth_gb_s"] = _gb_s(statistics.median(copies)), _gb_s(min(copies))
+    result["bandwidth_estimate_s"] = traffic / (result["bandwidth_gb_s"] * 1e9)
+    result["best_bandwidth_estimate_s"] = traffic / (result["best_bandwidth_gb_s"] * 1e9)
     # part of every call: the fresh output's first touch (page faults and zeroing by the OS; glibc maps
     # allocations above 32 MB anew each time), measured as filling a new tensor of y's size minus an old one
     old = torch.empty(batch, dim, length)
@@ -165,10 +184,11 @@ def time_scan(shape: tuple[int, int, int, int], backends: tuple[str, ...], repea
 
 def _print_table(title: str, figures: dict) -> None:
     print(f"\n{title}")
-    print(f"  {'variant':24s} {'median s':>9s} {'cpu s':>8s} {'ratio':>6s} {'cpu ratio':>9s}")
+    print(f"  {'variant':24s} {'median s':>9s} {'cpu s':>8s} {'ratio':>6s} {'cpu ratio':>9s} {'round ratio':>11s}"
+          f" {'rounds':>6s}")
     for name, f in figures.items():
         print(f"  {name:24s} {f['median_s']:9.3f} {f['median_cpu_s']:8.3f} {f.get('ratio', math.nan):6.2f} "
-              f"{f.get('ratio_cpu', math.nan):9.2f}")
+              f"{f.get('ratio_cpu', math.nan):9.2f} {f.get('round_ratio', math.nan):11.2f} {len(f['times_s']):6d}")
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -179,7 +199,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--height", type=int, default=512)
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--views", type=int, default=5)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5, help="least rounds of the interleaved variants per mode")
+    parser.add_argument("--seconds", type=float, default=60.0,
+                        help="least time the rounds of each mode run for (more rounds, a steadier median on a busy "
+                             "host)")
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--scan-seconds", type=float, default=0.5,
@@ -196,11 +219,11 @@ def main(argv: list[str] | None = None) -> dict:
         variants = [BASELINE, *variants]
     skip = set(filter(None, args.skip.split(",")))
     setting = dict(views=args.views, height=args.height, width=args.width)
-    result = {"machine": machine(), "setting": {**setting, "repeats": args.repeats, "dtype": "float32",
-                                                "retain_freed_memory": retain}}
+    result = {"machine": machine(), "setting": {**setting, "repeats": args.repeats, "seconds": args.seconds,
+                                                "dtype": "float32", "retain_freed_memory": retain}}
     print(f"{result['machine']['cpu']}, {result['machine']['cores']} cores, torch {result['machine']['torch']} "
           f"({result['machine']['torch_threads']} threads); {args.views} views at {args.height}x{args.width}, "
-          f"median of {args.repeats}, variants interleaved; freed memory: "
+          f"medians of at least {args.repeats} rounds and {args.seconds:g} s, variants interleaved; freed memory: "
           + ", ".join(f"{mode} {'kept in the process' if kept else 'glibc default'}" for mode, kept in retain.items()))
     # training first: keeping freed memory cannot be undone for the rest of the process
     for mode in ("training", "inference"):
@@ -208,7 +231,7 @@ def main(argv: list[str] | None = None) -> dict:
             if retain[mode]:
                 retain_freed_memory()
             result[mode] = time_variants(variants, mode, repeats=args.repeats, warmup=args.warmup,
-                                         device=args.device, **setting)
+                                         device=args.device, seconds=args.seconds, **setting)
             _print_table(f"{mode} (batch 1)", result[mode])
     if "memory" not in skip:
         result["memory"] = {mode: {name: measure_peak_memory(name, mode, device=args.device, retain=retain[mode],
@@ -227,21 +250,26 @@ def main(argv: list[str] | None = None) -> dict:
     if "scan" not in skip:
         if retain["inference"]:
             retain_freed_memory()
-        bandwidth = _bandwidth_gb_s(args.scan_seconds)
         backends = ("cpu", "chunked", "reference") if args.device == "cpu" else ("auto", "chunked")
-        result["scan"] = {"bandwidth_gb_s": bandwidth}
-        print(f"\nselective scan alone (inference; copy bandwidth {bandwidth:.1f} GB/s)")
+        result["scan"] = {}
+        print("\nselective scan alone (inference), median (best) of each backend against the copy bandwidth's "
+              "median (best)")
         for name, shape in scan_shapes(args.height, args.width, args.views).items():
-            figures = time_scan(shape, backends, args.repeats, bandwidth, args.scan_seconds)
-            fastest = min(figures[b] for b in backends if b != "reference")
+            figures = time_scan(shape, backends, args.repeats, args.scan_seconds)
+            fast = [b for b in backends if b != "reference"]
+            fastest, fastest_best = min(figures[b] for b in fast), min(figures["best_s"][b] for b in fast)
             figures["speedup_over_loop"] = figures.get("reference", math.nan) / fastest
             figures["over_bandwidth_estimate"] = fastest / figures["bandwidth_estimate_s"]
+            figures["best_over_best_bandwidth_estimate"] = fastest_best / figures["best_bandwidth_estimate_s"]
             result["scan"][name] = figures
             print(f"  {name:14s} (batch, dim, L, groups)={shape}: "
-                  + ", ".join(f"{b} {figures[b]:.3f} s" for b in backends)
-                  + f"; {figures['speedup_over_loop']:.0f}x the loop, {figures['over_bandwidth_estimate']:.1f}x the "
-                  f"bandwidth estimate {figures['bandwidth_estimate_s'] * 1e3:.1f} ms; of the call, "
-                  f"{figures['output_first_touch_s'] * 1e3:.1f} ms is the new output's first touch")
+                  + ", ".join(f"{b} {figures[b]:.4f} s" for b in backends)
+                  + f" (best {fastest_best:.4f} s); {figures['speedup_over_loop']:.0f}x the loop; "
+                  f"{figures['over_bandwidth_estimate']:.2f}x the bandwidth estimate "
+                  f"{figures['bandwidth_estimate_s'] * 1e3:.2f} ms at {figures['bandwidth_gb_s']:.1f} GB/s "
+                  f"(best: {figures['best_over_best_bandwidth_estimate']:.2f}x "
+                  f"{figures['best_bandwidth_estimate_s'] * 1e3:.2f} ms at {figures['best_bandwidth_gb_s']:.1f} GB/s); "
+                  f"of the call, {figures['output_first_touch_s'] * 1e3:.1f} ms is the new output's first touch")
     print(json.dumps(result))
     return result
 

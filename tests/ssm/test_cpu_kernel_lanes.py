@@ -124,6 +124,16 @@ for length in (5, 64, 131):
     out, grads = run_with_grads(selective_scan_cpu, inputs, delta_softplus=True)
     for name, a, b in [("y", out[0], ref[0]), ("last", out[1], ref[1])] + [(k, grads[k], ref_grads[k]) for k in grads]:
         errors[f"{{name}}@{{length}}"] = ((a - b).abs().max() / b.abs().max()).item()
+from mvsmamba.ssm import causal_conv1d
+from test_causal_conv1d import grads_of, make, reference
+for width in (2, 4, 5):  # the width-4 sweep and the tap-by-tap one
+    x, weight, bias = make(length=70, width=width)
+    as_double = [t.double() for t in (x, weight, bias)]
+    upstream = torch.randn(x.shape)
+    ref, ref_grads = grads_of(lambda *a: reference(*a, "silu"), *as_double, upstream.double())
+    out, grads = grads_of(lambda *a: causal_conv1d(*a, activation="silu", backend="cpu"), x, weight, bias, upstream)
+    for name, a, b in [("conv", out, ref)] + [(f"conv-grad{{i}}", g, r) for i, (g, r) in enumerate(zip(grads, ref_grads))]:
+        errors[f"{{name}}@{{width}}"] = ((a.double() - b).abs().max() / b.abs().max()).item()
 print(json.dumps({{"errors": errors, "lanes": ["forward_lanes_f32", 0] in [list(c) for c in calls]}}))
 """
 
@@ -131,7 +141,8 @@ print(json.dumps({{"errors": errors, "lanes": ["forward_lanes_f32", 0] in [list(
 @pytest.mark.parametrize("flags, lanes", [("-mno-avx512f", True), ("-mno-avx512f -mno-avx2 -mno-fma", False)],
                          ids=["avx2", "plain"])
 def test_other_instruction_sets_build_and_match(flags, lanes, tmp_path):
-    # the AVX2 lanes and the plain C++ loops, built from the same source with the instruction sets switched off
+    # the AVX2 lanes and the plain C++ loops, built from the same sources with the instruction sets switched off (the
+    # causal convolution's loops too)
     env = dict(os.environ, MVSMAMBA_KERNEL_FLAGS=flags, MVSMAMBA_KERNEL_CACHE=str(tmp_path))
     tests = os.path.dirname(__file__)
     done = subprocess.run([sys.executable, "-c", _PROBE.format(tests=tests)], env=env, capture_output=True,

@@ -206,21 +206,3 @@ def test_parallel_blocks_equal_running_each_block_on_its_sequence(shared, backen
     grads_looped = torch.autograd.grad(looped.square().sum(), [x, *unique[0].parameters()])
     for a, b in zip(grads_fused, grads_looped):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
-
-
-@pytest.mark.parametrize("bias", [True, False])
-def test_causal_depthwise_conv_equals_the_padded_convolution_with_and_without_autograd(bias):
-    from mvsmamba.ssm import causal_depthwise_conv1d
-
-    torch.manual_seed(0)
-    x = torch.randn(2, 6, 29, requires_grad=True)
-    conv = nn.Conv1d(6, 6, 4, groups=6, padding=3, bias=bias)
-    expected = conv(x)[..., :29]
-    torch.testing.assert_close(causal_depthwise_conv1d(x, conv.weight, conv.bias), expected)  # autograd path
-    with torch.no_grad():
-        torch.testing.assert_close(causal_depthwise_conv1d(x, conv.weight, conv.bias), expected)  # conv1d path
-    params = [x, conv.weight] + ([conv.bias] if bias else [])
-    grads = torch.autograd.grad(causal_depthwise_conv1d(x, conv.weight, conv.bias).square().sum(), params)
-    expected_grads = torch.autograd.grad(expected.square().sum(), params)
-    for actual, reference in zip(grads, expected_grads):
-        torch.testing.assert_close(actual, reference)

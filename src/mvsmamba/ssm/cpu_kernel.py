@@ -1,7 +1,8 @@
-"""Optional fused C++ selective scan for CPU tensors (``csrc/selective_scan_cpu.cpp``), built on first use.
+"""Optional fused C++ kernels for CPU tensors, built on first use into one library: the selective scan
+(``csrc/selective_scan_cpu.cpp``) and the causal depth-wise convolution (``csrc/causal_conv1d_cpu.cpp``).
 
-The source has a plain C interface (no torch headers), so ``g++`` compiles it in about a second; the shared library
-is cached under ``$MVSMAMBA_KERNEL_CACHE`` (default ``~/.cache/mvsmamba/kernels``), keyed by the source, the flags
+The sources have a plain C interface (no torch headers), so ``g++`` compiles them in a few seconds; the shared library
+is cached under ``$MVSMAMBA_KERNEL_CACHE`` (default ``~/.cache/mvsmamba/kernels``), keyed by the sources, the flags
 and the CPU, and loaded with ctypes. Without a compiler, or with ``MVSMAMBA_CPU_KERNEL=0``, :func:`load` returns None
 and the caller falls back to the pure-PyTorch backend. ``python -m mvsmamba.ssm.cpu_kernel`` builds it ahead of time.
 ``MVSMAMBA_KERNEL_FLAGS`` adds compiler flags (part of the cache key), e.g. ``-mno-avx512f`` to build the AVX2 paths
@@ -22,9 +23,10 @@ from typing import Optional
 
 import torch
 
-__all__ = ["SOURCE", "build", "load", "pointer", "unavailable_reason"]
+__all__ = ["SOURCES", "build", "load", "pointer", "unavailable_reason"]
 
-SOURCE = Path(__file__).with_name("csrc") / "selective_scan_cpu.cpp"
+_CSRC = Path(__file__).with_name("csrc")
+SOURCES = tuple(sorted(_CSRC.glob("*.cpp")))
 # No fast-math flag: it would change the process's float environment on load. -fopenmp-simd honours the `omp simd`
 # loop pragmas (reductions over the state vector); -fopenmp adds the thread pool, and the build retries without it
 # (std::thread) where libgomp is missing.
@@ -32,7 +34,9 @@ _FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-fop
           "-std=c++17", "-pthread"]
 _THREAD_FLAGS = (["-fopenmp"], [])
 _FUNCTIONS = ("mvsmamba_scan_forward_f32", "mvsmamba_scan_forward_f64", "mvsmamba_scan_forward_lanes_f32",
-              "mvsmamba_scan_backward_f32", "mvsmamba_scan_backward_f64")
+              "mvsmamba_scan_backward_f32", "mvsmamba_scan_backward_f64",
+              "mvsmamba_causal_conv1d_forward_f32", "mvsmamba_causal_conv1d_forward_f64",
+              "mvsmamba_causal_conv1d_backward_f32", "mvsmamba_causal_conv1d_backward_f64")
 
 
 def _cpu_identity() -> str:
@@ -49,12 +53,13 @@ def _flags() -> list[str]:
 
 def _library_path(compiler: str) -> Path:
     key = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), " ".join([compiler, *_flags(), str(_THREAD_FLAGS)]).encode(),
-                 platform.machine().encode(),
+    headers = sorted(_CSRC.glob("*.h"))  # part of every source that includes them
+    for part in (*(path.read_bytes() for path in (*SOURCES, *headers)),
+                 " ".join([compiler, *_flags(), str(_THREAD_FLAGS)]).encode(), platform.machine().encode(),
                  _cpu_identity().encode()):
         key.update(part)
     root = Path(os.environ.get("MVSMAMBA_KERNEL_CACHE", Path.home() / ".cache" / "mvsmamba" / "kernels"))
-    return root / f"selective_scan_cpu-{key.hexdigest()[:16]}.so"
+    return root / f"mvsmamba_cpu-{key.hexdigest()[:16]}.so"
 
 
 def build() -> Path:
@@ -76,12 +81,12 @@ def build() -> Path:
     with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
         partial = Path(scratch) / target.name
         for threading in _THREAD_FLAGS:
-            result = subprocess.run([compiler, *_flags(), *threading, str(SOURCE), "-o", str(partial)],
+            result = subprocess.run([compiler, *_flags(), *threading, *map(str, SOURCES), "-o", str(partial)],
                                     capture_output=True, text=True)
             if result.returncode == 0:
                 os.replace(partial, target)
                 return target
-        raise RuntimeError(f"compiling {SOURCE.name} failed:\n{result.stderr[-2000:]}")
+        raise RuntimeError(f"compiling {', '.join(p.name for p in SOURCES)} failed:\n{result.stderr[-2000:]}")
 
 
 @functools.lru_cache(maxsize=None)

@@ -12,9 +12,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mvsmamba.ssm.causal_conv1d import causal_conv1d
 from mvsmamba.ssm.selective_scan import BACKENDS, selective_scan
 
-__all__ = ["Mamba", "MambaBlock", "RMSNorm", "causal_depthwise_conv1d", "parallel_blocks", "rescale_prenorm_residual_"]
+__all__ = ["Mamba", "MambaBlock", "RMSNorm", "parallel_blocks", "rescale_prenorm_residual_"]
 
 
 class Mamba(nn.Module):
@@ -94,7 +95,7 @@ class Mamba(nn.Module):
     def forward(self, hidden_states: Tensor) -> Tensor:
         """hidden_states (batch, L, d_model) -> (batch, L, d_model)."""
         x, z = self.in_proj(hidden_states).transpose(1, 2).chunk(2, dim=1)  # each (batch, d_inner, L)
-        x = F.silu(causal_depthwise_conv1d(x, self.conv1d.weight, self.conv1d.bias))
+        x = causal_conv1d(x, self.conv1d.weight, self.conv1d.bias, activation="silu")
         dt, B, C = self.x_proj(x.transpose(1, 2)).split([self.dt_rank, self.d_state, self.d_state], dim=-1)
         delta = F.linear(dt, self.dt_proj.weight).transpose(1, 2)  # (batch, d_inner, L); bias added by the scan
         y = selective_scan(
@@ -116,26 +117,6 @@ class Mamba(nn.Module):
             f"d_model={self.d_model}, d_state={self.d_state}, d_conv={self.d_conv}, expand={self.expand}, "
             f"dt_rank={self.dt_rank}, scan_backend={self.scan_backend!r}"
         )
-
-
-def causal_depthwise_conv1d(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
-    """Causal depth-wise convolution: x (batch, channels, L), weight (channels, 1, K) -> (batch, channels, L) with
-    out[t] = bias + sum_j weight[j] x[t - K + 1 + j] (zeros before the start).
-
-    The same numbers as ``F.conv1d(x, weight, bias, padding=K - 1, groups=channels)[..., :L]``. That convolution is
-    the fast forward; under autograd K shifted multiply-adds replace it, because its CPU backward for thousands of
-    one-channel groups is about 5x slower than this whole forward and backward.
-    """
-    kernel, length = weight.shape[-1], x.shape[-1]
-    if not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)):
-        return F.conv1d(x, weight, bias, padding=kernel - 1, groups=x.shape[1])[..., :length]
-    padded = F.pad(x, (kernel - 1, 0))
-    taps = weight[:, 0]
-    first = padded[..., :length]
-    out = first * taps[:, :1] if bias is None else torch.addcmul(bias[:, None], first, taps[:, :1])
-    for j in range(1, kernel):
-        out = torch.addcmul(out, padded[..., j:j + length], taps[:, j:j + 1])
-    return out
 
 
 class RMSNorm(nn.Module):
@@ -245,9 +226,8 @@ def parallel_blocks(blocks: "list[MambaBlock] | tuple[MambaBlock, ...]", x: Tens
     xs = channel_major(in_weight[:, :inner], None if in_bias is None else in_bias[:, :inner], normed)
     z = channel_major(in_weight[:, inner:], None if in_bias is None else in_bias[:, inner:], normed)
     conv_bias = stacked(lambda m: m.conv1d.bias)
-    xs = F.silu(causal_depthwise_conv1d(xs.view(batch, k * inner, length),
-                                        stacked(lambda m: m.conv1d.weight).flatten(0, 1),
-                                        None if conv_bias is None else conv_bias.flatten()))
+    xs = causal_conv1d(xs.view(batch, k * inner, length), stacked(lambda m: m.conv1d.weight).flatten(0, 1),
+                       None if conv_bias is None else conv_bias.flatten(), activation="silu")
     projected = torch.matmul(stacked(lambda m: m.x_proj.weight), xs.view(batch, k, inner, length))
     dt, B, C = projected.split([rank, state, state], dim=2)  # (batch, K, r | N | N, L) views
     delta = torch.matmul(stacked(lambda m: m.dt_proj.weight), dt).view(batch, k * inner, length)
