@@ -1,0 +1,53 @@
+"""Depth metrics on validation and test: MAE, RMSE and precision at 1/2/4 mm over all valid pixels."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import lightning as L
+
+from mvsmamba.metrics import DepthMetrics
+
+
+class DepthMetricsCallback(L.Callback):
+    """Accumulates :class:`DepthMetrics` over the steps' ``depth``/``depth_gt``/``mask`` and logs ``{split}/mae`` etc."""
+
+    def __init__(self, thresholds: Sequence[float] = (1.0, 2.0, 4.0)):
+        self.thresholds = tuple(thresholds)
+        self.metrics: dict[str, DepthMetrics] = {}
+        #: the last computed values per split, as floats (for printing)
+        self.results: dict[str, dict[str, float]] = {}
+
+    def setup(self, trainer, pl_module, stage=None) -> None:
+        # created here, outside the evaluation loops' inference mode, so their states stay ordinary tensors
+        for split in ("val", "test"):
+            if split not in self.metrics:
+                self.metrics[split] = DepthMetrics(self.thresholds)
+
+    def _metric(self, split: str, pl_module: L.LightningModule) -> DepthMetrics:
+        return self.metrics[split].to(pl_module.device)
+
+    def _update(self, split, trainer, pl_module, outputs) -> None:
+        if trainer.sanity_checking or not outputs or "depth_gt" not in outputs:
+            return
+        self._metric(split, pl_module).update(outputs["depth"].detach(), outputs["depth_gt"], outputs["mask"])
+
+    def _log(self, split, trainer, pl_module) -> None:
+        metric = self.metrics.get(split)
+        if trainer.sanity_checking or metric is None or not metric.update_called:
+            return
+        values = metric.compute()
+        metric.reset()
+        pl_module.log_dict({f"{split}/{k}": v for k, v in values.items()}, sync_dist=False, rank_zero_only=False)
+        self.results[split] = {k: float(v) for k, v in values.items()}
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
+        self._update("val", trainer, pl_module, outputs)
+
+    def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
+        self._update("test", trainer, pl_module, outputs)
+
+    def on_validation_epoch_end(self, trainer, pl_module):
+        self._log("val", trainer, pl_module)
+
+    def on_test_epoch_end(self, trainer, pl_module):
+        self._log("test", trainer, pl_module)

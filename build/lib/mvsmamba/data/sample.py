@@ -1,0 +1,85 @@
+"""Building the network's inputs from parsed cameras, depths and masks (shared by every layout parser).
+
+Stages follow the cascade: ``stage1`` is 1/8 of the image size (coarsest), ``stage2`` 1/4, ``stage3`` 1/2,
+``stage4`` full size.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from mvsmamba.data.io import MVSDataError
+
+__all__ = ["STAGE_SCALES", "SIZE_MULTIPLE", "stage_intrinsics", "build_proj_matrices", "multiscale",
+           "check_image_size"]
+
+STAGE_SCALES: dict[str, float] = {"stage1": 1 / 8, "stage2": 1 / 4, "stage3": 1 / 2, "stage4": 1.0}
+SIZE_MULTIPLE = 64
+
+
+def stage_intrinsics(K_full: np.ndarray) -> dict[str, np.ndarray]:
+    """K (3, 3) at full image size -> {stage: K (3, 3)} with the first two rows scaled by the stage's factor."""
+    K_full = np.asarray(K_full, dtype=np.float64)
+    out = {}
+    for stage, s in STAGE_SCALES.items():
+        K = K_full.copy()
+        K[:2] *= s
+        out[stage] = K
+    return out
+
+
+def build_proj_matrices(extrinsics, K_full) -> dict[str, torch.Tensor]:
+    """Extrinsics (V, 4, 4) world->camera and full-size K (V, 3, 3) -> {stage: float32 tensor (V, 2, 4, 4)}.
+
+    ``[:, 0]`` is the extrinsic; ``[:, 1]`` holds the stage's K in its top-left 3x3, zeros elsewhere except
+    ``[:, 1, 3, 3] = 1``, so that ``[:, 1]`` is an invertible homogeneous matrix (warping code reads only the 3x3).
+    """
+    E = torch.as_tensor(np.asarray(extrinsics), dtype=torch.float64)
+    K = torch.as_tensor(np.asarray(K_full), dtype=torch.float64)
+    if E.ndim != 3 or E.shape[1:] != (4, 4) or K.shape != (E.shape[0], 3, 3):
+        raise ValueError(f"expected extrinsics (V, 4, 4) and K (V, 3, 3), got {tuple(E.shape)} and {tuple(K.shape)}")
+    out = {}
+    for stage, s in STAGE_SCALES.items():
+        proj = torch.zeros(E.shape[0], 2, 4, 4, dtype=torch.float64)
+        proj[:, 0] = E
+        proj[:, 1, :3, :3] = K
+        proj[:, 1, :2, :3] *= s
+        proj[:, 1, 3, 3] = 1.0
+        out[stage] = proj.float()
+    return out
+
+
+def multiscale(x: np.ndarray) -> dict[str, np.ndarray]:
+    """Depth or mask (H, W) -> {stage: (H*s, W*s)} by nearest downsampling, as cv2.resize(INTER_NEAREST)
+    to (W // 8, H // 8), (W // 4, H // 4), (W // 2, H // 2); ``stage4`` is a copy of ``x``."""
+    x = np.asarray(x)
+    h, w = x.shape[:2]
+    return {stage: (cv2.resize(x, (int(w * s), int(h * s)), interpolation=cv2.INTER_NEAREST) if s < 1 else x.copy())
+            for stage, s in STAGE_SCALES.items()}
+
+
+def check_image_size(height: int, width: int, source: str) -> None:
+    """Raise MVSDataError unless ``height`` and ``width`` are multiples of 64."""
+    if height % SIZE_MULTIPLE or width % SIZE_MULTIPLE:
+        raise MVSDataError(f"{source}: image size {width}x{height} (WxH) is not a multiple of {SIZE_MULTIPLE} "
+                           f"(the coarsest stage is 1/8 and its regularizer has three stride-2 levels)")
+
+
+def view_pair_score(theta_deg: np.ndarray, theta0: float = 5.0, sigma_below: float = 1.0,
+                    sigma_above: float = 10.0) -> np.ndarray:
+    """MVSNet's (colmap2mvsnet's) score of one shared point seen under triangulation angle theta (degrees):
+    exp(-(theta - theta0)^2 / (2 sigma^2)), sigma = sigma_below if theta <= theta0 else sigma_above."""
+    sigma = np.where(theta_deg <= theta0, sigma_below, sigma_above)
+    return np.exp(-((theta_deg - theta0) ** 2) / (2 * sigma ** 2))
+
+
+def best_sources(scores: np.ndarray, n_sources: int) -> list[tuple[int, list[tuple[int, float]]]]:
+    """pair.txt entries from a (V, V) score matrix: the ``n_sources`` best sources of every view, best first
+    (ties by view id)."""
+    pairs = []
+    for i, row in enumerate(scores):
+        order = sorted((j for j in range(len(row)) if j != i), key=lambda j: (-row[j], j))[:n_sources]
+        pairs.append((i, [(j, float(row[j])) for j in order]))
+    return pairs

@@ -1,0 +1,103 @@
+"""Training-set order and augmentation as functions of (seed, epoch), and a DataLoader that resumes mid-epoch.
+
+A run killed in the middle of an epoch and resumed from its checkpoint must see the batches the uninterrupted run
+would have seen next: :class:`EpochSampler` draws the order from (seed, epoch) alone and yields ``(epoch, index)``
+keys, :class:`EpochKeyed` hands the epoch to the data set's randomness before each draw (so this also holds in
+persistent DataLoader workers), and :class:`ResumableDataLoader` stores (epoch, batches done) in Lightning's
+checkpoint and skips those batches when it is restored.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Iterator
+
+import numpy as np
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+
+class EpochSampler(Sampler):
+    """``num_samples`` indices of ``range(size)`` per epoch (all of them when None), shuffled by (seed, epoch) or in
+    order, yielded as ``(epoch, index)``. Lightning calls :meth:`set_epoch` at the start of every epoch."""
+
+    def __init__(self, size: int, num_samples: int | None = None, shuffle: bool = True, seed: int = 0):
+        if size <= 0:
+            raise ValueError("EpochSampler needs a non-empty data set")
+        self.size = int(size)
+        self.num_samples = self.size if num_samples is None else int(num_samples)
+        self.shuffle = bool(shuffle)
+        self.seed = int(seed)
+        self.epoch = 0
+        self._skip = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def resume(self, epoch: int, samples_done: int) -> None:
+        """The next iteration continues ``epoch`` after its first ``samples_done`` samples."""
+        self.epoch, self._skip = int(epoch), int(samples_done)
+
+    def order(self, epoch: int) -> np.ndarray:
+        """(num_samples,) indices of ``epoch`` (whole permutations, repeated when num_samples > size)."""
+        if not self.shuffle:
+            return np.arange(self.num_samples) % self.size
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, epoch, 0x5EED]))
+        rounds = -(-self.num_samples // self.size)
+        return np.concatenate([rng.permutation(self.size) for _ in range(rounds)])[:self.num_samples]
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        epoch, skip = self.epoch, self._skip
+        self._skip = 0
+        for index in self.order(epoch)[skip:]:
+            yield epoch, int(index)
+
+    def __len__(self) -> int:
+        return self.num_samples
+
+
+class DatasetWrapper(Dataset):
+    """A data set in front of ``dataset``: same length, and its attributes (samples, scan_pairs, ...) show through."""
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "dataset":  # not yet set (unpickling in a worker)
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+
+class EpochKeyed(DatasetWrapper):
+    """Takes the ``(epoch, index)`` keys of :class:`EpochSampler`: sets the wrapped data set's epoch (if it has
+    ``set_epoch``) and returns its sample ``index``; a plain integer key reads the sample as it is."""
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict:
+        if isinstance(key, tuple):
+            epoch, key = key
+            set_epoch = getattr(self.dataset, "set_epoch", None)
+            if set_epoch is not None:
+                set_epoch(epoch)
+        return self.dataset[key]
+
+
+class ResumableDataLoader(DataLoader):
+    """A DataLoader over an :class:`EpochSampler` whose ``state_dict`` Lightning stores in every checkpoint.
+
+    batches_done: ``() -> int``, the batches of the current epoch that training has consumed (the trainer's
+    progress; the loader itself runs ahead by its prefetching)."""
+
+    def __init__(self, *args: Any, batches_done: Callable[[], int], **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        if not isinstance(self.sampler, EpochSampler):
+            raise TypeError("ResumableDataLoader needs an EpochSampler")
+        self.batches_done = batches_done
+
+    def state_dict(self) -> dict[str, int]:
+        return {"epoch": self.sampler.epoch, "batches_done": int(self.batches_done())}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        epoch, done = int(state["epoch"]), int(state["batches_done"])
+        if done >= len(self):  # saved at the end of the epoch: the next one starts from its beginning
+            epoch, done = epoch + 1, 0
+        self.sampler.resume(epoch, done * self.batch_size)

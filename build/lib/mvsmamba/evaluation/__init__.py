@@ -1,0 +1,1 @@
+"""Evaluation: the paper's reference tables and the ablation report."""

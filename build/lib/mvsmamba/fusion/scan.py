@@ -1,0 +1,166 @@
+"""Fusion of one scan folder in the MVSNet output layout into a coloured PLY with a JSON sidecar.
+
+Layout read (``scan_dir``)::
+
+    depth_est/{ref:08d}.pfm          float32 (H, W) depth in scene units (mm on DTU)
+    confidence/{ref:08d}.pfm         final-stage confidence (H, W); {ref:08d}_stage1..3.pfm for "stage_product"
+    cams/{ref:08d}_cam.txt           MVSNet camera, K at the depth map's resolution
+    images/{ref:08d}.jpg             the network-size input image (resized to the depth map if it differs)
+    pair.txt                         MVSNet pair file (all listed sources are checked)
+
+CLI: ``python -m mvsmamba.fusion --scan-dir outputs/scan1 --fusion dynamic_dtu --output scan1.ply``
+(``--fusion tanks --scene Horse`` for MVSMamba's Tanks-and-Temples setting, ``standard`` for MVSNet's filter).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file, read_pfm
+from mvsmamba.fusion.consistency import ConsistencyFusion, FusionView
+from mvsmamba.fusion.dynamic import dtu_dynamic_fusion, tanks_dynamic_fusion
+from mvsmamba.fusion.ply import write_ply, write_sidecar
+from mvsmamba.fusion.standard import StandardFusion
+
+__all__ = ["fuse_scan", "load_view", "view_paths", "CONFIDENCE_FILES", "FUSIONS", "main"]
+
+PathLike = str | Path
+
+# confidence kind -> file suffixes multiplied together
+CONFIDENCE_FILES = {
+    "final": ("",),
+    "stage_product": ("_stage1", "_stage2", "_stage3", ""),
+}
+
+
+def view_paths(scan_dir: PathLike, view: int) -> dict[str, Path]:
+    """The files of view ``view`` in a prediction folder (layout above; ``*_png`` are the pictures beside the maps,
+    ``confidence`` the final stage's, other stages by :func:`confidence_path`)."""
+    scan_dir, name = Path(scan_dir), f"{view:08d}"
+    return {"depth": scan_dir / "depth_est" / f"{name}.pfm", "depth_png": scan_dir / "depth_est" / f"{name}.png",
+            "confidence": confidence_path(scan_dir, view), "confidence_png": scan_dir / "confidence" / f"{name}.png",
+            "cam": scan_dir / "cams" / f"{name}_cam.txt", "image": scan_dir / "images" / f"{name}.jpg"}
+
+
+def confidence_path(scan_dir: PathLike, view: int, suffix: str = "") -> Path:
+    """``confidence/{view:08d}{suffix}.pfm``: suffix "" for the final stage, "_stage1".."_stage3" for the others."""
+    return Path(scan_dir) / "confidence" / f"{view:08d}{suffix}.pfm"
+
+
+def _resized(array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    if array.shape[:2] == shape:
+        return array
+    return cv2.resize(array, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def load_view(scan_dir: PathLike, view: int, confidence: str = "final", device: str | torch.device = "cpu",
+              dtype: torch.dtype = torch.float32) -> FusionView:
+    """Read view ``view`` of ``scan_dir`` (layout above) as a :class:`FusionView` on ``device``."""
+    if confidence not in CONFIDENCE_FILES:
+        raise ValueError(f"confidence must be one of {sorted(CONFIDENCE_FILES)}, got {confidence!r}")
+    paths = view_paths(scan_dir, view)
+    depth = read_pfm(paths["depth"])
+    if depth.ndim != 2:
+        raise MVSDataError(f"{paths['depth']}: expected a one-channel depth map")
+    conf = np.ones_like(depth)
+    for suffix in CONFIDENCE_FILES[confidence]:
+        conf = conf * _resized(read_pfm(confidence_path(scan_dir, view, suffix)), depth.shape)
+    cam = read_cam_file(paths["cam"])
+    image = _resized(read_image(paths["image"]), depth.shape)
+    image8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)  # a quarter of the float memory
+
+    def tensor(a):
+        return torch.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
+
+    return FusionView(tensor(np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0)), tensor(conf),
+                      tensor(cam.intrinsic), tensor(cam.extrinsic), torch.as_tensor(image8, device=device))
+
+
+class _ViewCache(Mapping):
+    """The views of ``ids``, read on first use, the ``capacity`` most recently used kept in memory (a Tanks scene
+    of 300 views at 1920x1024 would not fit at once)."""
+
+    def __init__(self, ids: Iterable[int], load: Callable[[int], FusionView], capacity: int):
+        self.ids, self.load, self.capacity = set(ids), load, max(1, capacity)
+        self.cache: OrderedDict[int, FusionView] = OrderedDict()
+
+    def __getitem__(self, view: int) -> FusionView:
+        if view not in self.ids:
+            raise KeyError(view)
+        if view in self.cache:
+            self.cache.move_to_end(view)
+        else:
+            self.cache[view] = self.load(view)
+            if len(self.cache) > self.capacity:
+                self.cache.popitem(last=False)
+        return self.cache[view]
+
+    def __contains__(self, view) -> bool:
+        return view in self.ids
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(sorted(self.ids))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+def fuse_scan(scan_dir: PathLike, fusion: ConsistencyFusion, output_ply: PathLike,
+              views: Iterable[int] | None = None, device: str | torch.device = "cpu",
+              dtype: torch.dtype = torch.float32, cached_views: int = 64) -> dict:
+    """Fuse the reference views ``views`` (default: every reference of pair.txt) of ``scan_dir`` with ``fusion``,
+    write ``output_ply`` and its sidecar ``{output_ply}.json``; returns that record
+    (``points``, ``fusion`` settings, per-view counts, inputs, seconds). At most ``cached_views`` views are held
+    in memory (on ``device``) at a time."""
+    scan_dir = Path(scan_dir)
+    start = time.perf_counter()
+    pairs = [(ref, [s for s, _ in sources]) for ref, sources in read_pair_file(scan_dir / "pair.txt")]
+    if views is not None:
+        wanted = {int(v) for v in views}
+        pairs = [p for p in pairs if p[0] in wanted]
+    needed = sorted({ref for ref, _ in pairs} | {s for _, sources in pairs for s in sources})
+    loaded = _ViewCache(needed, lambda v: load_view(scan_dir, v, fusion.confidence, device, dtype), cached_views)
+    cloud = fusion.fuse_views(loaded, pairs)
+    write_ply(output_ply, cloud.points, cloud.colors)
+    record = {"ply": str(output_ply), "scan_dir": str(scan_dir), "points": int(len(cloud.points)),
+              "fusion": fusion.settings(), "reference_views": len(pairs), "points_per_view": cloud.counts,
+              "seconds": round(time.perf_counter() - start, 3)}
+    write_sidecar(output_ply, record)
+    return record
+
+
+# CLI name -> fusion built from the scene name (only Tanks' settings depend on it)
+FUSIONS = {
+    "dynamic_dtu": lambda scene: dtu_dynamic_fusion(),
+    "tanks": lambda scene: tanks_dynamic_fusion(scene),
+    "standard": lambda scene: StandardFusion(),
+}
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.fusion",
+                                     description="Fuse a scan folder of depth maps into a PLY (+ JSON sidecar)")
+    parser.add_argument("--scan-dir", required=True, help="folder with depth_est/ confidence/ cams/ images/ pair.txt")
+    parser.add_argument("--output", required=True, help="the PLY to write")
+    parser.add_argument("--fusion", choices=sorted(FUSIONS), default="dynamic_dtu")
+    parser.add_argument("--scene", default=None, help="Tanks-and-Temples scene (with --fusion tanks)")
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    args = parser.parse_args(argv)
+    if args.fusion == "tanks" and args.scene is None:
+        parser.error("--fusion tanks needs --scene")
+    record = fuse_scan(args.scan_dir, FUSIONS[args.fusion](args.scene), args.output, device=args.device)
+    print(f"{record['ply']}: {record['points']} points from {record['reference_views']} views "
+          f"({record['fusion']['method']} fusion, {record['seconds']} s)")
+    return record
+
+
+if __name__ == "__main__":
+    main()

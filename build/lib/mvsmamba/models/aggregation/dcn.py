@@ -1,0 +1,116 @@
+"""TransMVSNet's adaptive receptive-field heads (modulated deformable convolutions) as FPN output heads."""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchvision.ops import deform_conv2d
+
+from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
+
+
+def _needs_grad(*tensors: torch.Tensor) -> bool:
+    return any(t.requires_grad for t in tensors)
+
+
+def sampled_deform_conv2d(x: torch.Tensor, offset: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
+                          padding: int, mask: torch.Tensor) -> torch.Tensor:
+    """torchvision's ``deform_conv2d`` (stride 1, one offset group) as one bilinear ``grid_sample`` and one 1x1
+    convolution per kernel tap, accumulated: about 2x faster than torchvision's CPU kernel at the heads' sizes. x (N, C, H, W); offset (N, 2k², H, W) as interleaved (dy, dx) per tap; mask (N, k², H, W);
+    weight (O, C, k, k) -> (N, O, H, W). Samples outside the image read zeros, as torchvision's do."""
+    batch, _, height, width = x.shape
+    out_channels, _, kh, kw = weight.shape
+    ys = torch.arange(height, device=x.device, dtype=x.dtype).view(1, height, 1)
+    xs = torch.arange(width, device=x.device, dtype=x.dtype).view(1, 1, width)
+    out = None
+    for tap in range(kh * kw):
+        row, column = divmod(tap, kw)
+        sample_y = ys + (row - padding) + offset[:, 2 * tap]
+        sample_x = xs + (column - padding) + offset[:, 2 * tap + 1]
+        # pixel coordinates normalised for align_corners=False, which (unlike True) also holds for a size of 1
+        grid = torch.stack([(2 * sample_x + 1) / width - 1, (2 * sample_y + 1) / height - 1], dim=-1)
+        sampled = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        term = F.conv2d(sampled * mask[:, tap:tap + 1], weight[:, :, row:row + 1, column:column + 1])
+        out = term if out is None else out.add_(term)
+    return out if bias is None else out.add_(bias.view(1, out_channels, 1, 1))
+
+
+class ModulatedDeformConv(nn.Module):
+    """DCNv2, 3x3, stride 1: offsets and masks from a 3x3 conv with bias (zero-initialised, so it starts as a plain
+    conv with masks 0.5); the deformable conv itself has a bias, as in TransMVSNet's ``DCN``."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3):
+        super().__init__()
+        self.padding = kernel_size // 2
+        self.weight = nn.Parameter(torch.empty(out_channels, in_channels, kernel_size, kernel_size))
+        self.bias = nn.Parameter(torch.zeros(out_channels))
+        self.conv_offset_mask = nn.Conv2d(in_channels, 3 * kernel_size * kernel_size, kernel_size,
+                                          padding=self.padding, bias=True)
+        stdv = 1.0 / math.sqrt(in_channels * kernel_size * kernel_size)
+        nn.init.uniform_(self.weight, -stdv, stdv)
+        nn.init.zeros_(self.conv_offset_mask.weight)
+        nn.init.zeros_(self.conv_offset_mask.bias)
+
+    def deform(self, x: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """x (N, C, H, W), offset (N, 2k², H, W), mask (N, k², H, W) -> (N, C_out, H, W)."""
+        if x.device.type == "cpu" and not (torch.is_grad_enabled() and _needs_grad(x, offset, mask, self.weight)):
+            return sampled_deform_conv2d(x, offset, self.weight, self.bias, self.padding, mask)
+        return deform_conv2d(x, offset, self.weight, self.bias, padding=(self.padding, self.padding), mask=mask)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        o1, o2, mask = torch.chunk(self.conv_offset_mask(x), 3, dim=1)
+        # TransMVSNet's layout: the first two thirds, concatenated, are torchvision's interleaved (dy, dx) offsets
+        return self.deform(x, torch.cat((o1, o2), dim=1), torch.sigmoid(mask))
+
+
+class DeformableHead(nn.Sequential):
+    """conv3x3+BN+ReLU, (DCN+BN+ReLU) x2, DCN: (N, C_in, H, W) -> (N, C_out, H, W); TransMVSNet's ``out2``/``out3``."""
+
+    def __init__(self, in_channels: int, out_channels: int, width: int | None = None, first_kernel: int = 3):
+        width = width or in_channels
+        super().__init__(
+            nn.Conv2d(in_channels, width, first_kernel, padding=first_kernel // 2, bias=False), nn.BatchNorm2d(width), nn.ReLU(inplace=True),
+            ModulatedDeformConv(width, width), nn.BatchNorm2d(width), nn.ReLU(inplace=True),
+            ModulatedDeformConv(width, width), nn.BatchNorm2d(width), nn.ReLU(inplace=True),
+            ModulatedDeformConv(width, out_channels),
+        )
+
+
+@register_aggregation("dcn")
+class DeformableAggregation(FeatureAggregation):
+    """Deformable output heads on all four FPN scales, per view with shared weights.
+
+    As in TransMVSNet, head s maps the 64-channel decoder feature at scale s to the scale's output channels, i.e. it
+    *replaces* the FPN's plain output conv: the ``decoder`` hook keeps the feature, the ``outputs`` hook puts the
+    head's result in place of the FPN's ``stage{s+1}``. The FPN's own ``out1..out4`` are then unused
+    (:attr:`replaces_output_convs`); only without them does the network have the paper's 1.65 M parameters.
+    """
+
+    #: tells the FPN that its own output convs are superseded (the heads alone have 700,604 parameters)
+    replaces_output_convs = True
+
+    def __init__(self, encoder_channels: Sequence[int] = (64, 32, 16, 8), decoder_channels: int = 64, *,
+                 first_kernels: Sequence[int] = (3, 3, 3, 3)):
+        super().__init__()
+        # TransMVSNet's coarsest head starts with a 1x1 conv; the paper's 1.65 M needs 3x3 at every scale (default)
+        self.heads = nn.ModuleList(DeformableHead(decoder_channels, c, decoder_channels, k)
+                                   for c, k in zip(encoder_channels, first_kernels, strict=True))
+        self._decoder_features: dict[int, torch.Tensor] = {}
+
+    def decoder(self, scale: int, features: torch.Tensor) -> torch.Tensor:
+        """(B*V, 64, H_s, W_s), unchanged; kept for the head of this scale."""
+        self._decoder_features[scale] = features
+        return features
+
+    def head(self, scale: int, features: torch.Tensor) -> torch.Tensor:
+        """(B*V, 64, H_s, W_s) -> (B*V, C_s, H_s, W_s)."""
+        return self.heads[scale](features)
+
+    def outputs(self, outputs: dict[str, torch.Tensor], views: int) -> dict[str, torch.Tensor]:
+        kept, self._decoder_features = self._decoder_features, {}
+        if len(kept) != len(self.heads):
+            raise RuntimeError("the dcn heads need the decoder hook to run at every scale before the outputs hook")
+        return {f"stage{s + 1}": self.head(s, kept[s]) for s in range(len(self.heads))}

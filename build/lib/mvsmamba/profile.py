@@ -1,0 +1,251 @@
+"""Efficiency profile of one network configuration: parameters, peak memory, median time per sample.
+
+``python -m mvsmamba.profile --aggregation dm_sdm`` (defaults: 5 views at 832x1152, the paper's Table 1 setting)
+prints one JSON object; :func:`efficiency_profile` returns the same dict for the ablation report. Peak memory is
+CUDA's max allocated on a GPU and the process's peak RSS on CPU (:func:`mvsmamba.callbacks.efficiency.peak_memory_gb`);
+on CPU it is measured in a fresh subprocess so that nothing run before inflates it. Warm-up runs are excluded.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from mvsmamba.callbacks.efficiency import peak_memory_gb
+from mvsmamba.host_memory import retain_freed_memory
+from mvsmamba.models import MVSMambaNet
+from mvsmamba.models.mvsmamba import STAGES
+
+__all__ = ["AGGREGATION_CONFIGS", "ENTRY_POINTS", "MODES", "build_net", "efficiency_profile", "measure_peak_memory",
+           "retains_freed_memory",
+           "synthetic_batch", "time_steps", "timed"]
+
+#: conf/aggregation/*.yaml of the checkout this package runs from
+AGGREGATION_CONFIGS = Path(__file__).resolve().parents[2] / "conf" / "aggregation"
+
+
+def build_net(aggregation: str = "dm_sdm") -> MVSMambaNet:
+    """The network of ``python src/train.py aggregation=<aggregation>``: the training config composed by Hydra (so
+    variants that extend another through a defaults list get its settings too) and its ``model.net`` built."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.utils import instantiate
+
+    path = AGGREGATION_CONFIGS / f"{aggregation}.yaml"
+    if not path.exists():
+        known = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
+        raise ValueError(f"unknown aggregation {aggregation!r}; configs in {AGGREGATION_CONFIGS}: {known}")
+    overrides = [f"aggregation={aggregation}"]
+    if GlobalHydra.instance().is_initialized():  # inside a Hydra application: its config search path
+        config = compose(config_name="train", overrides=overrides)
+    else:
+        with initialize_config_dir(config_dir=str(AGGREGATION_CONFIGS.parent), version_base=None):
+            config = compose(config_name="train", overrides=overrides)
+    return instantiate(config.model.net)
+
+
+def synthetic_batch(batch: int = 1, views: int = 5, height: int = 512, width: int = 640,
+                    device: str | torch.device = "cpu") -> dict[str, torch.Tensor | dict[str, torch.Tensor]]:
+    """Random images seen by rectified cameras 20 mm apart along x, with the per-stage cameras, depth range (mm) and
+    a ground-truth depth plane and mask per stage: the inputs and targets of one training/test batch."""
+    generator = torch.Generator().manual_seed(0)
+    imgs = torch.rand(batch, views, 3, height, width, generator=generator)
+    intrinsics = torch.tensor([[1.2 * width, 0, width / 2], [0, 1.2 * width, height / 2], [0, 0, 1.0]])
+    proj, depth_gt, mask = {}, {}, {}
+    for index, stage in enumerate(STAGES):
+        scale = 2.0 ** (index - len(STAGES) + 1)
+        cameras = torch.zeros(batch, views, 2, 4, 4)
+        cameras[:, :, 0] = torch.eye(4)
+        cameras[:, :, 0, 0, 3] = -20.0 * torch.arange(views, dtype=torch.float32)
+        cameras[:, :, 1, :3, :3] = intrinsics
+        cameras[:, :, 1, :2] *= scale
+        cameras[:, :, 1, 3, 3] = 1
+        proj[stage] = cameras.to(device)
+        size = (batch, int(height * scale), int(width * scale))
+        depth_gt[stage] = torch.full(size, 700.0, device=device)
+        mask[stage] = torch.ones(size, device=device)
+    depth_values = torch.tensor([[425.0, 935.0]]).repeat(batch, 1)
+    return {"imgs": imgs.to(device), "proj_matrices": proj, "depth_values": depth_values.to(device),
+            "depth": depth_gt, "mask": mask}
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def inference_step(net: MVSMambaNet, batch: dict) -> Callable[[], None]:
+    """One test forward (eval mode, inference_mode)."""
+    net.eval()
+
+    def step() -> None:
+        with torch.inference_mode():
+            net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
+
+    return step
+
+
+def training_step(net: MVSMambaNet, batch: dict) -> Callable[[], None]:
+    """One training step: forward, the paper's cross-entropy loss, backward, Adam (lr 1e-3)."""
+    from mvsmamba.losses import CrossEntropyLoss
+
+    net.train()
+    loss_fn = CrossEntropyLoss()
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
+
+    def step() -> None:
+        optimizer.zero_grad(set_to_none=True)
+        outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
+        loss, _ = loss_fn(outputs, batch["depth"], batch["mask"])
+        loss.backward()
+        optimizer.step()
+
+    return step
+
+
+MODES = {"inference": inference_step, "training": training_step}
+
+
+def timed(step: Callable[[], None], device: torch.device) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds) of one call."""
+    _sync(device)
+    wall, cpu = time.perf_counter(), time.process_time()
+    step()
+    _sync(device)
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def time_steps(net: MVSMambaNet, batch: dict, repeats: int = 3, warmup: int = 1,
+               mode: str = "inference") -> list[float]:
+    """Wall seconds of ``repeats`` steps of ``mode`` after ``warmup`` untimed ones."""
+    device = batch["imgs"].device
+    step = MODES[mode](net, batch)
+    for _ in range(warmup):
+        step()
+    return [timed(step, device)[0] for _ in range(repeats)]
+
+
+def _proc_status_gb(field: str) -> float | None:
+    """A memory field of /proc/self/status (VmRSS, VmHWM) in GB; None off Linux."""
+    try:
+        with open("/proc/self/status", encoding="utf-8") as status:
+            line = next(line for line in status if line.startswith(field + ":"))
+    except (OSError, StopIteration):
+        return None
+    return int(line.split()[1]) / 1024 ** 2  # kB
+
+
+def _peak_rss_gb() -> float:
+    """Peak RSS of this process. VmHWM, where there is one: ru_maxrss (:func:`peak_memory_gb`) of a process started
+    by a large parent keeps the parent's RSS at the fork, so it would hide the child's own peak."""
+    peak = _proc_status_gb("VmHWM")
+    return peak_memory_gb(torch.device("cpu")) if peak is None else peak
+
+
+def _memory_child(aggregation: str, mode: str, views: int, height: int, width: int, batch_size: int) -> dict:
+    """Peak memory of two steps of ``mode`` in this (fresh) process: RSS peak, and its rise over the RSS before."""
+    torch.manual_seed(0)
+    net = build_net(aggregation)
+    batch = synthetic_batch(batch_size, views, height, width)
+    step = MODES[mode](net, batch)
+    before = _proc_status_gb("VmRSS")
+    step()
+    step()
+    peak = _peak_rss_gb()
+    return {"peak_memory_gb": peak, "peak_above_start_gb": None if before is None else peak - before}
+
+
+#: the entry point that runs each mode, whose config says whether freed memory is kept
+ENTRY_POINTS = {"inference": "eval", "training": "train"}
+
+
+def retains_freed_memory(mode: str) -> bool:
+    """``retain_freed_memory`` of the config of the entry point that runs ``mode`` (conf/eval.yaml, conf/train.yaml)."""
+    from omegaconf import OmegaConf
+
+    config = OmegaConf.load(AGGREGATION_CONFIGS.parent / f"{ENTRY_POINTS[mode]}.yaml")
+    return bool(config.get("retain_freed_memory", False))
+
+
+def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 5, height: int = 512,
+                        width: int = 640, batch_size: int = 1, device: str = "cpu",
+                        retain: bool | None = None) -> dict:
+    """Peak memory (GB) of ``mode`` for one config: CUDA max allocated, or on CPU the peak RSS of a subprocess
+    (``peak_memory_gb``) and its rise over the RSS just before the first step (``peak_above_start_gb``). ``retain``:
+    whether the subprocess keeps freed memory (:mod:`mvsmamba.host_memory`); None, as the mode's entry point does."""
+    if retain is None:
+        retain = retains_freed_memory(mode)
+    if torch.device(device).type == "cuda":
+        torch.manual_seed(0)
+        net = build_net(aggregation).to(device)
+        batch = synthetic_batch(batch_size, views, height, width, device)
+        step = MODES[mode](net, batch)
+        torch.cuda.reset_peak_memory_stats(device)
+        step()
+        return {"peak_memory_gb": peak_memory_gb(torch.device(device))}
+    command = [sys.executable, "-m", "mvsmamba.profile", "--memory-child", "--aggregation", aggregation,
+               "--mode", mode, "--views", str(views), "--height", str(height), "--width", str(width),
+               "--batch-size", str(batch_size), "--keep-freed-memory" if retain else "--system-allocator"]
+    # the child imports this very package, also when it is not installed but on sys.path
+    package_root = str(Path(__file__).resolve().parents[1])
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
+    result = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int = 832, width: int = 1152,
+                       repeats: int = 3, warmup: int = 1, device: str = "cpu", mode: str = "inference",
+                       retain: bool | None = None) -> dict:
+    """Parameters, peak memory (GB) and median seconds per 5-view sample (warm-up excluded) of one config; the
+    times are taken in this process, whose allocator the caller has set (``retain`` is for the memory child)."""
+    torch.manual_seed(0)
+    net = build_net(aggregation).to(device)
+    times = time_steps(net, synthetic_batch(1, views, height, width, device), repeats, warmup, mode)
+    return {
+        "aggregation": aggregation, "mode": mode, "device": torch.device(device).type,
+        "resolution": f"{height}x{width}", "views": views, "threads": torch.get_num_threads(),
+        "params": sum(p.numel() for p in net.parameters()),
+        "time_per_sample_s": statistics.median(times), "times_s": times,
+        **measure_peak_memory(aggregation, mode, views, height, width, 1, device, retain),
+    }
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.profile", description=__doc__.splitlines()[0])
+    parser.add_argument("--aggregation", default="dm_sdm", help="a conf/aggregation/*.yaml name")
+    parser.add_argument("--views", type=int, default=5)
+    parser.add_argument("--height", type=int, default=832)
+    parser.add_argument("--width", type=int, default=1152)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--mode", choices=sorted(MODES), default="inference")
+    parser.add_argument("--batch-size", type=int, default=1, help=argparse.SUPPRESS)
+    parser.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--system-allocator", action="store_true",
+                        help="glibc malloc's default (default: the mode's entry point's, i.e. freed memory kept "
+                             "for inference as eval.py does, not for training, as train.py)")
+    parser.add_argument("--keep-freed-memory", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    retain = args.keep_freed_memory or (not args.system_allocator and retains_freed_memory(args.mode))
+    if retain:
+        retain_freed_memory()
+    if args.memory_child:
+        result = _memory_child(args.aggregation, args.mode, args.views, args.height, args.width, args.batch_size)
+    else:
+        result = efficiency_profile(args.aggregation, args.views, args.height, args.width, args.repeats,
+                                    args.warmup, args.device, args.mode, retain)
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()

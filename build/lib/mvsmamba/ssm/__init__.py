@@ -1,0 +1,21 @@
+"""Selective state-space layers: the selective scan and the causal convolution (several backends each) and a
+pure-PyTorch Mamba block.
+
+The Mamba modules keep mamba-ssm's parameter names and shapes, so the MVSMamba authors' checkpoints load; the CUDA
+kernel of mamba-ssm is used when it is installed and the tensors are on a GPU.
+"""
+from mvsmamba.ssm.causal_conv1d import causal_conv1d
+from mvsmamba.ssm.mamba import Mamba, MambaBlock, RMSNorm, parallel_blocks, rescale_prenorm_residual_
+from mvsmamba.ssm.selective_scan import available_backends, selective_scan, selective_scan_reference
+
+__all__ = [
+    "Mamba",
+    "MambaBlock",
+    "RMSNorm",
+    "available_backends",
+    "causal_conv1d",
+    "parallel_blocks",
+    "rescale_prenorm_residual_",
+    "selective_scan",
+    "selective_scan_reference",
+]

@@ -1,0 +1,119 @@
+"""Causal depth-wise 1-d convolution with an optional silu: the convolution in front of every Mamba scan.
+
+:func:`causal_conv1d` has the contract of ``causal_conv1d_fn`` of the causal-conv1d package (mamba-ssm's companion):
+x (batch, channels, L), weight (channels, K), bias (channels,) or None, activation None or "silu" ->
+``act(bias + sum_j weight[:, j] x[:, :, t - K + 1 + j])`` with zeros before the start; it equals
+``F.conv1d(x, weight[:, None], bias, padding=K - 1, groups=channels)[..., :L]`` followed by the activation.
+
+Backends: ``"cpu"``, one pass of the fused C++ kernel (``csrc/causal_conv1d_cpu.cpp``, forward and backward; the
+backward recomputes the pre-activation instead of keeping it), for float32/float64 CPU tensors and K <= 16;
+``"torch"``, plain PyTorch; ``"auto"`` (the default), the kernel where it applies and PyTorch otherwise.
+"""
+from __future__ import annotations
+
+import ctypes
+from typing import Optional
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from mvsmamba.ssm import cpu_kernel
+
+__all__ = ["ACTIVATIONS", "CONV_BACKENDS", "causal_conv1d"]
+
+ACTIVATIONS = (None, "silu")
+CONV_BACKENDS = ("auto", "cpu", "torch")
+_KERNEL_DTYPES = {torch.float32: "f32", torch.float64: "f64"}
+_KERNEL_MAX_WIDTH = 16  # the kernel's limit
+
+
+def causal_conv1d(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None, activation: Optional[str] = None, *,
+                  backend: str = "auto") -> Tensor:
+    """x (batch, channels, L), weight (channels, K) or nn.Conv1d's (channels, 1, K), bias (channels,) or None ->
+    (batch, channels, L) in x's dtype; see the module docstring."""
+    weight = _check(x, weight, bias, activation, backend)
+    silu = activation == "silu"
+    if backend == "cpu" or (backend == "auto" and _kernel_applies(x, weight, bias)):
+        if not _kernel_applies(x, weight, bias):
+            raise ValueError("causal_conv1d: backend 'cpu' needs the compiled kernel "
+                             f"({cpu_kernel.unavailable_reason() or 'available'}), float32/float64 CPU tensors of one "
+                             f"dtype and a kernel width of at most {_KERNEL_MAX_WIDTH}")
+        return _KernelConv.apply(x.contiguous(), weight.contiguous(), None if bias is None else bias.contiguous(),
+                                 silu)
+    out = _torch_conv(x, weight, bias)
+    return F.silu(out) if silu else out
+
+
+def _check(x, weight, bias, activation, backend) -> Tensor:
+    """Raise ValueError on bad arguments; return weight as (channels, K)."""
+    if backend not in CONV_BACKENDS:
+        raise ValueError(f"causal_conv1d: unknown backend {backend!r}; valid backends are {', '.join(CONV_BACKENDS)}")
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"causal_conv1d: activation must be None or 'silu', got {activation!r}")
+    if x.dim() != 3:
+        raise ValueError(f"causal_conv1d: x must be (batch, channels, L), got shape {tuple(x.shape)}")
+    channels = x.shape[1]
+    if weight.dim() == 3 and weight.shape[1] == 1:
+        weight = weight[:, 0]
+    if weight.dim() != 2 or weight.shape[0] != channels or weight.shape[1] == 0:
+        raise ValueError(f"causal_conv1d: weight must be (channels={channels}, K) or ({channels}, 1, K), "
+                         f"got shape {tuple(weight.shape)}")
+    if bias is not None and tuple(bias.shape) != (channels,):
+        raise ValueError(f"causal_conv1d: bias must be (channels,) = ({channels},), got shape {tuple(bias.shape)}")
+    return weight
+
+
+def _kernel_applies(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> bool:
+    tensors = [t for t in (x, weight, bias) if t is not None]
+    return (all(t.device.type == "cpu" and t.dtype == x.dtype for t in tensors) and x.dtype in _KERNEL_DTYPES
+            and weight.shape[1] <= _KERNEL_MAX_WIDTH and x.shape[-1] > 0 and cpu_kernel.load() is not None)
+
+
+def _torch_conv(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
+    """The convolution in plain PyTorch. Without autograd, ``F.conv1d`` is the fast forward; under autograd K
+    shifted multiply-adds replace it, because its CPU backward for thousands of one-channel groups is about 5x slower
+    than this whole forward and backward."""
+    width, length = weight.shape[-1], x.shape[-1]
+    if not (torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (x, weight, bias))):
+        return F.conv1d(x, weight[:, None], bias, padding=width - 1, groups=x.shape[1])[..., :length]
+    padded = F.pad(x, (width - 1, 0))
+    first = padded[..., :length]
+    out = first * weight[:, :1] if bias is None else torch.addcmul(bias[:, None], first, weight[:, :1])
+    for j in range(1, width):
+        out = torch.addcmul(out, padded[..., j:j + length], weight[:, j:j + 1])
+    return out
+
+
+def _call(function: str, dtype: torch.dtype, *args) -> None:
+    converted = [cpu_kernel.pointer(a) if a is None or isinstance(a, Tensor) else ctypes.c_int64(a) for a in args]
+    status = getattr(cpu_kernel.load(), f"mvsmamba_causal_conv1d_{function}_{_KERNEL_DTYPES[dtype]}")(
+        *converted[:-1], ctypes.c_int(args[-1]), ctypes.c_int(torch.get_num_threads()))
+    if status != 0:
+        raise RuntimeError(f"causal_conv1d: the cpu kernel's {function} refused its arguments (status {status})")
+
+
+class _KernelConv(torch.autograd.Function):
+    """forward(x (batch, channels, L), weight (channels, K), bias (channels,) or None, silu), all contiguous CPU
+    tensors of one dtype; the backward recomputes the pre-activation from the saved x."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, silu):
+        batch, channels, length = x.shape
+        out = torch.empty_like(x)
+        _call("forward", x.dtype, x, weight, bias, out, batch, channels, length, weight.shape[1], int(silu))
+        ctx.save_for_backward(x, weight, bias)
+        ctx.silu = silu
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out):
+        x, weight, bias = ctx.saved_tensors
+        batch, channels, length = x.shape
+        grad_x = torch.empty_like(x)
+        grad_weight = x.new_empty(batch, channels, weight.shape[1])  # per batch element, summed below
+        grad_bias = None if bias is None else x.new_empty(batch, channels)
+        _call("backward", x.dtype, x, weight, bias, grad_out.to(x.dtype).contiguous(), grad_x, grad_weight, grad_bias,
+              batch, channels, length, weight.shape[1], int(ctx.silu))
+        return grad_x, grad_weight.sum(0), None if bias is None else grad_bias.sum(0), None

@@ -1,0 +1,59 @@
+"""One image per sample: reference image, predicted depth, ground truth, |error| and confidence side by side, the
+prediction and the ground truth on one colour scale; without ground truth, what there is."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from mvsmamba.visualization.colormaps import (confidence_to_rgb, depth_to_rgb, error_to_rgb, image_to_rgb, render,
+                                              to_numpy, value_range)
+
+GAP_PX = 4
+
+
+def title_strip(width: int, title: str, height: int | None = None) -> np.ndarray:
+    """(h, width, 3) uint8 white strip with ``title`` centred."""
+    height = height or 18
+    figure = Figure(figsize=(width / 100, height / 100), dpi=100, facecolor="white")
+    figure.text(0.5, 0.5, title, ha="center", va="center", fontsize=height * 0.55 * 72 / 100)
+    return render(figure)
+
+
+def _pad_to_height(tile: np.ndarray, height: int) -> np.ndarray:
+    pad = height - tile.shape[0]
+    return np.pad(tile, ((0, pad), (0, 0), (0, 0)), constant_values=255) if pad > 0 else tile
+
+
+def hstack_tiles(tiles: Sequence[tuple[str, np.ndarray]]) -> np.ndarray:
+    """[(title, (H, W_i, 3) uint8)] -> one (18 + H, sum W_i + gaps, 3) uint8 image with a title above each tile."""
+    height = max(t.shape[0] for _, t in tiles)
+    title_px = int(np.clip(height / 8, 12, 28))
+    columns = []
+    for title, tile in tiles:
+        column = np.concatenate([title_strip(tile.shape[1], title, title_px), _pad_to_height(tile, height)], axis=0)
+        columns += [column, np.full((column.shape[0], GAP_PX, 3), 255, np.uint8)]
+    return np.concatenate(columns[:-1], axis=1)
+
+
+def depth_panel(image, depth, depth_gt=None, mask=None, confidence=None, depth_range: Sequence[float] | None = None,
+                max_error: float | None = None) -> np.ndarray:
+    """(H', W', 3) uint8 panel of one sample.
+
+    image (3, H, W) in [0, 1]; depth, depth_gt, mask, confidence (H, W) (depth in mm). The prediction and the ground
+    truth share ``depth_range`` (default: the ground truth's valid range, or the prediction's when there is no
+    ground truth). Without ``depth_gt`` (test sets) the panel shows image, prediction and confidence only.
+    """
+    has_gt = depth_gt is not None
+    if has_gt and mask is None:
+        mask = np.isfinite(to_numpy(depth_gt)) & (to_numpy(depth_gt) > 0)
+    if depth_range is None:
+        depth_range = value_range(depth_gt, mask) if has_gt else value_range(depth)
+    tiles = [("reference image", image_to_rgb(image)), ("prediction", depth_to_rgb(depth, depth_range))]
+    if has_gt:
+        tiles += [("ground truth", depth_to_rgb(depth_gt, depth_range, mask)),
+                  ("|error|", error_to_rgb(depth, depth_gt, mask, max_error))]
+    if confidence is not None:
+        tiles.append(("confidence", confidence_to_rgb(confidence)))
+    return hstack_tiles(tiles)
