@@ -441,7 +441,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
       rows_to_lanes(u + rows, length, steps, u_t[0], W);
       // While this chunk is scanned, the next one's rows of delta, u and z are fetched into L2 and its rows of y are
       // claimed for writing, a few lines a step (without the latter, lanes_to_rows waits on each line's read for
-      // ownership: about 10 % of the call). B and C need no help: each group's rows are reused by its blocks.
+      // ownership: about 10 % of the call). B and C are reused by all the blocks of a group (below).
       const int64_t next = t0 + p.chunk, next_steps = std::min(p.chunk, length - next);
       const int64_t lines = next_steps > 0 ? (next_steps + 15) / 16 : 0;
       // The step sizes and the scan's input come first, for the whole chunk: they do not depend on the state, and
@@ -454,13 +454,20 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
         L::store(in_t[j], L::mul(step, L::load(u_t[j])));
       }
       // the addresses first, then spread over the steps Bresenham-style (no division in the step loop)
-      const float* lines_ahead[4 * W * (kMaxChunk + 15) / 16];
+      const float* lines_ahead[(4 * W + 2 * NS) * (kMaxChunk + 15) / 16];
       int64_t planned = 0;
       for (const float* source : {delta, u, z})
         if (source)
           for (int l = 0; l < W; ++l)
             for (int64_t line = 0; line < lines; ++line)
               lines_ahead[planned++] = source + (first + l) * length + next + line * 16;
+      // A group's B and C rows come from memory for the blocks that start on it together, about one per thread
+      // (tasks are handed out in order); the later blocks find them in cache, and prefetching for those too measured
+      // 7 % slower. For the first ones: 3 % faster at 2 threads.
+      if ((d0 % per_group) / W < threads)
+        for (const float* source : {B_g, C_g})
+          for (int n = 0; n < NS; ++n)
+            for (int64_t line = 0; line < lines; ++line) lines_ahead[planned++] = source + n * length + next + line * 16;
       const int64_t reads = planned;
       for (int l = 0; l < W; ++l)
         for (int64_t line = 0; line < lines; ++line)
