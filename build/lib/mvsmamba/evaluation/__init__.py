@@ -1,1 +1,0 @@
-"""Evaluation: the paper's reference tables and the ablation report."""
