@@ -11,7 +11,6 @@ backward recomputes the pre-activation instead of keeping it), for float32/float
 """
 from __future__ import annotations
 
-import ctypes
 from typing import Optional
 
 import torch
@@ -34,11 +33,12 @@ def causal_conv1d(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None, acti
     (batch, channels, L) in x's dtype; see the module docstring."""
     weight = _check(x, weight, bias, activation, backend)
     silu = activation == "silu"
-    if backend == "cpu" or (backend == "auto" and _kernel_applies(x, weight, bias)):
-        if not _kernel_applies(x, weight, bias):
-            raise ValueError("causal_conv1d: backend 'cpu' needs the compiled kernel "
-                             f"({cpu_kernel.unavailable_reason() or 'available'}), float32/float64 CPU tensors of one "
-                             f"dtype and a kernel width of at most {_KERNEL_MAX_WIDTH}")
+    kernel = backend != "torch" and _kernel_applies(x, weight, bias)
+    if backend == "cpu" and not kernel:
+        raise ValueError("causal_conv1d: backend 'cpu' needs the compiled kernel "
+                         f"({cpu_kernel.unavailable_reason() or 'available'}), float32/float64 CPU tensors of one "
+                         f"dtype and a kernel width of at most {_KERNEL_MAX_WIDTH}")
+    if kernel:
         return _KernelConv.apply(x.contiguous(), weight.contiguous(), None if bias is None else bias.contiguous(),
                                  silu)
     out = _torch_conv(x, weight, bias)
@@ -86,9 +86,8 @@ def _torch_conv(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
 
 
 def _call(function: str, dtype: torch.dtype, *args) -> None:
-    converted = [cpu_kernel.pointer(a) if a is None or isinstance(a, Tensor) else ctypes.c_int64(a) for a in args]
-    status = getattr(cpu_kernel.load(), f"mvsmamba_causal_conv1d_{function}_{_KERNEL_DTYPES[dtype]}")(
-        *converted[:-1], ctypes.c_int(args[-1]), ctypes.c_int(torch.get_num_threads()))
+    """Run kernel function ``mvsmamba_causal_conv1d_<function>`` for ``dtype``, which must accept its arguments."""
+    status = cpu_kernel.call(f"mvsmamba_causal_conv1d_{function}_{_KERNEL_DTYPES[dtype]}", *args)
     if status != 0:
         raise RuntimeError(f"causal_conv1d: the cpu kernel's {function} refused its arguments (status {status})")
 
@@ -101,7 +100,7 @@ class _KernelConv(torch.autograd.Function):
     def forward(ctx, x, weight, bias, silu):
         batch, channels, length = x.shape
         out = torch.empty_like(x)
-        _call("forward", x.dtype, x, weight, bias, out, batch, channels, length, weight.shape[1], int(silu))
+        _call("forward", x.dtype, x, weight, bias, out, batch, channels, length, weight.shape[1], bool(silu))
         ctx.save_for_backward(x, weight, bias)
         ctx.silu = silu
         return out
@@ -115,5 +114,5 @@ class _KernelConv(torch.autograd.Function):
         grad_weight = x.new_empty(batch, channels, weight.shape[1])  # per batch element, summed below
         grad_bias = None if bias is None else x.new_empty(batch, channels)
         _call("backward", x.dtype, x, weight, bias, grad_out.to(x.dtype).contiguous(), grad_x, grad_weight, grad_bias,
-              batch, channels, length, weight.shape[1], int(ctx.silu))
+              batch, channels, length, weight.shape[1], bool(ctx.silu))
         return grad_x, grad_weight.sum(0), None if bias is None else grad_bias.sum(0), None

@@ -23,7 +23,7 @@ from typing import Optional
 
 import torch
 
-__all__ = ["SOURCES", "build", "load", "pointer", "unavailable_reason"]
+__all__ = ["SOURCES", "build", "call", "load", "pointer", "unavailable_reason"]
 
 _CSRC = Path(__file__).with_name("csrc")
 SOURCES = tuple(sorted(_CSRC.glob("*.cpp")))
@@ -115,6 +115,15 @@ def unavailable_reason() -> Optional[str]:
 def pointer(tensor: Optional[torch.Tensor]) -> ctypes.c_void_p:
     """Raw data pointer of a contiguous CPU tensor (NULL for None), for the kernel's C interface."""
     return ctypes.c_void_p(None if tensor is None else tensor.data_ptr())
+
+
+def call(function: str, *args) -> int:
+    """Call the loaded library's ``function`` and return its status (0: done). Tensors and None become pointers, bools
+    C ints, ints int64; torch's thread count is appended, as every kernel function takes it last."""
+    converted = [ctypes.c_int(a) if isinstance(a, bool)
+                 else pointer(a) if a is None or isinstance(a, torch.Tensor) else ctypes.c_int64(a)
+                 for a in args]
+    return getattr(load(), function)(*converted, ctypes.c_int(torch.get_num_threads()))
 
 
 if __name__ == "__main__":

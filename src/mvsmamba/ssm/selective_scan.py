@@ -19,7 +19,6 @@ and ``"cuda"`` (mamba-ssm's fused kernel); ``"auto"`` takes ``"cuda"`` for CUDA 
 """
 from __future__ import annotations
 
-import ctypes
 import math
 from typing import Optional, Union
 
@@ -447,12 +446,8 @@ _KERNEL_MAX_STATE = 256  # the kernel's stack buffers
 
 
 def _kernel_status(function: str, *args) -> int:
-    """Call kernel function ``mvsmamba_scan_<function>`` and return its status; tensors and None become pointers,
-    bools and ints C integers; the thread count (torch's) is appended."""
-    converted = [ctypes.c_int(a) if isinstance(a, bool)
-                 else cpu_kernel.pointer(a) if a is None or isinstance(a, Tensor) else ctypes.c_int64(a)
-                 for a in args]
-    return getattr(cpu_kernel.load(), f"mvsmamba_scan_{function}")(*converted, ctypes.c_int(torch.get_num_threads()))
+    """Call kernel function ``mvsmamba_scan_<function>`` (see :func:`cpu_kernel.call`) and return its status."""
+    return cpu_kernel.call(f"mvsmamba_scan_{function}", *args)
 
 
 def _kernel_call(name: str, dtype: torch.dtype, *args) -> None:
