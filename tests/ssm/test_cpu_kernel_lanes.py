@@ -105,6 +105,31 @@ def test_lanes_exp_is_accurate_per_step():
     torch.testing.assert_close(y[0, :, 1].double(), expected, rtol=2e-7, atol=0)
 
 
+def test_lanes_softplus_is_accurate_over_its_whole_range(kernel_calls):
+    # one step with B = C = e_0 and u = 1 reads dt = softplus(delta) out of y, one channel per argument: the table
+    # log1p near 0 and 1 of its argument, both tails, torch's threshold at 20 and the clamp of |x| at 100
+    x = torch.cat([torch.linspace(-120.0, 120.0, 14336), torch.linspace(-1.0, 1.0, 1023), torch.zeros(1),
+                   torch.linspace(19.0, 21.0, 1024)])
+    dim = x.numel()
+    B = torch.zeros(1, 1, 16, 1)
+    B[0, 0, 0] = 1.0
+    y = selective_scan_cpu(torch.ones(1, dim, 1), x[None, :, None].contiguous(), -torch.ones(dim, 16), B, B.clone(),
+                           delta_softplus=True)[0, :, 0].double()
+    assert lanes_ran(kernel_calls)
+    expected = torch.nn.functional.softplus(x.double())
+    relative = (y - expected).abs() / expected
+
+    def worst(low, high):
+        return relative[(x >= low) & (x < high)].max().item()
+
+    # exp(x) as 2^(x log2 e) in float carries the rounding of x log2 e: a relative 6e-8 of |x| in the exponent
+    assert worst(-20.0, 20.0) <= 5e-7
+    assert worst(-87.0, -20.0) <= 2e-6
+    assert torch.equal(y[x >= 20.0], x[x >= 20.0].double())  # the threshold: x itself, as torch's
+    assert y[x < -88.0].abs().max().item() <= 1.2e-38  # below the float range: 0 (flushed) or the denormal
+    assert y[x == 0.0].item() == pytest.approx(0.6931471805599453, rel=1e-7)
+
+
 _PROBE = """
 import json, sys, torch
 sys.path.insert(0, {tests!r})

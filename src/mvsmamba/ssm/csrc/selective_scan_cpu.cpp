@@ -210,10 +210,18 @@ struct Lanes {
   static V fma(V a, V b, V c) { return _mm512_fmadd_ps(a, b, c); }
   static V max(V a, V b) { return _mm512_max_ps(a, b); }
   static V min(V a, V b) { return _mm512_min_ps(a, b); }
-  static V negative_abs(V x) { return _mm512_or_ps(x, _mm512_set1_ps(-0.0f)); }
-  static V select_above(V x, float limit, V above, V below) {  // x > limit ? above : below
-    return _mm512_mask_blend_ps(_mm512_cmp_ps_mask(x, _mm512_set1_ps(limit), _CMP_GT_OQ), below, above);
+#ifdef __AVX512DQ__
+  // -min(|x|, limit) and sign(x) min(|x|, limit), each one vrangeps (the smaller magnitude, its sign set or kept)
+  static V clamp_negative_abs(V x, float limit) { return _mm512_range_ps(x, _mm512_set1_ps(limit), 0x0E); }
+  static V clamp_abs(V x, float limit) { return _mm512_range_ps(x, _mm512_set1_ps(limit), 0x02); }
+#else
+  static V clamp_negative_abs(V x, float limit) {
+    return _mm512_max_ps(_mm512_or_ps(x, _mm512_set1_ps(-0.0f)), _mm512_set1_ps(-limit));
   }
+  static V clamp_abs(V x, float limit) {
+    return _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-limit)), _mm512_set1_ps(limit));
+  }
+#endif
   // 1 / x: the 14-bit estimate and one Newton step (relative error about 2^-27)
   static V reciprocal(V x) {
     const V r = _mm512_rcp14_ps(x);
@@ -238,6 +246,35 @@ struct Lanes {
       const V power = _mm512_permutex2var_ps(low, _mm512_castps_si512(shifted), high);  // low 5 bits are k
       const V q = _mm512_fmadd_ps(f, _mm512_set1_ps(0.24022690951824188f), _mm512_set1_ps(0.6931573152542114f));
       return _mm512_scalef_ps(_mm512_fmadd_ps(_mm512_mul_ps(power, f), q, power), n);
+    }
+  };
+
+  // log1p(e) for e in [0, 1]: 1 + e = (1 + E_k)(1 + r) with E_k = k / 31 the nearest of 32 points (k = round(31 e))
+  // and r = (e - E_k) / (1 + E_k), |r| <= 1/62, so log1p(e) = log1p(E_k) + log1p(r), the first from a table and the
+  // second by its series to r^4 (relative error 1.4e-8). e - E_k is exact (the two are within a factor 2, or E_k is
+  // 0), so small e keep their relative accuracy. Three two-register lookups, one multiply and five FMAs.
+  struct Log1pUnit {
+    V point_low, point_high, inverse_low, inverse_high, log_low, log_high;
+    Log1pUnit() {
+      alignas(64) float point[32], inverse[32], log[32];
+      for (int k = 0; k < 32; ++k) {
+        point[k] = static_cast<float>(k / 31.0);
+        inverse[k] = static_cast<float>(1.0 / (1.0 + static_cast<double>(point[k])));
+        log[k] = static_cast<float>(std::log1p(static_cast<double>(point[k])));
+      }
+      point_low = _mm512_load_ps(point), point_high = _mm512_load_ps(point + 16);
+      inverse_low = _mm512_load_ps(inverse), inverse_high = _mm512_load_ps(inverse + 16);
+      log_low = _mm512_load_ps(log), log_high = _mm512_load_ps(log + 16);
+    }
+    V operator()(V e) const {
+      // 1.5 * 2^23, where the spacing of floats is 1: the low 5 bits of the sum are k
+      const __m512i k = _mm512_castps_si512(_mm512_fmadd_ps(e, _mm512_set1_ps(31.0f), _mm512_set1_ps(12582912.0f)));
+      const V r = _mm512_mul_ps(_mm512_sub_ps(e, _mm512_permutex2var_ps(point_low, k, point_high)),
+                                _mm512_permutex2var_ps(inverse_low, k, inverse_high));
+      V q = _mm512_fmadd_ps(_mm512_set1_ps(-0.25f), r, _mm512_set1_ps(1.0f / 3.0f));
+      q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(-0.5f));
+      q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f));
+      return _mm512_fmadd_ps(q, r, _mm512_permutex2var_ps(log_low, k, log_high));
     }
   };
 
@@ -274,9 +311,11 @@ struct Lanes {
   static V fma(V a, V b, V c) { return _mm256_fmadd_ps(a, b, c); }
   static V max(V a, V b) { return _mm256_max_ps(a, b); }
   static V min(V a, V b) { return _mm256_min_ps(a, b); }
-  static V negative_abs(V x) { return _mm256_or_ps(x, _mm256_set1_ps(-0.0f)); }
-  static V select_above(V x, float limit, V above, V below) {
-    return _mm256_blendv_ps(below, above, _mm256_cmp_ps(x, _mm256_set1_ps(limit), _CMP_GT_OQ));
+  static V clamp_negative_abs(V x, float limit) {  // -min(|x|, limit)
+    return _mm256_max_ps(_mm256_or_ps(x, _mm256_set1_ps(-0.0f)), _mm256_set1_ps(-limit));
+  }
+  static V clamp_abs(V x, float limit) {  // sign(x) min(|x|, limit)
+    return _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-limit)), _mm256_set1_ps(limit));
   }
   static V reciprocal(V x) {  // 12-bit estimate and one Newton step (relative error about 2^-23)
     const V r = _mm256_rcp_ps(x);
@@ -308,6 +347,18 @@ struct Lanes {
       const __m256i power = _mm256_slli_epi32(_mm256_srai_epi32(eighths, 3), 23);
       const V value = _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(mantissa), power));
       return _mm256_and_ps(value, _mm256_cmp_ps(n, _mm256_set1_ps(-125.0f), _CMP_GE_OQ));
+    }
+  };
+
+  // log1p(e) for e in [0, 1] as 2 atanh(s), s = e / (2 + e) <= 1/3, by the odd series to s^13 (relative error
+  // below 1e-8); an 8-entry table would leave |r| up to 1/16 and need as many terms
+  struct Log1pUnit {
+    V operator()(V e) const {
+      const V s = _mm256_mul_ps(e, reciprocal(_mm256_add_ps(e, _mm256_set1_ps(2.0f)))), s2 = _mm256_mul_ps(s, s);
+      V p = _mm256_fmadd_ps(_mm256_set1_ps(1.0f / 13.0f), s2, _mm256_set1_ps(1.0f / 11.0f));
+      for (const float c : {1.0f / 9.0f, 1.0f / 7.0f, 1.0f / 5.0f, 1.0f / 3.0f, 1.0f})
+        p = _mm256_fmadd_ps(p, s2, _mm256_set1_ps(c));
+      return _mm256_mul_ps(_mm256_add_ps(s, s), p);
     }
   };
 
@@ -345,26 +396,19 @@ inline void rows_to_lanes(const float* rows, int64_t stride, int64_t steps, floa
     for (int l = 0; l < W; ++l) lanes[j * pitch + l] = rows[l * stride + j];
 }
 
-// softplus() above, W lanes at a time: max(x, 0) + log1p(e), e = exp(-|x|) in (0, 1], as 2 atanh(s),
-// s = e / (2 + e), by the same odd series to s^13 (relative error below 1e-8); threshold 20 as torch's
-inline Lanes::V softplus_lanes(Lanes::V x, const Lanes::Exp2& exp2) {
+// softplus() above, W lanes at a time: max(x, 0) + log1p(e), e = exp(-|x|) in (0, 1]. torch's threshold (x itself
+// above 20) needs no branch: there log1p(e) < 2.1e-9 is below half an ulp of x, so the sum rounds to x. |x| is
+// clamped to 100 inside the exp, where e is 0 in float, which keeps the exp's range reduction valid for any x.
+inline Lanes::V softplus_lanes(Lanes::V x, const Lanes::Exp2& exp2, const Lanes::Log1pUnit& log1p_unit) {
   using L = Lanes;
-  const L::V e = exp2(L::negative_abs(x), L::set(kLog2e));
-  const L::V s = L::mul(e, L::reciprocal(L::add(e, L::set(2.0f)))), s2 = L::mul(s, s);
-  L::V p = L::fma(L::set(1.0f / 13.0f), s2, L::set(1.0f / 11.0f));
-  p = L::fma(p, s2, L::set(1.0f / 9.0f));
-  p = L::fma(p, s2, L::set(1.0f / 7.0f));
-  p = L::fma(p, s2, L::set(1.0f / 5.0f));
-  p = L::fma(p, s2, L::set(1.0f / 3.0f));
-  p = L::fma(p, s2, L::set(1.0f));
-  const L::V soft = L::fma(L::add(s, s), p, L::max(x, L::zero()));
-  return L::select_above(x, 20.0f, x, soft);
+  const L::V e = exp2(L::clamp_negative_abs(x, 100.0f), L::set(kLog2e));
+  return L::add(L::max(x, L::zero()), log1p_unit(e));
 }
 
 // z * sigmoid(z), with z clamped to [-88, 88] inside the exp so that it stays finite
 inline Lanes::V silu_lanes(Lanes::V z, const Lanes::Exp2& exp2) {
   using L = Lanes;
-  const L::V clamped = L::min(L::max(z, L::set(-88.0f)), L::set(88.0f));
+  const L::V clamped = L::clamp_abs(z, 88.0f);
   return L::mul(z, L::reciprocal(L::add(L::set(1.0f), exp2(clamped, L::set(-kLog2e)))));
 }
 
@@ -410,6 +454,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
   constexpr int W = L::W;
   const int64_t length = p.length, per_group = p.dim / p.groups, n_chunks = p.n_chunks(), blocks = p.dim / W;
   const L::Exp2 exp2;
+  const L::Log1pUnit log1p_unit;
   parallel_for(p.batch * blocks, threads, [&](int64_t task) {
     const FlushDenormals flush;
     const int64_t b = task / blocks, d0 = (task % blocks) * W, g = d0 / per_group;
@@ -449,7 +494,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
       // thread here). The gate is applied as y goes back to rows.
       for (int64_t j = 0; j < steps; ++j) {
         const V raw = L::add(L::load(delta_t[j]), bias);
-        const V step = p.softplus ? softplus_lanes(raw, exp2) : raw;
+        const V step = p.softplus ? softplus_lanes(raw, exp2, log1p_unit) : raw;
         L::store(delta_t[j], step);
         L::store(in_t[j], L::mul(step, L::load(u_t[j])));
       }
