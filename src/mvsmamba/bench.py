@@ -123,7 +123,8 @@ def _copy_seconds(seconds: float = 0.5) -> list[float]:
 
 
 def _gb_s(copy_seconds: float) -> float:
-    """Copy bandwidth, read + write bytes per second."""
+    """Copy bandwidth, read + write bytes per second, counted as STREAM's Copy counts them (not the read for
+    ownership of the target's lines; the scan streams a large y past the caches and has none)."""
     return 2 * _COPY_BYTES / copy_seconds / 1e9
 
 

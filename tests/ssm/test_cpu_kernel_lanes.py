@@ -130,6 +130,19 @@ def test_lanes_softplus_is_accurate_over_its_whole_range(kernel_calls):
     assert y[x == 0.0].item() == pytest.approx(0.6931471805599453, rel=1e-7)
 
 
+def test_an_output_beyond_the_caches_is_streamed_to_the_same_values(kernel_calls):
+    # y of 26 MB goes out with non-temporal stores, half of it (13 MB) with plain ones: channels do not depend on the
+    # batch, so batch 0 must come out bit for bit the same, and both as the chunked backend has it
+    inputs = make_inputs(batch=2, dim=512, length=6400, d_state=16, groups=4, seed=5)
+    assert 4 * inputs["u"].numel() >= 24 << 20 > 2 * inputs["u"].numel()
+    whole = selective_scan_cpu(**inputs, delta_softplus=True)
+    first = selective_scan_cpu(**{k: v[:1] if k in ("u", "delta", "z", "B", "C") else v for k, v in inputs.items()},
+                               delta_softplus=True)
+    assert kernel_calls.count(("forward_lanes_f32", 0)) == 2
+    assert torch.equal(whole[:1], first)
+    assert_matches(whole, scan_module.selective_scan_chunked(**inputs, delta_softplus=True), rel=2e-5, what="y")
+
+
 _PROBE = """
 import json, sys, torch
 sys.path.insert(0, {tests!r})
@@ -159,7 +172,12 @@ for width in (2, 4, 5):  # the width-4 sweep and the tap-by-tap one
     out, grads = grads_of(lambda *a: causal_conv1d(*a, activation="silu", backend="cpu"), x, weight, bias, upstream)
     for name, a, b in [("conv", out, ref)] + [(f"conv-grad{{i}}", g, r) for i, (g, r) in enumerate(zip(grads, ref_grads))]:
         errors[f"{{name}}@{{width}}"] = ((a.double() - b).abs().max() / b.abs().max()).item()
-print(json.dumps({{"errors": errors, "lanes": ["forward_lanes_f32", 0] in [list(c) for c in calls]}}))
+big = make_inputs(batch=2, dim=512, length=6400, d_state=16, groups=4, seed=5)  # y streamed, as in the test below
+whole = selective_scan_cpu(**big, delta_softplus=True)
+first = selective_scan_cpu(**{{k: v[:1] if k in ("u", "delta", "z", "B", "C") else v for k, v in big.items()}},
+                           delta_softplus=True)
+print(json.dumps({{"errors": errors, "lanes": ["forward_lanes_f32", 0] in [list(c) for c in calls],
+                  "streamed_equal": torch.equal(whole[:1], first)}}))
 """
 
 
@@ -175,6 +193,7 @@ def test_other_instruction_sets_build_and_match(flags, lanes, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["lanes"] is lanes
+    assert result["streamed_equal"]
     worst = max(result["errors"].values())
     assert worst <= 2e-5, result["errors"]
 

@@ -31,6 +31,8 @@ using mvsmamba::sigmoid;
 
 constexpr int64_t kMaxState = 256;
 constexpr int64_t kMaxChunk = 256;
+// y of at least this many bytes is written around the caches (forward_lanes); measured crossover 16-21 MB
+constexpr int64_t kStreamingBytes = int64_t(24) << 20;
 
 // log1p(e) for e in [0, 1]: 2 atanh(s) with s = e / (2 + e) <= 1/3, odd series to s^13 (relative error < 1e-8).
 inline float log1p_unit(float e) {
@@ -204,6 +206,7 @@ struct Lanes {
   static V loadu(const float* p) { return _mm512_loadu_ps(p); }
   static void store(float* p, V v) { _mm512_store_ps(p, v); }
   static void storeu(float* p, V v) { _mm512_storeu_ps(p, v); }
+  static void stream(float* p, V v) { _mm512_stream_ps(p, v); }  // p 64-byte aligned
   static V broadcast(const float* p) { return _mm512_set1_ps(*p); }
   static V mul(V a, V b) { return _mm512_mul_ps(a, b); }
   static V add(V a, V b) { return _mm512_add_ps(a, b); }
@@ -305,6 +308,7 @@ struct Lanes {
   static V loadu(const float* p) { return _mm256_loadu_ps(p); }
   static void store(float* p, V v) { _mm256_store_ps(p, v); }
   static void storeu(float* p, V v) { _mm256_storeu_ps(p, v); }
+  static void stream(float* p, V v) { _mm256_stream_ps(p, v); }  // p 32-byte aligned
   static V broadcast(const float* p) { return _mm256_broadcast_ss(p); }
   static V mul(V a, V b) { return _mm256_mul_ps(a, b); }
   static V add(V a, V b) { return _mm256_add_ps(a, b); }
@@ -413,9 +417,10 @@ inline Lanes::V silu_lanes(Lanes::V z, const Lanes::Exp2& exp2) {
 }
 
 // the inverse of rows_to_lanes, lanes[j * pitch + l] -> rows[l * stride + j], times silu(z[l * stride + j]) where z
-// is given: the gate is computed on z's own rows, so z is never transposed
+// is given: the gate is computed on z's own rows, so z is never transposed. `streaming`: whole tiles go out with
+// non-temporal stores (rows and stride aligned to whole vectors).
 inline void lanes_to_rows(const float* lanes, int64_t pitch, int64_t steps, float* rows, int64_t stride,
-                          const float* z, const Lanes::Exp2& exp2) {
+                          const float* z, const Lanes::Exp2& exp2, bool streaming) {
   using L = Lanes;
   constexpr int W = L::W;
   int64_t j = 0;
@@ -423,8 +428,11 @@ inline void lanes_to_rows(const float* lanes, int64_t pitch, int64_t steps, floa
     L::V tile[W];
     for (int k = 0; k < W; ++k) tile[k] = L::load(lanes + (j + k) * pitch);
     L::transpose(tile);
-    for (int l = 0; l < W; ++l)
-      L::storeu(rows + l * stride + j, z ? L::mul(tile[l], silu_lanes(L::loadu(z + l * stride + j), exp2)) : tile[l]);
+    for (int l = 0; l < W; ++l) {
+      const L::V y = z ? L::mul(tile[l], silu_lanes(L::loadu(z + l * stride + j), exp2)) : tile[l];
+      if (streaming) L::stream(rows + l * stride + j, y);
+      else L::storeu(rows + l * stride + j, y);
+    }
   }
   for (; j < steps; ++j) {  // the last steps one at a time, with the same vector gate
     alignas(64) float gate[W];
@@ -455,6 +463,11 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
   const int64_t length = p.length, per_group = p.dim / p.groups, n_chunks = p.n_chunks(), blocks = p.dim / W;
   const L::Exp2 exp2;
   const L::Log1pUnit log1p_unit;
+  // An output larger than the caches goes to memory anyway: written with non-temporal stores it skips the read for
+  // ownership of every line of y, a fifth of the call's traffic (SDM at 512x640: -3 to -4 %, a DM source at batch 4
+  // and up: -6 to -8 %). Below that y stays in cache for its reader, and streaming measured 1-4 % slower (10-16 MB).
+  const bool streaming = reinterpret_cast<uintptr_t>(out) % 64 == 0 && length % W == 0 && p.chunk % W == 0 &&
+                         p.batch * p.dim * length * static_cast<int64_t>(sizeof(float)) >= kStreamingBytes;
   parallel_for(p.batch * blocks, threads, [&](int64_t task) {
     const FlushDenormals flush;
     const int64_t b = task / blocks, d0 = (task % blocks) * W, g = d0 / per_group;
@@ -484,9 +497,10 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
       if (checkpoints) copy_state(checkpoints + (first * n_chunks + c) * NS, n_chunks * NS);
       rows_to_lanes(delta + rows, length, steps, delta_t[0], W);
       rows_to_lanes(u + rows, length, steps, u_t[0], W);
-      // While this chunk is scanned, the next one's rows of delta, u and z are fetched into L2 and its rows of y are
-      // claimed for writing, a few lines a step (without the latter, lanes_to_rows waits on each line's read for
-      // ownership: about 10 % of the call). B and C are reused by all the blocks of a group (below).
+      // While this chunk is scanned, the next one's rows of delta, u and z are fetched into L2 and, unless y is
+      // streamed, its rows of y are claimed for writing, a few lines a step (without the latter, lanes_to_rows waits
+      // on each line's read for ownership: about 10 % of the call). B and C are reused by all the blocks of a group
+      // (below).
       const int64_t next = t0 + p.chunk, next_steps = std::min(p.chunk, length - next);
       const int64_t lines = next_steps > 0 ? (next_steps + 15) / 16 : 0;
       // The step sizes and the scan's input come first, for the whole chunk: they do not depend on the state, and
@@ -514,9 +528,10 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
           for (int n = 0; n < NS; ++n)
             for (int64_t line = 0; line < lines; ++line) lines_ahead[planned++] = source + n * length + next + line * 16;
       const int64_t reads = planned;
-      for (int l = 0; l < W; ++l)
-        for (int64_t line = 0; line < lines; ++line)
-          lines_ahead[planned++] = out + (first + l) * length + next + line * 16;
+      if (!streaming)
+        for (int l = 0; l < W; ++l)
+          for (int64_t line = 0; line < lines; ++line)
+            lines_ahead[planned++] = out + (first + l) * length + next + line * 16;
       int64_t issued = 0, credit = 0;
       for (int64_t j = 0; j < steps; ++j) {
         for (credit += planned; credit >= steps && issued < planned; credit -= steps, ++issued)
@@ -535,9 +550,10 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
         const V y = L::fma(skip, L::load(u_t[j]), L::add(y_even, y_odd));
         L::store(y_t[j], y);
       }
-      lanes_to_rows(y_t[0], W, steps, out + rows, length, z ? z + rows : nullptr, exp2);
+      lanes_to_rows(y_t[0], W, steps, out + rows, length, z ? z + rows : nullptr, exp2, streaming);
     }
     if (last) copy_state(last + first * NS, NS);
+    if (streaming) _mm_sfence();  // the task's streamed lines are visible before its thread moves on
   });
 }
 #endif
