@@ -20,6 +20,7 @@ def test_bench_prints_and_returns_the_ratios(capsys):
         assert figures["round_ratio"] == pytest.approx(figures["ratio"])
         assert result[mode]["none"]["ratio"] == 1.0 and result[mode]["none"]["round_ratio"] == 1.0
         assert f"{mode} (batch 1)" in printed
+        assert figures["finite"] is True and result[mode]["none"]["finite"] is True
     for shape in ("dm_per_source", "sdm_all_views"):
         scan = result["scan"][shape]
         assert scan["speedup_over_loop"] > 0 and scan["bandwidth_estimate_s"] > 0  # a figure, not a target here
@@ -52,6 +53,41 @@ def test_every_variant_builds_as_training_composes_it():
     assert counts["dm_sdm"] == counts["concat_reference_static"] == 1_310_652 and counts["none"] == 983_228
     dm = profile.build_net("concat_reference_static").feature.aggregation.dm["0"]
     assert dm.dynamic is False and dm.reference_first is True
+
+
+def test_autocast_steps_run_the_mixers_in_half_precision_and_stay_finite(monkeypatch):
+    # the GPU check of issue #6 (bf16 / fp16 autocast, training and inference, the loss finite), here on the CPU at a
+    # tiny size: the Mamba mixers' projections really run in the half type (the scan gets it), and a few Adam steps
+    # stay finite
+    import torch
+
+    from mvsmamba.ssm import mamba
+
+    seen = []
+
+    def spy(u, *args, **kwargs):
+        seen.append(u.dtype)
+        return scan(u, *args, **kwargs)
+
+    scan = mamba.selective_scan
+    monkeypatch.setattr(mamba, "selective_scan", spy)
+    batch = profile.synthetic_batch(1, 2, 64, 64)
+    # three steps each: fp16's loss scale skips its first two (inf gradients at the initial scale), as Lightning's does
+    for precision, dtype, steps in (("bf16", torch.bfloat16, 3), ("fp16", torch.float16, 3)):
+        torch.manual_seed(0)
+        net = profile.build_net("dm_sdm")
+        seen.clear()
+        before = [p.detach().clone() for p in net.parameters()]
+        train = profile.training_step(net, batch, precision)
+        losses = [train() for _ in range(steps)]
+        assert all(torch.isfinite(loss) for loss in losses), (precision, losses)
+        assert all(torch.isfinite(p).all() for p in net.parameters())
+        assert any(not torch.equal(a, b) for a, b in zip(before, net.parameters()))  # Adam moved them
+        depth = profile.inference_step(net, batch, precision)()
+        assert torch.isfinite(depth).all() and depth.shape == (1, 64, 64)
+        assert seen and set(seen) == {dtype}, (precision, seen)
+    with pytest.raises(ValueError, match="bf16"):
+        profile.inference_step(net, batch, "fp8")()
 
 
 def test_profile_lists_the_configs_on_a_bad_name():

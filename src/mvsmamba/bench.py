@@ -1,10 +1,10 @@
 """Speed benchmark of the aggregation variants against ``aggregation=none`` (issue #6).
 
 ``python -m mvsmamba.bench`` times inference and a training step (forward + loss + backward + Adam, batch 1) of every
-variant at 512x640 with 5 views, float32, in one process with the variants interleaved (none, dm_sdm, none, dm_sdm,
-...) for at least ``--repeats`` rounds and ``--seconds``, and prints the median wall and process-CPU seconds, their
-ratios to ``none`` and the median ratio within a round, the peak memory of each (a fresh subprocess per variant and
-mode), and the selective scan alone at the shapes the DM and SDM modules produce against a per-step Python loop and a
+variant at 512x640 with 5 views, float32 (``--precision bf16|fp16``: autocast), in one process with the variants
+interleaved (none, dm_sdm, none, dm_sdm, ...) for at least ``--repeats`` rounds and ``--seconds``, and prints the
+median wall and process-CPU seconds, their ratios to ``none`` and the median ratio within a round, whether the last
+output was finite, the peak memory of each (a fresh subprocess per variant and mode), and the selective scan alone at the shapes the DM and SDM modules produce against a per-step Python loop and a
 memory-bandwidth estimate. Threads: torch's default (``torch.get_num_threads()``).
 The last line is the whole result as JSON.
 """
@@ -21,8 +21,8 @@ import time
 import torch
 
 from mvsmamba.host_memory import retain_freed_memory
-from mvsmamba.profile import (AGGREGATION_CONFIGS, MODES, build_net, measure_peak_memory, retains_freed_memory,
-                              synthetic_batch, timed)
+from mvsmamba.profile import (AGGREGATION_CONFIGS, AUTOCAST, MODES, build_net, measure_peak_memory,
+                              retains_freed_memory, synthetic_batch, timed)
 from mvsmamba.ssm.selective_scan import selective_scan
 
 __all__ = ["machine", "main", "scan_shapes", "time_scan", "time_variants"]
@@ -50,15 +50,17 @@ def _medians(samples: list[tuple[float, float]]) -> dict:
 
 
 def time_variants(variants: list[str], mode: str, views: int, height: int, width: int, repeats: int,
-                  warmup: int = 1, device: str = "cpu", seconds: float = 0.0) -> dict:
+                  warmup: int = 1, device: str = "cpu", seconds: float = 0.0, precision: str = "32") -> dict:
     """Per variant: median wall and CPU seconds of one ``mode`` step, the variants interleaved in every round, for at
     least ``repeats`` rounds and ``seconds`` of them; the ratios of those medians to ``none``'s, and the median of the
-    per-round ratios (each taken within seconds, so slow drifts of a shared host cancel in it)."""
+    per-round ratios (each taken within seconds, so slow drifts of a shared host cancel in it). "finite": whether the
+    last step's output (the loss when training, the depth map otherwise) is finite, for the autocast precisions."""
     batch = synthetic_batch(1, views, height, width, device)
-    steps = {}
+    steps, last = {}, {}
     for name in variants:
         torch.manual_seed(0)
-        steps[name] = MODES[mode](build_net(name).to(device), batch)
+        step = MODES[mode](build_net(name).to(device), batch, precision)
+        steps[name] = lambda step=step, name=name: last.__setitem__(name, step())
     for _ in range(warmup):
         for step in steps.values():
             step()
@@ -67,7 +69,7 @@ def time_variants(variants: list[str], mode: str, views: int, height: int, width
     while len(samples[variants[0]]) < repeats or time.perf_counter() - start < seconds:
         for name, step in steps.items():
             samples[name].append(timed(step, torch.device(device)))
-    result = {name: _medians(s) for name, s in samples.items()}
+    result = {name: {**_medians(s), "finite": bool(torch.isfinite(last[name]).all())} for name, s in samples.items()}
     if BASELINE in result:
         base = result[BASELINE]
         for name, figures in result.items():
@@ -186,10 +188,11 @@ def time_scan(shape: tuple[int, int, int, int], backends: tuple[str, ...], repea
 def _print_table(title: str, figures: dict) -> None:
     print(f"\n{title}")
     print(f"  {'variant':24s} {'median s':>9s} {'cpu s':>8s} {'ratio':>6s} {'cpu ratio':>9s} {'round ratio':>11s}"
-          f" {'rounds':>6s}")
+          f" {'rounds':>6s} {'finite':>6s}")
     for name, f in figures.items():
         print(f"  {name:24s} {f['median_s']:9.3f} {f['median_cpu_s']:8.3f} {f.get('ratio', math.nan):6.2f} "
-              f"{f.get('ratio_cpu', math.nan):9.2f} {f.get('round_ratio', math.nan):11.2f} {len(f['times_s']):6d}")
+              f"{f.get('ratio_cpu', math.nan):9.2f} {f.get('round_ratio', math.nan):11.2f} {len(f['times_s']):6d} "
+              f"{'yes' if f['finite'] else 'NO':>6s}")
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -206,6 +209,8 @@ def main(argv: list[str] | None = None) -> dict:
                              "host)")
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--precision", choices=list(AUTOCAST), default="32",
+                        help="autocast the network to bfloat16 or float16 (training: float16 with loss scaling)")
     parser.add_argument("--scan-seconds", type=float, default=0.5,
                         help="least time each scan backend is sampled for (its median is over all those calls)")
     parser.add_argument("--skip", default="", help="comma-separated parts to leave out: inference,training,memory,scan")
@@ -221,7 +226,7 @@ def main(argv: list[str] | None = None) -> dict:
     skip = set(filter(None, args.skip.split(",")))
     setting = dict(views=args.views, height=args.height, width=args.width)
     result = {"machine": machine(), "setting": {**setting, "repeats": args.repeats, "seconds": args.seconds,
-                                                "dtype": "float32", "retain_freed_memory": retain}}
+                                                "precision": args.precision, "retain_freed_memory": retain}}
     print(f"{result['machine']['cpu']}, {result['machine']['cores']} cores, torch {result['machine']['torch']} "
           f"({result['machine']['torch_threads']} threads); {args.views} views at {args.height}x{args.width}, "
           f"medians of at least {args.repeats} rounds and {args.seconds:g} s, variants interleaved; freed memory: "
@@ -232,11 +237,12 @@ def main(argv: list[str] | None = None) -> dict:
             if retain[mode]:
                 retain_freed_memory()
             result[mode] = time_variants(variants, mode, repeats=args.repeats, warmup=args.warmup,
-                                         device=args.device, seconds=args.seconds, **setting)
+                                         device=args.device, seconds=args.seconds, precision=args.precision,
+                                         **setting)
             _print_table(f"{mode} (batch 1)", result[mode])
     if "memory" not in skip:
         result["memory"] = {mode: {name: measure_peak_memory(name, mode, device=args.device, retain=retain[mode],
-                                                             **setting)
+                                                             precision=args.precision, **setting)
                                    for name in variants} for mode in MODES}
         print("\npeak memory GB (process peak RSS on CPU; its rise over the RSS before the first step)")
         for mode, per_variant in result["memory"].items():

@@ -24,9 +24,8 @@ from mvsmamba.host_memory import retain_freed_memory
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.mvsmamba import STAGES
 
-__all__ = ["AGGREGATION_CONFIGS", "ENTRY_POINTS", "MODES", "build_net", "efficiency_profile", "measure_peak_memory",
-           "retains_freed_memory",
-           "synthetic_batch", "time_steps", "timed"]
+__all__ = ["AGGREGATION_CONFIGS", "AUTOCAST", "ENTRY_POINTS", "MODES", "build_net", "efficiency_profile",
+           "measure_peak_memory", "retains_freed_memory", "synthetic_batch", "time_steps", "timed"]
 
 #: conf/aggregation/*.yaml of the checkout this package runs from
 AGGREGATION_CONFIGS = Path(__file__).resolve().parents[2] / "conf" / "aggregation"
@@ -82,31 +81,47 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def inference_step(net: MVSMambaNet, batch: dict) -> Callable[[], None]:
-    """One test forward (eval mode, inference_mode)."""
+#: ``--precision`` -> the autocast dtype (None: float32 throughout), as Lightning's "bf16-mixed" / "16-mixed"
+AUTOCAST = {"32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def _autocast(batch: dict, precision: str):
+    if precision not in AUTOCAST:
+        raise ValueError(f"precision must be one of {', '.join(AUTOCAST)}, got {precision!r}")
+    dtype = AUTOCAST[precision]
+    return torch.autocast(batch["imgs"].device.type, dtype=dtype, enabled=dtype is not None)
+
+
+def inference_step(net: MVSMambaNet, batch: dict, precision: str = "32") -> Callable[[], torch.Tensor]:
+    """One test forward (eval mode, inference_mode, autocast to ``precision``); the step returns the depth map."""
     net.eval()
 
-    def step() -> None:
-        with torch.inference_mode():
-            net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
+    def step() -> torch.Tensor:
+        with torch.inference_mode(), _autocast(batch, precision):
+            return net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])["depth"]
 
     return step
 
 
-def training_step(net: MVSMambaNet, batch: dict) -> Callable[[], None]:
-    """One training step: forward, the paper's cross-entropy loss, backward, Adam (lr 1e-3)."""
+def training_step(net: MVSMambaNet, batch: dict, precision: str = "32") -> Callable[[], torch.Tensor]:
+    """One training step: forward (autocast to ``precision``), the paper's cross-entropy loss, backward, Adam (lr
+    1e-3); float16 scales the loss as Lightning's "16-mixed" does. The step returns the loss."""
     from mvsmamba.losses import CrossEntropyLoss
 
     net.train()
     loss_fn = CrossEntropyLoss()
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
+    scaler = torch.amp.GradScaler(batch["imgs"].device.type, enabled=precision == "fp16")
 
-    def step() -> None:
+    def step() -> torch.Tensor:
         optimizer.zero_grad(set_to_none=True)
-        outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
-        loss, _ = loss_fn(outputs, batch["depth"], batch["mask"])
-        loss.backward()
-        optimizer.step()
+        with _autocast(batch, precision):
+            outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
+            loss, _ = loss_fn(outputs, batch["depth"], batch["mask"])
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
+        return loss.detach()
 
     return step
 
@@ -124,10 +139,10 @@ def timed(step: Callable[[], None], device: torch.device) -> tuple[float, float]
 
 
 def time_steps(net: MVSMambaNet, batch: dict, repeats: int = 3, warmup: int = 1,
-               mode: str = "inference") -> list[float]:
+               mode: str = "inference", precision: str = "32") -> list[float]:
     """Wall seconds of ``repeats`` steps of ``mode`` after ``warmup`` untimed ones."""
     device = batch["imgs"].device
-    step = MODES[mode](net, batch)
+    step = MODES[mode](net, batch, precision)
     for _ in range(warmup):
         step()
     return [timed(step, device)[0] for _ in range(repeats)]
@@ -150,12 +165,13 @@ def _peak_rss_gb() -> float:
     return peak_memory_gb(torch.device("cpu")) if peak is None else peak
 
 
-def _memory_child(aggregation: str, mode: str, views: int, height: int, width: int, batch_size: int) -> dict:
+def _memory_child(aggregation: str, mode: str, views: int, height: int, width: int, batch_size: int,
+                  precision: str = "32") -> dict:
     """Peak memory of two steps of ``mode`` in this (fresh) process: RSS peak, and its rise over the RSS before."""
     torch.manual_seed(0)
     net = build_net(aggregation)
     batch = synthetic_batch(batch_size, views, height, width)
-    step = MODES[mode](net, batch)
+    step = MODES[mode](net, batch, precision)
     before = _proc_status_gb("VmRSS")
     step()
     step()
@@ -177,7 +193,7 @@ def retains_freed_memory(mode: str) -> bool:
 
 def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 5, height: int = 512,
                         width: int = 640, batch_size: int = 1, device: str = "cpu",
-                        retain: bool | None = None) -> dict:
+                        retain: bool | None = None, precision: str = "32") -> dict:
     """Peak memory (GB) of ``mode`` for one config: CUDA max allocated, or on CPU the peak RSS of a subprocess
     (``peak_memory_gb``) and its rise over the RSS just before the first step (``peak_above_start_gb``). ``retain``:
     whether the subprocess keeps freed memory (:mod:`mvsmamba.host_memory`); None, as the mode's entry point does."""
@@ -187,13 +203,14 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
         torch.manual_seed(0)
         net = build_net(aggregation).to(device)
         batch = synthetic_batch(batch_size, views, height, width, device)
-        step = MODES[mode](net, batch)
+        step = MODES[mode](net, batch, precision)
         torch.cuda.reset_peak_memory_stats(device)
         step()
         return {"peak_memory_gb": peak_memory_gb(torch.device(device))}
     command = [sys.executable, "-m", "mvsmamba.profile", "--memory-child", "--aggregation", aggregation,
                "--mode", mode, "--views", str(views), "--height", str(height), "--width", str(width),
-               "--batch-size", str(batch_size), "--keep-freed-memory" if retain else "--system-allocator"]
+               "--batch-size", str(batch_size), "--precision", precision,
+               "--keep-freed-memory" if retain else "--system-allocator"]
     # the child imports this very package, also when it is not installed but on sys.path
     package_root = str(Path(__file__).resolve().parents[1])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
@@ -203,18 +220,18 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
 
 def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int = 832, width: int = 1152,
                        repeats: int = 3, warmup: int = 1, device: str = "cpu", mode: str = "inference",
-                       retain: bool | None = None) -> dict:
+                       retain: bool | None = None, precision: str = "32") -> dict:
     """Parameters, peak memory (GB) and median seconds per 5-view sample (warm-up excluded) of one config; the
     times are taken in this process, whose allocator the caller has set (``retain`` is for the memory child)."""
     torch.manual_seed(0)
     net = build_net(aggregation).to(device)
-    times = time_steps(net, synthetic_batch(1, views, height, width, device), repeats, warmup, mode)
+    times = time_steps(net, synthetic_batch(1, views, height, width, device), repeats, warmup, mode, precision)
     return {
-        "aggregation": aggregation, "mode": mode, "device": torch.device(device).type,
+        "aggregation": aggregation, "mode": mode, "precision": precision, "device": torch.device(device).type,
         "resolution": f"{height}x{width}", "views": views, "threads": torch.get_num_threads(),
         "params": sum(p.numel() for p in net.parameters()),
         "time_per_sample_s": statistics.median(times), "times_s": times,
-        **measure_peak_memory(aggregation, mode, views, height, width, 1, device, retain),
+        **measure_peak_memory(aggregation, mode, views, height, width, 1, device, retain, precision),
     }
 
 
@@ -228,6 +245,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--mode", choices=sorted(MODES), default="inference")
+    parser.add_argument("--precision", choices=list(AUTOCAST), default="32",
+                        help="autocast to bfloat16 or float16 (float16 training with loss scaling)")
     parser.add_argument("--batch-size", type=int, default=1, help=argparse.SUPPRESS)
     parser.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--system-allocator", action="store_true",
@@ -239,10 +258,11 @@ def main(argv: list[str] | None = None) -> dict:
     if retain:
         retain_freed_memory()
     if args.memory_child:
-        result = _memory_child(args.aggregation, args.mode, args.views, args.height, args.width, args.batch_size)
+        result = _memory_child(args.aggregation, args.mode, args.views, args.height, args.width, args.batch_size,
+                               args.precision)
     else:
         result = efficiency_profile(args.aggregation, args.views, args.height, args.width, args.repeats,
-                                    args.warmup, args.device, args.mode, retain)
+                                    args.warmup, args.device, args.mode, retain, args.precision)
     print(json.dumps(result))
     return result
 

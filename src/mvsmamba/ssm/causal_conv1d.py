@@ -41,8 +41,9 @@ def causal_conv1d(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None, acti
     if kernel:
         return _KernelConv.apply(x.contiguous(), weight.contiguous(), None if bias is None else bias.contiguous(),
                                  silu)
+    # a float32 weight with a half-precision x (autocast) computes in float32 and rounds once, as mamba-ssm's kernel
     out = _torch_conv(x, weight, bias)
-    return F.silu(out) if silu else out
+    return (F.silu(out) if silu else out).to(x.dtype)
 
 
 def _check(x, weight, bias, activation, backend) -> Tensor:
@@ -76,7 +77,9 @@ def _torch_conv(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
     than this whole forward and backward."""
     width, length = weight.shape[-1], x.shape[-1]
     if not (torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (x, weight, bias))):
-        return F.conv1d(x, weight[:, None], bias, padding=width - 1, groups=x.shape[1])[..., :length]
+        dtype = torch.promote_types(x.dtype, weight.dtype)  # F.conv1d takes one dtype (autocast aside)
+        return F.conv1d(x.to(dtype), weight[:, None].to(dtype), None if bias is None else bias.to(dtype),
+                        padding=width - 1, groups=x.shape[1])[..., :length]
     padded = F.pad(x, (width - 1, 0))
     first = padded[..., :length]
     out = first * weight[:, :1] if bias is None else torch.addcmul(bias[:, None], first, weight[:, :1])
