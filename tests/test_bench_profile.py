@@ -90,6 +90,13 @@ def test_autocast_steps_run_the_mixers_in_half_precision_and_stay_finite(monkeyp
         profile.inference_step(net, batch, "fp8")()
 
 
+def test_overrides_reach_the_network_as_on_the_training_command_line():
+    mixers = [m for m in profile.build_net("dm_sdm", ["aggregation.scan_backend=chunked"]).modules()
+              if type(m).__name__ == "Mamba"]
+    assert mixers and {m.scan_backend for m in mixers} == {"chunked"}
+    assert {m.scan_backend for m in profile.build_net("dm_sdm").modules() if type(m).__name__ == "Mamba"} == {"auto"}
+
+
 def test_profile_lists_the_configs_on_a_bad_name():
     with pytest.raises(ValueError, match="dm_sdm"):
         profile.build_net("no_such_variant")

@@ -17,6 +17,7 @@ import os
 import platform
 import statistics
 import time
+from typing import Sequence
 
 import torch
 
@@ -50,7 +51,8 @@ def _medians(samples: list[tuple[float, float]]) -> dict:
 
 
 def time_variants(variants: list[str], mode: str, views: int, height: int, width: int, repeats: int,
-                  warmup: int = 1, device: str = "cpu", seconds: float = 0.0, precision: str = "32") -> dict:
+                  warmup: int = 1, device: str = "cpu", seconds: float = 0.0, precision: str = "32",
+                  overrides: Sequence[str] = ()) -> dict:
     """Per variant: median wall and CPU seconds of one ``mode`` step, the variants interleaved in every round, for at
     least ``repeats`` rounds and ``seconds`` of them; the ratios of those medians to ``none``'s, and the median of the
     per-round ratios (each taken within seconds, so slow drifts of a shared host cancel in it). "finite": whether the
@@ -59,7 +61,7 @@ def time_variants(variants: list[str], mode: str, views: int, height: int, width
     steps, last = {}, {}
     for name in variants:
         torch.manual_seed(0)
-        step = MODES[mode](build_net(name).to(device), batch, precision)
+        step = MODES[mode](build_net(name, overrides).to(device), batch, precision)
         steps[name] = lambda step=step, name=name: last.__setitem__(name, step())
     for _ in range(warmup):
         for step in steps.values():
@@ -211,6 +213,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", choices=list(AUTOCAST), default="32",
                         help="autocast the network to bfloat16 or float16 (training: float16 with loss scaling)")
+    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                        help="a Hydra override for every variant, repeatable (aggregation.scan_backend=chunked)")
     parser.add_argument("--scan-seconds", type=float, default=0.5,
                         help="least time each scan backend is sampled for (its median is over all those calls)")
     parser.add_argument("--skip", default="", help="comma-separated parts to leave out: inference,training,memory,scan")
@@ -226,7 +230,8 @@ def main(argv: list[str] | None = None) -> dict:
     skip = set(filter(None, args.skip.split(",")))
     setting = dict(views=args.views, height=args.height, width=args.width)
     result = {"machine": machine(), "setting": {**setting, "repeats": args.repeats, "seconds": args.seconds,
-                                                "precision": args.precision, "retain_freed_memory": retain}}
+                                                "precision": args.precision, "overrides": args.override,
+                                                "retain_freed_memory": retain}}
     print(f"{result['machine']['cpu']}, {result['machine']['cores']} cores, torch {result['machine']['torch']} "
           f"({result['machine']['torch_threads']} threads); {args.views} views at {args.height}x{args.width}, "
           f"medians of at least {args.repeats} rounds and {args.seconds:g} s, variants interleaved; freed memory: "
@@ -238,11 +243,12 @@ def main(argv: list[str] | None = None) -> dict:
                 retain_freed_memory()
             result[mode] = time_variants(variants, mode, repeats=args.repeats, warmup=args.warmup,
                                          device=args.device, seconds=args.seconds, precision=args.precision,
-                                         **setting)
+                                         overrides=args.override, **setting)
             _print_table(f"{mode} (batch 1)", result[mode])
     if "memory" not in skip:
         result["memory"] = {mode: {name: measure_peak_memory(name, mode, device=args.device, retain=retain[mode],
-                                                             precision=args.precision, **setting)
+                                                             precision=args.precision, overrides=args.override,
+                                                             **setting)
                                    for name in variants} for mode in MODES}
         print("\npeak memory GB (process peak RSS on CPU; its rise over the RSS before the first step)")
         for mode, per_variant in result["memory"].items():

@@ -15,7 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 
@@ -31,9 +31,10 @@ __all__ = ["AGGREGATION_CONFIGS", "AUTOCAST", "ENTRY_POINTS", "MODES", "build_ne
 AGGREGATION_CONFIGS = Path(__file__).resolve().parents[2] / "conf" / "aggregation"
 
 
-def build_net(aggregation: str = "dm_sdm") -> MVSMambaNet:
-    """The network of ``python src/train.py aggregation=<aggregation>``: the training config composed by Hydra (so
-    variants that extend another through a defaults list get its settings too) and its ``model.net`` built."""
+def build_net(aggregation: str = "dm_sdm", overrides: Sequence[str] = ()) -> MVSMambaNet:
+    """The network of ``python src/train.py aggregation=<aggregation> <overrides>``: the training config composed by
+    Hydra (so variants that extend another through a defaults list get its settings too) and its ``model.net`` built.
+    ``overrides``: more Hydra overrides, e.g. ``aggregation.scan_backend=chunked``."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.utils import instantiate
@@ -42,7 +43,7 @@ def build_net(aggregation: str = "dm_sdm") -> MVSMambaNet:
     if not path.exists():
         known = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
         raise ValueError(f"unknown aggregation {aggregation!r}; configs in {AGGREGATION_CONFIGS}: {known}")
-    overrides = [f"aggregation={aggregation}"]
+    overrides = [f"aggregation={aggregation}", *overrides]
     if GlobalHydra.instance().is_initialized():  # inside a Hydra application: its config search path
         config = compose(config_name="train", overrides=overrides)
     else:
@@ -166,10 +167,10 @@ def _peak_rss_gb() -> float:
 
 
 def _memory_child(aggregation: str, mode: str, views: int, height: int, width: int, batch_size: int,
-                  precision: str = "32") -> dict:
+                  precision: str = "32", overrides: Sequence[str] = ()) -> dict:
     """Peak memory of two steps of ``mode`` in this (fresh) process: RSS peak, and its rise over the RSS before."""
     torch.manual_seed(0)
-    net = build_net(aggregation)
+    net = build_net(aggregation, overrides)
     batch = synthetic_batch(batch_size, views, height, width)
     step = MODES[mode](net, batch, precision)
     before = _proc_status_gb("VmRSS")
@@ -193,7 +194,7 @@ def retains_freed_memory(mode: str) -> bool:
 
 def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 5, height: int = 512,
                         width: int = 640, batch_size: int = 1, device: str = "cpu",
-                        retain: bool | None = None, precision: str = "32") -> dict:
+                        retain: bool | None = None, precision: str = "32", overrides: Sequence[str] = ()) -> dict:
     """Peak memory (GB) of ``mode`` for one config: CUDA max allocated, or on CPU the peak RSS of a subprocess
     (``peak_memory_gb``) and its rise over the RSS just before the first step (``peak_above_start_gb``). ``retain``:
     whether the subprocess keeps freed memory (:mod:`mvsmamba.host_memory`); None, as the mode's entry point does."""
@@ -201,7 +202,7 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
         retain = retains_freed_memory(mode)
     if torch.device(device).type == "cuda":
         torch.manual_seed(0)
-        net = build_net(aggregation).to(device)
+        net = build_net(aggregation, overrides).to(device)
         batch = synthetic_batch(batch_size, views, height, width, device)
         step = MODES[mode](net, batch, precision)
         torch.cuda.reset_peak_memory_stats(device)
@@ -210,7 +211,8 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
     command = [sys.executable, "-m", "mvsmamba.profile", "--memory-child", "--aggregation", aggregation,
                "--mode", mode, "--views", str(views), "--height", str(height), "--width", str(width),
                "--batch-size", str(batch_size), "--precision", precision,
-               "--keep-freed-memory" if retain else "--system-allocator"]
+               "--keep-freed-memory" if retain else "--system-allocator",
+               *(f"--override={override}" for override in overrides)]
     # the child imports this very package, also when it is not installed but on sys.path
     package_root = str(Path(__file__).resolve().parents[1])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
@@ -220,18 +222,18 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
 
 def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int = 832, width: int = 1152,
                        repeats: int = 3, warmup: int = 1, device: str = "cpu", mode: str = "inference",
-                       retain: bool | None = None, precision: str = "32") -> dict:
+                       retain: bool | None = None, precision: str = "32", overrides: Sequence[str] = ()) -> dict:
     """Parameters, peak memory (GB) and median seconds per 5-view sample (warm-up excluded) of one config; the
     times are taken in this process, whose allocator the caller has set (``retain`` is for the memory child)."""
     torch.manual_seed(0)
-    net = build_net(aggregation).to(device)
+    net = build_net(aggregation, overrides).to(device)
     times = time_steps(net, synthetic_batch(1, views, height, width, device), repeats, warmup, mode, precision)
     return {
-        "aggregation": aggregation, "mode": mode, "precision": precision, "device": torch.device(device).type,
+        "aggregation": aggregation, "overrides": list(overrides), "mode": mode, "precision": precision, "device": torch.device(device).type,
         "resolution": f"{height}x{width}", "views": views, "threads": torch.get_num_threads(),
         "params": sum(p.numel() for p in net.parameters()),
         "time_per_sample_s": statistics.median(times), "times_s": times,
-        **measure_peak_memory(aggregation, mode, views, height, width, 1, device, retain, precision),
+        **measure_peak_memory(aggregation, mode, views, height, width, 1, device, retain, precision, overrides),
     }
 
 
@@ -247,6 +249,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--mode", choices=sorted(MODES), default="inference")
     parser.add_argument("--precision", choices=list(AUTOCAST), default="32",
                         help="autocast to bfloat16 or float16 (float16 training with loss scaling)")
+    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                        help="a Hydra override of the training config, repeatable (aggregation.scan_backend=chunked)")
     parser.add_argument("--batch-size", type=int, default=1, help=argparse.SUPPRESS)
     parser.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--system-allocator", action="store_true",
@@ -259,10 +263,10 @@ def main(argv: list[str] | None = None) -> dict:
         retain_freed_memory()
     if args.memory_child:
         result = _memory_child(args.aggregation, args.mode, args.views, args.height, args.width, args.batch_size,
-                               args.precision)
+                               args.precision, args.override)
     else:
         result = efficiency_profile(args.aggregation, args.views, args.height, args.width, args.repeats,
-                                    args.warmup, args.device, args.mode, retain, args.precision)
+                                    args.warmup, args.device, args.mode, retain, args.precision, args.override)
     print(json.dumps(result))
     return result
 
