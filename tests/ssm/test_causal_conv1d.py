@@ -71,18 +71,21 @@ def test_float64_is_exact_to_rounding(backend):
 
 @pytest.mark.parametrize("grad", [False, True], ids=["inference", "autograd"])
 @pytest.mark.parametrize("autocast", [False, True], ids=["plain", "autocast"])
-def test_a_half_precision_x_with_a_float32_weight_comes_out_in_x_dtype(grad, autocast):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_half_precision_x_with_a_float32_weight_comes_out_in_x_dtype(backend, grad, autocast):
     # as under autocast: x from a bf16 projection, the module's float32 weight; computed in float32 and rounded once
+    # (so within one bf16 rounding of the float64 result), by the kernel too
     x, weight, b = make(length=50)
     half = x.bfloat16()
     with torch.set_grad_enabled(grad), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-        out = causal_conv1d(half.requires_grad_(grad), weight.requires_grad_(grad), b, "silu")
+        out = causal_conv1d(half.requires_grad_(grad), weight.requires_grad_(grad), b, "silu", backend=backend)
     assert out.dtype == torch.bfloat16
     expected = reference(half.double(), weight.double(), b.double(), "silu")
-    torch.testing.assert_close(out.double(), expected, rtol=1.6e-2, atol=1e-2)
+    torch.testing.assert_close(out.double(), expected, rtol=2 ** -8, atol=1e-6)
     if grad:
         out.float().sum().backward()
-        assert weight.grad.dtype == torch.float32 and torch.isfinite(weight.grad).all()
+        assert half.grad.dtype == torch.bfloat16 and weight.grad.dtype == torch.float32
+        assert torch.isfinite(weight.grad).all()
 
 
 def test_the_nn_conv1d_weight_layout_is_accepted():

@@ -6,8 +6,10 @@ x (batch, channels, L), weight (channels, K), bias (channels,) or None, activati
 ``F.conv1d(x, weight[:, None], bias, padding=K - 1, groups=channels)[..., :L]`` followed by the activation.
 
 Backends: ``"cpu"``, one pass of the fused C++ kernel (``csrc/causal_conv1d_cpu.cpp``, forward and backward; the
-backward recomputes the pre-activation instead of keeping it), for float32/float64 CPU tensors and K <= 16;
-``"torch"``, plain PyTorch; ``"auto"`` (the default), the kernel where it applies and PyTorch otherwise.
+backward recomputes the pre-activation instead of keeping it), for CPU tensors computed in float32/float64 and
+K <= 16; ``"torch"``, plain PyTorch; ``"auto"`` (the default), the kernel where it applies and PyTorch otherwise.
+The computation runs in the widest dtype of x, weight and bias, and the output comes in x's: a bfloat16 x with the
+module's float32 weight (autocast) is convolved in float32 and rounded once, as mamba-ssm's kernel does.
 """
 from __future__ import annotations
 
@@ -33,15 +35,17 @@ def causal_conv1d(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None, acti
     (batch, channels, L) in x's dtype; see the module docstring."""
     weight = _check(x, weight, bias, activation, backend)
     silu = activation == "silu"
-    kernel = backend != "torch" and _kernel_applies(x, weight, bias)
+    dtype = torch.promote_types(x.dtype, weight.dtype if bias is None else torch.promote_types(weight.dtype, bias.dtype))
+    kernel = backend != "torch" and _kernel_applies(x, weight, bias, dtype)
     if backend == "cpu" and not kernel:
         raise ValueError("causal_conv1d: backend 'cpu' needs the compiled kernel "
-                         f"({cpu_kernel.unavailable_reason() or 'available'}), float32/float64 CPU tensors of one "
-                         f"dtype and a kernel width of at most {_KERNEL_MAX_WIDTH}")
+                         f"({cpu_kernel.unavailable_reason() or 'available'}), CPU tensors computed in float32 or "
+                         f"float64 and a kernel width of at most {_KERNEL_MAX_WIDTH}")
     if kernel:
-        return _KernelConv.apply(x.contiguous(), weight.contiguous(), None if bias is None else bias.contiguous(),
-                                 silu)
-    # a float32 weight with a half-precision x (autocast) computes in float32 and rounds once, as mamba-ssm's kernel
+        def ready(t: Optional[Tensor]) -> Optional[Tensor]:
+            return None if t is None else t.to(dtype).contiguous()
+
+        return _KernelConv.apply(ready(x), ready(weight), ready(bias), silu).to(x.dtype)
     out = _torch_conv(x, weight, bias)
     return (F.silu(out) if silu else out).to(x.dtype)
 
@@ -65,9 +69,9 @@ def _check(x, weight, bias, activation, backend) -> Tensor:
     return weight
 
 
-def _kernel_applies(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> bool:
+def _kernel_applies(x: Tensor, weight: Tensor, bias: Optional[Tensor], dtype: torch.dtype) -> bool:
     tensors = [t for t in (x, weight, bias) if t is not None]
-    return (all(t.device.type == "cpu" and t.dtype == x.dtype for t in tensors) and x.dtype in _KERNEL_DTYPES
+    return (all(t.device.type == "cpu" for t in tensors) and dtype in _KERNEL_DTYPES
             and weight.shape[1] <= _KERNEL_MAX_WIDTH and x.shape[-1] > 0 and cpu_kernel.load() is not None)
 
 
@@ -77,9 +81,10 @@ def _torch_conv(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
     than this whole forward and backward."""
     width, length = weight.shape[-1], x.shape[-1]
     if not (torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (x, weight, bias))):
-        dtype = torch.promote_types(x.dtype, weight.dtype)  # F.conv1d takes one dtype (autocast aside)
-        return F.conv1d(x.to(dtype), weight[:, None].to(dtype), None if bias is None else bias.to(dtype),
-                        padding=width - 1, groups=x.shape[1])[..., :length]
+        dtype = torch.promote_types(x.dtype, weight.dtype)  # F.conv1d takes one dtype, and autocast would lower it
+        with torch.autocast(x.device.type, enabled=False):
+            return F.conv1d(x.to(dtype), weight[:, None].to(dtype), None if bias is None else bias.to(dtype),
+                            padding=width - 1, groups=x.shape[1])[..., :length]
     padded = F.pad(x, (width - 1, 0))
     first = padded[..., :length]
     out = first * weight[:, :1] if bias is None else torch.addcmul(bias[:, None], first, weight[:, :1])
