@@ -26,6 +26,20 @@ def _upsample2(x: torch.Tensor) -> torch.Tensor:
     return F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=True)
 
 
+def add_upsampled_(target: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
+    """target (N, C, 2h, 2w) += bilinear x2 (align_corners) of coarse (N, C, h, w), in place; returns target.
+
+    Without autograd it goes one sample at a time, so the upsampled tensor never exists whole: at full resolution
+    it would be (5, 64, 512, 640), 400 MB for one 5-view 512x640 inference, and a CPU process either pays for every
+    fresh buffer that large in page faults or keeps a hole that size in its heap. Under autograd the whole tensor
+    is added at once (in-place sums on slices would make the backward copy the gradient of target)."""
+    if torch.is_grad_enabled() and (target.requires_grad or coarse.requires_grad):
+        return target.add_(_upsample2(coarse))
+    for sample in range(target.shape[0]):
+        target[sample:sample + 1].add_(_upsample2(coarse[sample:sample + 1]))
+    return target
+
+
 class FeatureNet(nn.Module):
     """FPN: encoder 8-16-32-64 channels at 1, 1/2, 1/4, 1/8; decoder at 64 channels; outputs 64/32/16/8 channels.
 
@@ -86,7 +100,7 @@ class FeatureNet(nn.Module):
             # the sum is taken in place on the lateral's fresh output (its backward needs no output): at full
             # resolution each (B*V, 64, H, W) buffer is 400 MB at 5 views of 512x640, and a CPU process pays for
             # every new one in page faults
-            intra = lateral(encoder[scale]).add_(_upsample2(intra))
+            intra = add_upsampled_(lateral(encoder[scale]), intra)
             intra = self.aggregation.decoder(scale, intra)
             outputs[f"stage{scale + 1}"] = head(intra)
         outputs = self.aggregation.outputs(outputs, views)
