@@ -4,8 +4,9 @@
 variant at 512x640 with 5 views, float32 (``--precision bf16|fp16``: autocast), in one process with the variants
 interleaved (none, dm_sdm, none, dm_sdm, ...) for at least ``--repeats`` rounds and ``--seconds``, and prints the
 median wall and process-CPU seconds, their ratios to ``none`` and the median ratio within a round, whether the last
-output was finite, the peak memory of each (a fresh subprocess per variant and mode), and the selective scan alone at the shapes the DM and SDM modules produce against a per-step Python loop and a
-memory-bandwidth estimate. Threads: torch's default (``torch.get_num_threads()``).
+output was finite, the peak memory of each (a fresh subprocess per variant and mode), and the selective scan alone
+at the shapes the DM and SDM modules produce against a per-step Python loop and a memory-bandwidth estimate.
+Threads: torch's default (``torch.get_num_threads()``).
 The last line is the whole result as JSON.
 """
 from __future__ import annotations
@@ -50,6 +51,14 @@ def _medians(samples: list[tuple[float, float]]) -> dict:
             "min_s": min(walls), "times_s": list(walls)}
 
 
+def _keeping_last(step, last: dict, name: str):
+    """``step``, whose output each call also stores in ``last[name]``."""
+    def run() -> None:
+        last[name] = step()
+
+    return run
+
+
 def time_variants(variants: list[str], mode: str, views: int, height: int, width: int, repeats: int,
                   warmup: int = 1, device: str = "cpu", seconds: float = 0.0, precision: str = "32",
                   overrides: Sequence[str] = ()) -> dict:
@@ -61,8 +70,7 @@ def time_variants(variants: list[str], mode: str, views: int, height: int, width
     steps, last = {}, {}
     for name in variants:
         torch.manual_seed(0)
-        step = MODES[mode](build_net(name, overrides).to(device), batch, precision)
-        steps[name] = lambda step=step, name=name: last.__setitem__(name, step())
+        steps[name] = _keeping_last(MODES[mode](build_net(name, overrides).to(device), batch, precision), last, name)
     for _ in range(warmup):
         for step in steps.values():
             step()

@@ -229,7 +229,8 @@ def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int 
     net = build_net(aggregation, overrides).to(device)
     times = time_steps(net, synthetic_batch(1, views, height, width, device), repeats, warmup, mode, precision)
     return {
-        "aggregation": aggregation, "overrides": list(overrides), "mode": mode, "precision": precision, "device": torch.device(device).type,
+        "aggregation": aggregation, "overrides": list(overrides), "mode": mode, "precision": precision,
+        "device": torch.device(device).type,
         "resolution": f"{height}x{width}", "views": views, "threads": torch.get_num_threads(),
         "params": sum(p.numel() for p in net.parameters()),
         "time_per_sample_s": statistics.median(times), "times_s": times,

@@ -99,7 +99,8 @@ def test_the_nn_conv1d_weight_layout_is_accepted():
 def test_auto_runs_the_kernel_where_it_applies_and_torch_elsewhere(monkeypatch):
     calls = []
     original = conv_module._call
-    monkeypatch.setattr(conv_module, "_call", lambda function, *args: calls.append(function) or original(function, *args))
+    monkeypatch.setattr(conv_module, "_call",
+                        lambda function, *args: calls.append(function) or original(function, *args))
     x, weight, b = make()
     causal_conv1d(x, weight, b, "silu")
     assert calls == ["forward"]
@@ -113,8 +114,8 @@ def test_auto_runs_the_kernel_where_it_applies_and_torch_elsewhere(monkeypatch):
 def test_without_the_kernel_auto_falls_back_and_cpu_says_why(monkeypatch):
     monkeypatch.setattr(cpu_kernel, "load", lambda: None)
     x, weight, b = make()
-    torch.testing.assert_close(causal_conv1d(x, weight, b, "silu"), causal_conv1d(x, weight, b, "silu", backend="torch"),
-                               rtol=0, atol=0)
+    torch.testing.assert_close(causal_conv1d(x, weight, b, "silu"),
+                               causal_conv1d(x, weight, b, "silu", backend="torch"), rtol=0, atol=0)
     with pytest.raises(ValueError, match="backend 'cpu' needs the compiled kernel"):
         causal_conv1d(x, weight, b, backend="cpu")
 

@@ -130,14 +130,19 @@ def test_lanes_softplus_is_accurate_over_its_whole_range(kernel_calls):
     assert y[x == 0.0].item() == pytest.approx(0.6931471805599453, rel=1e-7)
 
 
-def test_an_output_beyond_the_caches_is_streamed_to_the_same_values(kernel_calls):
-    # y of 26 MB goes out with non-temporal stores, half of it (13 MB) with plain ones: channels do not depend on the
-    # batch, so batch 0 must come out bit for bit the same, and both as the chunked backend has it
+def streamed_and_cached():
+    """The inputs, y of batch 2 (26 MB: written with non-temporal stores) and y of its first sample alone (13 MB:
+    plain stores). Channels do not depend on the batch, so the two must agree bit for bit on sample 0."""
     inputs = make_inputs(batch=2, dim=512, length=6400, d_state=16, groups=4, seed=5)
     assert 4 * inputs["u"].numel() >= 24 << 20 > 2 * inputs["u"].numel()
     whole = selective_scan_cpu(**inputs, delta_softplus=True)
     first = selective_scan_cpu(**{k: v[:1] if k in ("u", "delta", "z", "B", "C") else v for k, v in inputs.items()},
                                delta_softplus=True)
+    return inputs, whole, first
+
+
+def test_an_output_beyond_the_caches_is_streamed_to_the_same_values(kernel_calls):
+    inputs, whole, first = streamed_and_cached()
     assert kernel_calls.count(("forward_lanes_f32", 0)) == 2
     assert torch.equal(whole[:1], first)
     assert_matches(whole, scan_module.selective_scan_chunked(**inputs, delta_softplus=True), rel=2e-5, what="y")
@@ -170,12 +175,11 @@ for width in (2, 4, 5):  # the width-4 sweep and the tap-by-tap one
     upstream = torch.randn(x.shape)
     ref, ref_grads = grads_of(lambda *a: reference(*a, "silu"), *as_double, upstream.double())
     out, grads = grads_of(lambda *a: causal_conv1d(*a, activation="silu", backend="cpu"), x, weight, bias, upstream)
-    for name, a, b in [("conv", out, ref)] + [(f"conv-grad{{i}}", g, r) for i, (g, r) in enumerate(zip(grads, ref_grads))]:
+    pairs = [("conv", out, ref)] + [(f"conv-grad{{i}}", g, r) for i, (g, r) in enumerate(zip(grads, ref_grads))]
+    for name, a, b in pairs:
         errors[f"{{name}}@{{width}}"] = ((a.double() - b).abs().max() / b.abs().max()).item()
-big = make_inputs(batch=2, dim=512, length=6400, d_state=16, groups=4, seed=5)  # y streamed, as in the test below
-whole = selective_scan_cpu(**big, delta_softplus=True)
-first = selective_scan_cpu(**{{k: v[:1] if k in ("u", "delta", "z", "B", "C") else v for k, v in big.items()}},
-                           delta_softplus=True)
+from test_cpu_kernel_lanes import streamed_and_cached
+_, whole, first = streamed_and_cached()
 print(json.dumps({{"errors": errors, "lanes": ["forward_lanes_f32", 0] in [list(c) for c in calls],
                   "streamed_equal": torch.equal(whole[:1], first)}}))
 """

@@ -97,9 +97,8 @@ class FeatureNet(nn.Module):
         laterals = (self.inner1, self.inner2, self.inner3)
         heads = (self.out2, self.out3, self.out4)
         for scale, (lateral, head) in enumerate(zip(laterals, heads), start=1):
-            # the sum is taken in place on the lateral's fresh output (its backward needs no output): at full
-            # resolution each (B*V, 64, H, W) buffer is 400 MB at 5 views of 512x640, and a CPU process pays for
-            # every new one in page faults
+            # in place on the lateral's fresh output (the sum's backward needs neither operand): one full-resolution
+            # buffer fewer (see add_upsampled_)
             intra = add_upsampled_(lateral(encoder[scale]), intra)
             intra = self.aggregation.decoder(scale, intra)
             outputs[f"stage{scale + 1}"] = head(intra)

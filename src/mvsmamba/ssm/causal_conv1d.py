@@ -13,6 +13,7 @@ module's float32 weight (autocast) is convolved in float32 and rounded once, as 
 """
 from __future__ import annotations
 
+import functools
 from typing import Optional
 
 import torch
@@ -35,19 +36,21 @@ def causal_conv1d(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None, acti
     (batch, channels, L) in x's dtype; see the module docstring."""
     weight = _check(x, weight, bias, activation, backend)
     silu = activation == "silu"
-    dtype = torch.promote_types(x.dtype, weight.dtype if bias is None else torch.promote_types(weight.dtype, bias.dtype))
-    kernel = backend != "torch" and _kernel_applies(x, weight, bias, dtype)
+    tensors = [t for t in (x, weight, bias) if t is not None]
+    dtype = functools.reduce(torch.promote_types, (t.dtype for t in tensors))
+    kernel = backend != "torch" and _kernel_applies(tensors, weight.shape[1], dtype)
     if backend == "cpu" and not kernel:
         raise ValueError("causal_conv1d: backend 'cpu' needs the compiled kernel "
                          f"({cpu_kernel.unavailable_reason() or 'available'}), CPU tensors computed in float32 or "
                          f"float64 and a kernel width of at most {_KERNEL_MAX_WIDTH}")
+    x_, weight_, bias_ = (None if t is None else t.to(dtype) for t in (x, weight, bias))
     if kernel:
-        def ready(t: Optional[Tensor]) -> Optional[Tensor]:
-            return None if t is None else t.to(dtype).contiguous()
-
-        return _KernelConv.apply(ready(x), ready(weight), ready(bias), silu).to(x.dtype)
-    out = _torch_conv(x, weight, bias)
-    return (F.silu(out) if silu else out).to(x.dtype)
+        out = _KernelConv.apply(x_.contiguous(), weight_.contiguous(), None if bias_ is None else bias_.contiguous(),
+                                silu)
+    else:
+        out = _torch_conv(x_, weight_, bias_)
+        out = F.silu(out) if silu else out
+    return out.to(x.dtype)
 
 
 def _check(x, weight, bias, activation, backend) -> Tensor:
@@ -69,22 +72,21 @@ def _check(x, weight, bias, activation, backend) -> Tensor:
     return weight
 
 
-def _kernel_applies(x: Tensor, weight: Tensor, bias: Optional[Tensor], dtype: torch.dtype) -> bool:
-    tensors = [t for t in (x, weight, bias) if t is not None]
-    return (all(t.device.type == "cpu" for t in tensors) and dtype in _KERNEL_DTYPES
-            and weight.shape[1] <= _KERNEL_MAX_WIDTH and x.shape[-1] > 0 and cpu_kernel.load() is not None)
+def _kernel_applies(tensors: list[Tensor], width: int, dtype: torch.dtype) -> bool:
+    """tensors: x, weight and bias (if any); dtype: the one they are computed in."""
+    return (all(t.device.type == "cpu" for t in tensors) and dtype in _KERNEL_DTYPES and width <= _KERNEL_MAX_WIDTH
+            and tensors[0].shape[-1] > 0 and cpu_kernel.load() is not None)
 
 
 def _torch_conv(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
-    """The convolution in plain PyTorch. Without autograd, ``F.conv1d`` is the fast forward; under autograd K
-    shifted multiply-adds replace it, because its CPU backward for thousands of one-channel groups is about 5x slower
-    than this whole forward and backward."""
+    """The convolution in plain PyTorch, all three in one dtype. Without autograd, ``F.conv1d`` is the fast forward
+    (autocast off, which would lower it to half precision); under autograd K shifted multiply-adds replace it,
+    because its CPU backward for thousands of one-channel groups is about 5x slower than this whole forward and
+    backward."""
     width, length = weight.shape[-1], x.shape[-1]
     if not (torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (x, weight, bias))):
-        dtype = torch.promote_types(x.dtype, weight.dtype)  # F.conv1d takes one dtype, and autocast would lower it
         with torch.autocast(x.device.type, enabled=False):
-            return F.conv1d(x.to(dtype), weight[:, None].to(dtype), None if bias is None else bias.to(dtype),
-                            padding=width - 1, groups=x.shape[1])[..., :length]
+            return F.conv1d(x, weight[:, None], bias, padding=width - 1, groups=x.shape[1])[..., :length]
     padded = F.pad(x, (width - 1, 0))
     first = padded[..., :length]
     out = first * weight[:, :1] if bias is None else torch.addcmul(bias[:, None], first, weight[:, :1])

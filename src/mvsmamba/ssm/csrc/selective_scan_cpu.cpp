@@ -526,7 +526,8 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
       if ((d0 % per_group) / W < threads)
         for (const float* source : {B_g, C_g})
           for (int n = 0; n < NS; ++n)
-            for (int64_t line = 0; line < lines; ++line) lines_ahead[planned++] = source + n * length + next + line * 16;
+            for (int64_t line = 0; line < lines; ++line)
+              lines_ahead[planned++] = source + n * length + next + line * 16;
       const int64_t reads = planned;
       if (!streaming)
         for (int l = 0; l < W; ++l)
