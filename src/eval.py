@@ -2,8 +2,8 @@
 import hydra
 from omegaconf import DictConfig
 
-import mvsmamba.config  # noqa: F401  (registers the config resolvers)
-from mvsmamba.tasks import evaluate, run
+import mvsmamba.utils.resolvers  # noqa: F401  (registers the config resolvers)
+from mvsmamba.training.tasks import evaluate, run
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="eval")

@@ -4,7 +4,7 @@ import json
 import matplotlib
 import numpy as np
 
-from mvsmamba import report
+from mvsmamba.tools import report
 from mvsmamba.visualization.ablation import figure_points, paper_report_rows, read_report_csv
 
 from conftest import ROOT

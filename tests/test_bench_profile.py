@@ -1,7 +1,8 @@
 """The speed benchmark and the efficiency profile: quick smoke runs at a tiny size, and the full benchmark (slow)."""
 import pytest
 
-from mvsmamba import bench, profile
+from mvsmamba.tools import bench
+from mvsmamba.tools import profile
 
 # --system-allocator: keeping freed memory is process-wide, and these run inside the test process
 TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0", "--system-allocator",

@@ -13,9 +13,10 @@ import torch
 from torch.utils.data import DataLoader
 
 from mvsmamba.checkpoints import (CheckpointError, build_release_net, checkpoint_kind, convert_official,
-                                  load_checkpoint_weights, load_official, main, to_official)
-from mvsmamba.lit_module import MVSMambaModule
-from mvsmamba.schedulers import warmup_multistep
+                                  load_checkpoint_weights, load_official, to_official)
+from mvsmamba.checkpoints.__main__ import main
+from mvsmamba.training.module import MVSMambaModule
+from mvsmamba.training.schedulers import warmup_multistep
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 #: measured agreement with the authors' code: about 4e-5 relative at worst, 7e-7 absolute on near-zero feature means
@@ -117,7 +118,8 @@ def test_converted_checkpoint_runs_in_lightning_test(tmp_path, official_file):
     native = convert_official(official_file, tmp_path / "native.ckpt")
     checkpoint = torch.load(native, weights_only=True)  # plain types only
     assert checkpoint_kind(checkpoint)[0] == "native"
-    assert checkpoint["epoch"] == 9 and checkpoint["mvsmamba"]["aggregation"]["sdm_token_layout"] == "authors"
+    assert checkpoint["epoch"] == 9
+    assert checkpoint["mvsmamba"]["network"]["aggregation"]["sdm_token_layout"] == "authors"
 
     module = MVSMambaModule(build_release_net())
     imgs, proj_matrices, depth_values = _small_inputs()
@@ -134,14 +136,25 @@ def test_converted_checkpoint_runs_in_lightning_test(tmp_path, official_file):
                            expected(imgs, proj_matrices, depth_values)["depth"])
 
 
-def test_converted_checkpoint_fits_the_eval_config(tmp_path, official_file, compose_config):
-    """The model that src/eval.py builds (with the authors' SDM layout) takes the converted state dict strictly."""
+def test_converted_checkpoint_rebuilds_the_release_network_from_its_record(tmp_path, official_file, compose_config):
+    """src/eval.py with no override builds what the converted checkpoint records (the authors' SDM layout) and takes
+    its state dict strictly; so does load_network, with no config at all."""
     import hydra
 
-    cfg = compose_config("eval", ["ckpt_path=unused", "aggregation.sdm_token_layout=authors"])
+    from mvsmamba.checkpoints import load_network, network_of
+    from mvsmamba.checkpoints.records import apply_to_config
+
+    native = convert_official(official_file, tmp_path / "native.ckpt")
+    checkpoint = torch.load(native, weights_only=True)
+    cfg = compose_config("eval", [f"ckpt_path={native}"])
+    apply_to_config(cfg, network_of(checkpoint), [], str(native))
     module = hydra.utils.instantiate(cfg.model)
-    native = torch.load(convert_official(official_file, tmp_path / "native.ckpt"), weights_only=True)
-    module.load_state_dict(native["state_dict"], strict=True)
+    assert module.net.feature.aggregation.sdm.token_layout == "authors"
+    module.load_state_dict(checkpoint["state_dict"], strict=True)
+    net = load_network(native)
+    expected = load_official(official_file)
+    assert not net.training and net.feature.aggregation.sdm.token_layout == "authors"
+    assert all(torch.equal(a, b) for a, b in zip(expected.state_dict().values(), net.state_dict().values()))
 
 
 def test_load_checkpoint_weights_both_formats(tmp_path, official_file):
@@ -170,7 +183,7 @@ def test_official_weights_refuse_a_differently_configured_network(official_file)
 def test_truncated_file(tmp_path, official_file):
     truncated = tmp_path / "truncated.ckpt"
     truncated.write_bytes(official_file.read_bytes()[: official_file.stat().st_size // 2])
-    with pytest.raises(CheckpointError, match="truncated.ckpt: not a readable PyTorch checkpoint"):
+    with pytest.raises(CheckpointError, match="truncated.ckpt is not a PyTorch checkpoint: it is a truncated or damaged"):
         load_official(truncated)
     with pytest.raises(FileNotFoundError):
         load_official(tmp_path / "absent.ckpt")
@@ -186,12 +199,13 @@ def test_missing_and_mis_shaped_keys_are_named(official_state):
     message = str(error.value)
     assert "missing keys 3 (" in message and "reg.3.prob.bias" in message and "feature.out4.weight" in message
     assert "feature.inner1.bias (32,) vs (64,)" in message
-    assert "different architecture" in message
+    assert "of the same aggregation modules (dm.0, sdm) in another configuration" in message
 
 
 def test_wrong_architecture_is_recognised(official_state):
     without_mamba = {k: v for k, v in official_state.items() if "_mamba." not in k}
-    with pytest.raises(CheckpointError, match=r"missing keys 88 .*without the Mamba aggregation"):
+    with pytest.raises(CheckpointError, match=r"missing keys 88 .*with no aggregation modules \(aggregation=none\), "
+                                              r"where the configured network has dm.0, sdm"):
         load_official({"model": without_mamba, "epoch": 1})
     other = {"model": {"encoder.layer.weight": torch.zeros(3, 3)}}
     with pytest.raises(CheckpointError, match=r"not an official MVSMamba checkpoint.*another network"):

@@ -5,7 +5,7 @@ import sys
 import hydra
 import pytest
 
-from mvsmamba.lit_module import MVSMambaModule
+from mvsmamba.training.module import MVSMambaModule
 
 from conftest import ROOT
 
@@ -28,7 +28,7 @@ def test_instantiated_model_is_the_lightning_module_with_the_paper_network(compo
 def test_defaults_are_the_cpu_quickstart(compose_config):
     cfg = compose_config("train")
     assert cfg.trainer.accelerator == "cpu"
-    assert cfg.data.generator is not None and cfg.data.dataset == "dtu"
+    assert cfg.data.generator is not None and cfg.data.dataset._target_ == "mvsmamba.data.dtu.DTUTrainDataset"
     assert cfg.aggregation.dm_scales == [0] and cfg.aggregation.sdm_scales == [1]
     assert cfg.model.optimizer.lr == 1e-3
 
@@ -60,26 +60,37 @@ def test_missing_data_root_is_one_line_before_training(tmp_path):
     result = subprocess.run([sys.executable, str(ROOT / "src" / "train.py"), "data=dtu", f"data.root={tmp_path}/nope"],
                             cwd=tmp_path, capture_output=True, text=True, timeout=180)
     assert result.returncode == 1
-    assert result.stderr.strip().splitlines()[-1] == f"error: data root {tmp_path}/nope does not exist (set data.root=...)"
+    assert result.stderr.strip().splitlines()[-1] == (f"error: data root {tmp_path}/nope does not exist: data.root must "
+                                                      "be the DTU training set as MVSNet preprocesses it (Cameras/train/, "
+                                                      "Cameras/pair.txt, Rectified/, Depths_raw/), e.g. "
+                                                      "data.root=/data/dtu_training")
     assert "Traceback" not in result.stderr
 
 
-def test_config_groups_mirror_the_registries(compose_config):
-    from mvsmamba.data.registry import DATASETS
-    from mvsmamba.losses import LOSSES
-    from mvsmamba.models.aggregation import AGGREGATIONS
+@pytest.mark.parametrize("group, base", [("loss", "StageLoss"), ("aggregation", "FeatureAggregation"),
+                                         ("data", "Dataset")])
+def test_every_option_of_a_group_chooses_its_class_by_target(compose_config, group, base):
+    import importlib
 
-    conf = ROOT / "conf"
-    assert {p.stem for p in (conf / "loss").glob("*.yaml")} == set(LOSSES)
-    for path in (conf / "loss").glob("*.yaml"):
-        loss = hydra.utils.instantiate(compose_config("train", [f"loss={path.stem}"]).loss)
-        assert type(loss) is LOSSES[path.stem]
-    registered = tuple(AGGREGATIONS.values())
-    for path in (conf / "aggregation").glob("*.yaml"):
-        factory = hydra.utils.instantiate(compose_config("train", [f"aggregation={path.stem}"]).aggregation)
-        assert isinstance(factory(encoder_channels=(64, 32, 16, 8), decoder_channels=64), registered)
-    for path in (conf / "data").glob("*.yaml"):
-        assert compose_config("train", [f"data={path.stem}", "data.root=/x"]).data.dataset in DATASETS
+    from torch.utils.data import Dataset
+
+    from mvsmamba.models.aggregation import FeatureAggregation
+    from mvsmamba.models.losses import StageLoss
+
+    bases = {"StageLoss": StageLoss, "FeatureAggregation": FeatureAggregation, "Dataset": Dataset}
+    for path in (ROOT / "conf" / group).glob("*.yaml"):
+        cfg = compose_config("train", [f"{group}={path.stem}", "data.root=/x"])
+        node = cfg.data.dataset if group == "data" else cfg[group]
+        module, name = node._target_.rsplit(".", 1)
+        cls = getattr(importlib.import_module(module), name)
+        assert issubclass(cls, bases[base]), path.name
+        if group == "data":  # what a missing data.root tells the user to give
+            assert cls.LAYOUT.startswith(("the ", "low-res", "Tanks", "ETH3D", "your")) and "data.root=" in cls.LAYOUT
+        elif group == "aggregation":
+            assert isinstance(hydra.utils.instantiate(node)(encoder_channels=(64, 32, 16, 8), decoder_channels=64),
+                              FeatureAggregation)
+        else:
+            assert isinstance(hydra.utils.instantiate(node), StageLoss)
 
 
 def test_high_resolution_recipe(compose_config):

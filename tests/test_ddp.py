@@ -9,8 +9,8 @@ import hydra
 import pytest
 import torch
 
-from mvsmamba.callbacks import DepthMetricsCallback
-from mvsmamba.tasks import build
+from mvsmamba.training.callbacks import DepthMetricsCallback
+from mvsmamba.training.tasks import build
 
 from conftest import ROOT
 

@@ -7,14 +7,15 @@ import sys
 import pytest
 from omegaconf import OmegaConf
 
-from mvsmamba import host_memory, tasks
+from mvsmamba.utils import host_memory
+from mvsmamba.training import tasks
 
 ON_GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 
 # 30 rounds of a 64 MB tensor written and freed; prints the minor page faults of each round
 ROUNDS = """
 import resource, sys, torch
-from mvsmamba.host_memory import retain_freed_memory
+from mvsmamba.utils.host_memory import retain_freed_memory
 applied = retain_freed_memory() if sys.argv[1] == "retain" else False
 faults = []
 for _ in range(30):
@@ -71,5 +72,5 @@ def test_eval_keeps_freed_memory_by_default_and_training_does_not(name, kept):
 
 
 def test_the_bench_and_profile_follow_the_entry_points():
-    from mvsmamba import profile
+    from mvsmamba.tools import profile
     assert profile.retains_freed_memory("inference") is True and profile.retains_freed_memory("training") is False

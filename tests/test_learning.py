@@ -6,7 +6,7 @@ import pytest
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 
-from mvsmamba.tasks import build
+from mvsmamba.training.tasks import build
 
 TINY = [
     "data.generator.image_size=[128,128]", "data.train_scans=[scan1,scan2]", "data.val_scans=[scan7]",
@@ -44,8 +44,8 @@ def test_validation_error_falls_well_below_the_untrained_network(compose_config,
     # against the synthetic scan's official-format ground truth, better than the untrained network's
     import json
 
-    from mvsmamba.data.synthetic.dtu_eval_gt import write_dtu_eval_ground_truth
-    from mvsmamba.tasks import evaluate
+    from mvsmamba.testing.dtu_eval_gt import write_dtu_eval_ground_truth
+    from mvsmamba.training.tasks import evaluate
 
     out = Path(cfg.paths.output_dir)
     gt = write_dtu_eval_ground_truth(out / "dtu_gt", ["scan8"], image_size=(128, 128), n_views=49)

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from mvsmamba.losses import CrossEntropyLoss, L1Loss, stage_cross_entropy
+from mvsmamba.models.losses import CrossEntropyLoss, L1Loss, stage_cross_entropy
 from mvsmamba.metrics import DepthMetrics
-from mvsmamba.schedulers import warmup_multistep, warmup_multistep_factor
+from mvsmamba.training.schedulers import warmup_multistep, warmup_multistep_factor
 
 
 def test_cross_entropy_picks_the_nearest_hypothesis():

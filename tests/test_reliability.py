@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from mvsmamba.tasks import build
+from mvsmamba.training.tasks import build
 
 TINY = ["data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
         "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=6",
@@ -29,7 +29,7 @@ def test_same_seed_gives_identical_weights_and_metrics(compose_config):
 
 
 def test_nonfinite_steps_are_skipped_then_stop_the_run_naming_the_batch(compose_config, monkeypatch):
-    from mvsmamba import lit_module
+    from mvsmamba.training import module as lit_module
 
     real = lit_module.MVSMambaModule._shared_step
     calls = {"n": 0}
@@ -48,7 +48,7 @@ def test_nonfinite_steps_are_skipped_then_stop_the_run_naming_the_batch(compose_
 
 
 def test_nonfinite_gradient_skips_the_optimizer_step(compose_config, monkeypatch):
-    from mvsmamba import lit_module
+    from mvsmamba.training import module as lit_module
 
     def inf_grads(self):
         for p in self.parameters():
@@ -66,20 +66,20 @@ def test_nonfinite_gradient_skips_the_optimizer_step(compose_config, monkeypatch
 def test_runs_record_their_origin_and_resume_from_the_last_checkpoint(compose_config, tmp_path):
     import json
 
-    from mvsmamba.tasks import train
+    from mvsmamba.training.tasks import train
 
     first = compose_config("train", [*TINY, "trainer.max_epochs=1", "test=false"])
     train(first)
     info = json.loads((tmp_path / "out" / "run_info.json").read_text())
-    assert info["torch"] == torch.__version__ and "git_commit" in info
+    assert info["torch"] == torch.__version__ and "git_commit" in info and info["cpu_threads"] == torch.get_num_threads()
     last = tmp_path / "out" / "checkpoints" / "last.ckpt"
     assert last.exists()
     # a later run of the same task: its output folder is new, ckpt_path=last finds the first run's checkpoint
     (tmp_path / "logs" / "train" / "runs" / "first").mkdir(parents=True)
     (tmp_path / "out").rename(tmp_path / "logs" / "train" / "runs" / "first" / "out")
-    from mvsmamba.tasks import resolve_checkpoint
+    from mvsmamba.training.tasks import resolve_checkpoint
 
-    second = compose_config("train", [*TINY, "ckpt_path=last"])
+    second = compose_config("train", [*TINY, "trainer.max_epochs=1", "test=false", "ckpt_path=last"])
     assert resolve_checkpoint(second).endswith("runs/first/out/checkpoints/last.ckpt")
     empty = compose_config("train", [*TINY, "ckpt_path=last", "task_name=never_ran"])
     with pytest.raises(FileNotFoundError, match="no earlier run of 'never_ran'"):

@@ -6,7 +6,7 @@ import sys
 import pytest
 from omegaconf import OmegaConf
 
-from mvsmamba import report
+from mvsmamba.tools import report
 from mvsmamba.evaluation.paper_tables import TABLES
 
 from conftest import ROOT

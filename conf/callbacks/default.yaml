@@ -1,5 +1,5 @@
 depth_metrics:
-  _target_: mvsmamba.callbacks.DepthMetricsCallback
+  _target_: mvsmamba.training.callbacks.DepthMetricsCallback
   thresholds: [1.0, 2.0, 4.0]
 # the best epoch by validation MAE
 model_checkpoint:
@@ -22,9 +22,9 @@ last_checkpoint:
   enable_version_counter: false
 # SIGTERM / SIGUSR1 (SLURM pre-emption): save checkpoints/last.ckpt at the next batch boundary, then exit
 preemption:
-  _target_: mvsmamba.callbacks.PreemptionCheckpoint
+  _target_: mvsmamba.training.callbacks.PreemptionCheckpoint
 efficiency:
-  _target_: mvsmamba.callbacks.EfficiencyCallback
+  _target_: mvsmamba.training.callbacks.EfficiencyCallback
   warmup: 1
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
@@ -33,6 +33,6 @@ lr_monitor:
   logging_interval: step
 # validation image panels for loggers that show images (logger=wandb, tensorboard, many); nothing with csv
 image_panels:
-  _target_: mvsmamba.callbacks.images.ImagePanelCallback
+  _target_: mvsmamba.training.callbacks.images.ImagePanelCallback
   n_samples: 4
   every_n_epochs: 1

@@ -2,7 +2,9 @@
 # normalisation (nearest depth_min -> 100); used for fine-tuning before Tanks-and-Temples.
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
-dataset: blendedmvs
+dataset:
+  _target_: mvsmamba.data.blendedmvs.BlendedMVSDataset
+  _partial_: true
 train_scans: ${pkg_path:data/lists/blendedmvs/train.txt}
 val_scans: ${pkg_path:data/lists/blendedmvs/val.txt}
 test_scans: ${pkg_path:data/lists/blendedmvs/val.txt}

@@ -3,7 +3,9 @@
 # of root instead to run several scenes.
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
-dataset: colmap
+dataset:
+  _target_: mvsmamba.data.colmap.ColmapDataset
+  _partial_: true
 train_scans: null
 val_scans: null
 test_scans: ["."]

@@ -1,7 +1,9 @@
 # DTU training set as MVSNet preprocesses it (Cameras/, Rectified/, Depths_raw/): 5 views at 512x640.
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
-dataset: dtu
+dataset:
+  _target_: mvsmamba.data.dtu.DTUTrainDataset
+  _partial_: true
 train_scans: ${pkg_path:data/lists/dtu/train.txt}
 val_scans: ${pkg_path:data/lists/dtu/val.txt}
 test_scans: ${pkg_path:data/lists/dtu/val.txt}

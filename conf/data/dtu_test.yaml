@@ -2,7 +2,9 @@
 # resized to fit 832x1152 (H, W; -> 832x1088); use options.max_size=[1152,1600] for the high-resolution protocol.
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
-dataset: dtu_test
+dataset:
+  _target_: mvsmamba.data.mvs_eval.DTUTestDataset
+  _partial_: true
 train_scans: null
 val_scans: null
 test_scans: ${pkg_path:data/lists/dtu/test.txt}

@@ -1,7 +1,9 @@
 # ETH3D high-res training scenes in the MVSNet evaluation layout: resized to fit 1600x2432 (H, W), 11 views.
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
-dataset: eth3d
+dataset:
+  _target_: mvsmamba.data.mvs_eval.ETH3DDataset
+  _partial_: true
 train_scans: null
 val_scans: null
 test_scans: ${pkg_path:data/lists/eth3d/train.txt}

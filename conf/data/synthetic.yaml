@@ -1,7 +1,9 @@
 # The embedded default: procedural scenes written in the DTU training layout on first use, read by the DTU reader.
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ${paths.data_dir}/synthetic_dtu
-dataset: dtu
+dataset:
+  _target_: mvsmamba.data.dtu.DTUTrainDataset
+  _partial_: true
 train_scans: [scan1, scan2, scan3, scan4, scan5, scan6]
 val_scans: [scan7]
 test_scans: [scan8, scan9]
@@ -23,8 +25,7 @@ train_options:
 eval_options:
   lights: [3]
 generator:
-  _target_: mvsmamba.data.synthetic.ensure_synthetic_dtu
-  _partial_: true
+  _target_: mvsmamba.data.synthetic.SyntheticDTU
   image_size: [128, 192]
   n_views: 49
   lights: 7

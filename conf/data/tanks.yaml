@@ -3,7 +3,9 @@
 # set: test_scans=${pkg_path:data/lists/tanks/advanced.txt} (its mapping entry below picks cams).
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
-dataset: tanks
+dataset:
+  _target_: mvsmamba.data.mvs_eval.TanksDataset
+  _partial_: true
 train_scans: null
 val_scans: null
 test_scans: ${pkg_path:data/lists/tanks/intermediate.txt}

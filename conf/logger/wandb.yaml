@@ -3,7 +3,7 @@
 # under the run folder's wandb/ for `wandb sync`). A wandb failure mid-run is one warning; the run goes on.
 # A multirun is one wandb group (the task, e.g. ablation_components), each job named by its overrides.
 wandb:
-  _target_: mvsmamba.loggers.wandb_logger
+  _target_: mvsmamba.training.loggers.wandb_logger
   project: mvsmamba
   save_dir: ${paths.output_dir}
   group: ${task_name}

@@ -1,5 +1,5 @@
 # The LightningModule around MVSMambaNet. Numbers from the paper and the authors' released configuration.
-_target_: mvsmamba.lit_module.MVSMambaModule
+_target_: mvsmamba.training.module.MVSMambaModule
 net:
   _target_: mvsmamba.models.MVSMambaNet
   aggregation: ${aggregation}
@@ -16,7 +16,7 @@ optimizer:
   lr: 0.001
   weight_decay: 0.0
 scheduler:
-  _target_: mvsmamba.schedulers.warmup_multistep
+  _target_: mvsmamba.training.schedulers.warmup_multistep
   _partial_: true
   milestone_epochs: [10, 12, 14]
   gamma: 0.5

@@ -10,4 +10,4 @@ deterministic: false
 num_sanity_val_steps: 0
 # checkpoints are written to a temporary file, fsynced and renamed: a killed run never leaves a truncated one
 plugins:
-  - _target_: mvsmamba.checkpoint_io.AtomicCheckpointIO
+  - _target_: mvsmamba.training.checkpoint_io.AtomicCheckpointIO

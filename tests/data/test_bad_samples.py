@@ -7,7 +7,7 @@ import pytest
 
 from mvsmamba.data import MVSDataError, read_pfm, write_pfm
 from mvsmamba.data.dtu import dtu_paths
-from mvsmamba.tasks import build
+from mvsmamba.training.tasks import build
 
 TINY = ["data.generator.image_size=[64,64]", "data.generator.n_views=12", "data.train_scans=[scan1]",
         "data.val_scans=[scan2]", "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]",
@@ -56,7 +56,7 @@ def test_skip_bad_samples_leaves_them_out_counts_and_reports_each_epoch(compose_
         except MVSDataError:
             expected += 1
     assert 2 <= expected < len(inner)  # view 0 as reference, view 7 wherever it is used
-    with caplog.at_level(logging.WARNING, logger="mvsmamba.lit_module"):
+    with caplog.at_level(logging.WARNING, logger="mvsmamba.training.module"):
         trainer.fit(model, datamodule=datamodule)
     assert model.bad_samples == 2 * expected
     reports = [r.getMessage() for r in caplog.records if "broken files" in r.getMessage()]

@@ -8,8 +8,7 @@ import torch
 
 from mvsmamba.data.blendedmvs import BlendedMVSDataset
 from mvsmamba.data.io import Camera, MVSDataError, read_cam_file, read_pair_file, read_pfm, write_cam_file, write_pfm
-from mvsmamba.data.registry import get_dataset
-from mvsmamba.data.synthetic.blendedmvs_layout import scene_unit, write_blendedmvs_layout
+from mvsmamba.testing.blendedmvs_layout import scene_unit, write_blendedmvs_layout
 
 from warping import warp_source
 
@@ -35,8 +34,7 @@ def _copy(root, tmp_path, scan=SCANS[0]):
     return dst
 
 
-def test_registered_and_layout(root):
-    assert get_dataset("blendedmvs") is BlendedMVSDataset
+def test_layout(root):
     cam = read_cam_file(root / SCANS[0] / "cams" / "00000000_cam.txt")
     assert cam.depth_num == 128 and cam.depth_max > cam.depth_min > 0
     assert len(read_pair_file(root / SCANS[0] / "cams" / "pair.txt")) == N_VIEWS

@@ -19,8 +19,7 @@ from mvsmamba.data.colmap import (
     write_model,
 )
 from mvsmamba.data.io import Camera, MVSDataError, read_image, write_cam_file, write_image
-from mvsmamba.data.registry import get_dataset
-from mvsmamba.data.synthetic.colmap_layout import write_colmap_model
+from mvsmamba.testing.colmap_layout import write_colmap_model
 
 SIZE = (128, 192)
 N_VIEWS = 6
@@ -128,7 +127,6 @@ def test_view_selection_prefers_close_overlap():
 
 def test_dataset_and_sparse_0(written, tmp_path):
     root, info = written
-    assert get_dataset("colmap") is ColmapDataset
     dst = tmp_path / "scene"
     shutil.copytree(root / "images", dst / "images")
     shutil.copytree(root / "sparse", dst / "sparse" / "0")

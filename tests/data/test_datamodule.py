@@ -1,7 +1,8 @@
 """The data module: synthetic generation on first use, split building, batches in the network's contract."""
 import pytest
 
-from mvsmamba.data import MVSDataError, ensure_synthetic_dtu
+from mvsmamba.data import DTUTrainDataset, MVSDataError
+from mvsmamba.data.synthetic import SyntheticDTU
 from mvsmamba.data.datamodule import MVSDataModule, read_scan_list
 from mvsmamba.models import MVSMambaNet
 
@@ -9,10 +10,9 @@ from mvsmamba.models import MVSMambaNet
 @pytest.fixture
 def datamodule(tmp_path):
     def make(**kwargs):
-        params = dict(root=tmp_path / "synthetic", train_scans=["scan1"], val_scans=["scan2"], n_views=3,
-                      batch_size=2, options={"lights": [3]},
-                      generator=lambda root, scans: ensure_synthetic_dtu(root, scans=scans, image_size=(64, 64),
-                                                                         n_views=12))
+        params = dict(root=tmp_path / "synthetic", dataset=DTUTrainDataset, train_scans=["scan1"],
+                      val_scans=["scan2"], n_views=3, batch_size=2, options={"lights": [3]},
+                      generator=SyntheticDTU(image_size=(64, 64), n_views=12))
         params.update(kwargs)
         return MVSDataModule(**params)
 
@@ -73,14 +73,14 @@ def test_bad_input_fails_at_setup_naming_the_value(datamodule, tmp_path):
     dm.prepare_data()
     with pytest.raises(MVSDataError, match="n_views"):
         dm.setup("fit")
-    with pytest.raises(KeyError, match="known"):
+    with pytest.raises(MVSDataError, match="data.dataset must be a data-set class"):
         datamodule(dataset="no_such_layout")
     with pytest.raises(FileNotFoundError, match="scan list"):
         read_scan_list(str(tmp_path / "missing.txt"))
 
 
 def test_standard_dtu_lists_ship_with_the_package():
-    from mvsmamba.config import package_path
+    from mvsmamba.utils.resolvers import package_path
 
     assert len(read_scan_list(package_path("data/lists/dtu/train.txt"))) == 79
     assert len(read_scan_list(package_path("data/lists/dtu/val.txt"))) == 18

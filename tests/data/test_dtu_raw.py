@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from mvsmamba.data import DTUTrainDataset, MVSDataError, ensure_synthetic_dtu, read_image
+from mvsmamba.data import DTUTrainDataset, MVSDataError, generate_dtu_like, read_image
 from mvsmamba.data.dtu import centre_crop, dtu_paths
 from mvsmamba.data.synthetic.generator import raw_geometry
 
@@ -15,7 +15,7 @@ SIZE = (64, 64)
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
-    return ensure_synthetic_dtu(tmp_path_factory.mktemp("raw") / "dtu", scans=["scan1"], image_size=SIZE, n_views=8,
+    return generate_dtu_like(tmp_path_factory.mktemp("raw") / "dtu", scans=["scan1"], image_size=SIZE, n_views=8,
                                 lights=1, raw_images=True)
 
 

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from mvsmamba.data import ensure_synthetic_dtu, read_pair_file
-from mvsmamba.data.synthetic.blendedmvs_layout import write_blendedmvs_layout
-from mvsmamba.data.synthetic.colmap_layout import write_colmap_model
-from mvsmamba.data.synthetic.eval_layouts import write_eval_layout
-from mvsmamba.tasks import evaluate, train
+from mvsmamba.data import generate_dtu_like, read_pair_file
+from mvsmamba.testing.blendedmvs_layout import write_blendedmvs_layout
+from mvsmamba.testing.colmap_layout import write_colmap_model
+from mvsmamba.testing.eval_layouts import write_eval_layout
+from mvsmamba.training.tasks import evaluate, train
 
 QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
          "aggregation=dm_sdm"]
@@ -34,7 +34,7 @@ def test_blendedmvs_trains_and_tests(compose_config, tmp_path):
 
 
 def test_dtu_raw_trains_high_resolution_crops_and_tests(compose_config, tmp_path):
-    root = ensure_synthetic_dtu(tmp_path / "dtu", scans=["scan1", "scan2"], image_size=(64, 64), n_views=8,
+    root = generate_dtu_like(tmp_path / "dtu", scans=["scan1", "scan2"], image_size=(64, 64), n_views=8,
                                 lights=1, raw_images=True)
     results = train(compose_config("train", [
         "data=dtu_raw", f"data.root={root}", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
@@ -73,7 +73,7 @@ def test_eval_writes_maps_fuses_them_and_a_rerun_skips_what_is_written(compose_c
                  "fusion.max_relative_diff=0.5", "fusion.max_dist=20"]
     pytest.importorskip("tensorboard")
     logged = []
-    from mvsmamba import loggers
+    from mvsmamba.training import loggers
 
     real = loggers.log_point_cloud
     monkeypatch.setattr(loggers, "log_point_cloud", lambda *a, **k: logged.append(real(*a, **k)))

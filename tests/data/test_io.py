@@ -18,7 +18,6 @@ from mvsmamba.data.io import (
     write_pair_file,
     write_pfm,
 )
-from mvsmamba.data import DATASETS, get_dataset, register_dataset  # the package registers its parsers
 from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale, stage_intrinsics
 
 
@@ -243,19 +242,3 @@ def test_check_image_size():
     with pytest.raises(MVSDataError, match="multiple of 64") as err:
         check_image_size(500, 640, "Rectified/scan1_train/rect_001_0_r5000.png")
     _one_line_naming(err, "rect_001_0_r5000.png")
-
-
-def test_registry():
-    assert get_dataset("dtu").__name__ == "DTUTrainDataset"
-    with pytest.raises(KeyError, match="known: .*dtu"):
-        get_dataset("nope")
-
-    @register_dataset("_test_only")
-    class A:
-        pass
-
-    try:
-        with pytest.raises(ValueError, match="already registered"):
-            register_dataset("_test_only")(type("B", (), {}))
-    finally:
-        DATASETS.pop("_test_only")

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from mvsmamba.data import MVSDataError, get_dataset, read_cam_file, read_image, read_pfm
+from mvsmamba.data import MVSDataError, read_cam_file, read_image, read_pfm
 from mvsmamba.data.mvs_eval import EVAL_DEFAULTS, DTUTestDataset, ETH3DDataset, TanksDataset, prepare_view, resized_size
-from mvsmamba.data.synthetic.eval_layouts import LONG_RANGE, write_eval_layout
+from mvsmamba.testing.eval_layouts import LONG_RANGE, write_eval_layout
 
 from warping import warp_source
 
@@ -40,12 +40,6 @@ def datasets(layouts):
                               camera_set="cams_1"),
         "eth3d": ETH3DDataset(layouts["eth3d"], ["office"], n_views=4),
     }
-
-
-def test_registered():
-    assert get_dataset("dtu_test") is DTUTestDataset
-    assert get_dataset("tanks") is TanksDataset
-    assert get_dataset("eth3d") is ETH3DDataset
 
 
 def test_resize_rule_real_numbers():
@@ -209,7 +203,7 @@ def test_camera_convention_photometricwarp_source(kind, layouts, datasets):
 
 @pytest.mark.parametrize("kind", ["dtu_test", "tanks"])
 def test_test_sets_without_ground_truth_run_through_hydra_and_the_network(compose_config, tmp_path, kind):
-    from mvsmamba.tasks import build
+    from mvsmamba.training.tasks import build
 
     scene = "scan1" if kind == "dtu_test" else "intermediate/Family"
     write_eval_layout(tmp_path / kind, [scene], (128, 192), n_views=6, kind=kind,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mvsmamba.data import MVSDataError, read_cam_file, read_image, read_mask, read_pair_file, read_pfm
-from mvsmamba.data.synthetic import DEPTH_RANGE, ensure_synthetic_dtu, generate_dtu_like, make_cameras, make_scene
+from mvsmamba.data.synthetic import DEPTH_RANGE, generate_dtu_like, make_cameras, make_scene
 from mvsmamba.data.synthetic.generator import GENERATOR_VERSION, _photographs, raw_geometry
 
 SMALL = {"scans": ("scan1", "scan2"), "image_size": (64, 128), "n_views": 8, "lights": 2, "seed": 0}
@@ -91,14 +91,14 @@ def test_caching_and_regeneration(tmp_path):
     generate_dtu_like(root, **params)
     image = root / "Rectified" / "scan1_train" / "rect_001_0_r5000.png"
     stamp, pixels = image.stat().st_mtime_ns, read_image(image)
-    assert ensure_synthetic_dtu(root, **params) == root
+    assert generate_dtu_like(root, **params) == root
     assert image.stat().st_mtime_ns == stamp  # a cache hit: nothing rewritten (no wall-clock bound on shared CI)
     # Other parameters regenerate, and only what the new manifest describes remains.
-    ensure_synthetic_dtu(root, **{**params, "seed": 1, "lights": 2})
+    generate_dtu_like(root, **{**params, "seed": 1, "lights": 2})
     assert json.loads((root / "synthetic_dtu.json").read_text())["seed"] == 1
     assert np.abs(read_image(image) - pixels).mean() > 0.01
     assert (root / "Rectified" / "scan1_train" / "rect_001_1_r5000.png").exists()
-    ensure_synthetic_dtu(root, **{**params, "scans": ("scan2",)})
+    generate_dtu_like(root, **{**params, "scans": ("scan2",)})
     assert not (root / "Rectified" / "scan1_train").exists()
 
 

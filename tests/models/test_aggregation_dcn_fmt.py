@@ -9,7 +9,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from mvsmamba.models import MVSMambaNet
-from mvsmamba.models.aggregation.base import get_aggregation
 from mvsmamba.models.aggregation.dcn import DeformableAggregation, ModulatedDeformConv
 from mvsmamba.models.aggregation.fmt import FMTAggregation, linear_attention, sine_position_encoding
 from test_network import make_inputs
@@ -26,18 +25,6 @@ def net_with(cls, **kwargs):
     return MVSMambaNet(aggregation=lambda **ch: cls(**ch, **kwargs))
 
 
-def superseded_output_convs(net):
-    """The FPN's plain output convs when the aggregation replaces them but the FPN still owns them."""
-    if not getattr(net.feature.aggregation, "replaces_output_convs", False):
-        return []
-    return [m for m in (getattr(net.feature, f"out{i}", None) for i in range(1, 5)) if m is not None and count(m)]
-
-
-def test_registered_by_name():
-    assert get_aggregation("dcn") is DeformableAggregation
-    assert get_aggregation("fmt") is FMTAggregation
-
-
 def test_fmt_parameter_counts():
     net = net_with(FMTAggregation)
     assert count(net) == 1_265_788                       # paper: 1.27 M
@@ -48,29 +35,20 @@ def test_fmt_parameter_counts():
 def test_dcn_parameter_counts():
     net = net_with(DeformableAggregation)
     assert count(net.feature.aggregation) == 700_604     # four heads, 64 -> 64/32/16/8 channels
-    unused = sum(count(m) for m in superseded_output_convs(net))
-    assert unused in (0, 36_352)
-    assert count(net) - unused == 1_647_480              # paper: 1.65 M, heads in place of the FPN's output convs
+    assert count(net) == 1_647_480                       # paper: 1.65 M, heads in place of the FPN's output convs
+    # the FPN drops its own output convolutions (36,352 parameters) when the heads replace them
+    assert all(isinstance(getattr(net.feature, f"out{i}"), nn.Identity) for i in range(1, 5))
 
 
 def test_dcn_transmvsnet_coarsest_head_option():
-    net = net_with(DeformableAggregation, first_kernels=(1, 3, 3, 3))
-    unused = sum(count(m) for m in superseded_output_convs(net))
-    assert count(net) - unused == 1_614_712
+    assert count(net_with(DeformableAggregation, first_kernels=(1, 3, 3, 3))) == 1_614_712
 
 
 @pytest.mark.parametrize("name,cls,total", [("dcn", DeformableAggregation, 1_647_480), ("fmt", FMTAggregation, 1_265_788)])
 def test_configs_build_the_variants(name, cls, total):
     net = MVSMambaNet(aggregation=instantiate(OmegaConf.load(CONF / f"{name}.yaml")))
     assert type(net.feature.aggregation) is cls
-    assert count(net) - sum(count(m) for m in superseded_output_convs(net)) == total
-
-
-def test_dcn_full_network_count_needs_the_fpn_to_drop_its_output_convs():
-    net = net_with(DeformableAggregation)
-    if superseded_output_convs(net):
-        pytest.xfail("FeatureNet does not yet honour `replaces_output_convs`: out1..out4 (36,352) are still counted")
-    assert count(net) == 1_647_480
+    assert count(net) == total
 
 
 @pytest.mark.parametrize("cls", [DeformableAggregation, FMTAggregation])
@@ -88,9 +66,7 @@ def test_full_network_forward_backward(cls):
         assert out[stage]["hypo_depth"].shape[:2] == (1, num)
     loss = sum(out[s]["attn_weight"].square().mean() for s in STAGES)
     loss.backward()
-    skip = {id(p) for m in superseded_output_convs(net) for p in m.parameters()}
-    missing = [n for n, p in net.named_parameters() if p.grad is None and id(p) not in skip]
-    assert missing == []
+    assert [n for n, p in net.named_parameters() if p.grad is None] == []
 
 
 def random_outputs(batch=2, views=3, h=4, w=6):

@@ -1,13 +1,13 @@
 """The C++ kernel's float32 forward with channels in the vector lanes (16 channels per AVX-512 register, 8 per AVX2
-one), held to the sequential reference: ragged tiles and chunks, every option, extreme arguments, and the AVX2 and
-plain builds of the same source compiled on this machine."""
+one), held to the sequential reference: ragged tiles and chunks, every option, extreme arguments.
+
+Every test holds on whichever path the loaded build takes (:func:`cpu_kernel.lanes_width`: 16, 8, or 0 for a build
+without a vector path, where the same calls run the per-channel loops); ``test_instruction_sets.py`` runs this module
+again against the AVX2 and plain builds of the same sources."""
 from __future__ import annotations
 
 import importlib
-import json
 import os
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -19,6 +19,15 @@ from test_selective_scan import assert_matches, compare_backends, make_inputs
 
 scan_module = importlib.import_module("mvsmamba.ssm.selective_scan")
 pytestmark = pytest.mark.skipif(cpu_kernel.load() is None, reason=f"no cpu kernel: {cpu_kernel.unavailable_reason()}")
+#: channels per vector of this build's lanes path (0: none)
+WIDTH = cpu_kernel.lanes_width()
+
+
+def test_the_build_is_the_one_asked_for():
+    # the nested runs of test_kernel_builds.py say which build they asked for
+    expected = os.environ.get("MVSMAMBA_EXPECT_LANES_WIDTH")
+    assert WIDTH == (int(expected) if expected is not None else WIDTH)
+    assert WIDTH in (0, 8, 16)
 
 
 @pytest.fixture
@@ -37,7 +46,9 @@ def kernel_calls(monkeypatch):
 
 
 def lanes_ran(calls) -> bool:
-    return ("forward_lanes_f32", 0) in calls
+    """Whether the lanes path computed a forward, which it must wherever the build has one."""
+    ran = ("forward_lanes_f32", 0) in calls
+    return ran if WIDTH else not ran and ("forward_f32", 0) in calls
 
 
 @pytest.mark.parametrize("length", [1, 15, 16, 17, 64, 65, 203])
@@ -62,10 +73,12 @@ def test_lanes_forward_across_options(options, delta_softplus, kernel_calls):
 
 
 def test_shapes_the_lanes_do_not_take_fall_back_to_the_per_channel_loop(kernel_calls):
-    # 8 channels per group is less than one AVX-512 vector: the per-channel path, with the same results
-    inputs = make_inputs(dim=24, length=40, d_state=16, groups=3)
+    # half a vector of channels per group (8 on AVX-512, 4 on AVX2): the per-channel path, with the same results
+    per_group = WIDTH // 2 or 8
+    inputs = make_inputs(dim=3 * per_group, length=40, d_state=16, groups=3)
     compare_backends(inputs, backend="cpu")
     assert ("forward_f32", 0) in kernel_calls
+    assert ("forward_lanes_f32", 0) not in kernel_calls
 
 
 def extreme_inputs():
@@ -105,7 +118,15 @@ def test_lanes_exp_is_accurate_per_step():
     torch.testing.assert_close(y[0, :, 1].double(), expected, rtol=2e-7, atol=0)
 
 
-def test_lanes_softplus_is_accurate_over_its_whole_range(kernel_calls):
+#: per build: worst relative error of softplus on [-20, 20] and on the lower tail, where the tail ends, and the
+#: largest value below the float range. AVX-512 takes log1p from a 32-point table and x log2 e by one FMA; AVX2
+#: keeps the atanh series, rounds x log2 e before the exp2 (a relative 6e-8 of |x| in the exponent) and returns 0
+#: below 2^-125; the per-channel loops use the scalar softplus, whose exp clamps its argument at -87.
+SOFTPLUS_BOUNDS = {16: (5e-7, 2e-6, -87.0, 1.2e-38), 8: (1.2e-6, 6e-6, -125.0 / 1.4426950408889634, 0.0),
+                   0: (5e-7, 5e-7, -87.0, 1.7e-38)}
+
+
+def test_softplus_is_accurate_over_its_whole_range(kernel_calls):
     # one step with B = C = e_0 and u = 1 reads dt = softplus(delta) out of y, one channel per argument: the table
     # log1p near 0 and 1 of its argument, both tails, torch's threshold at 20 and the clamp of |x| at 100
     x = torch.cat([torch.linspace(-120.0, 120.0, 14336), torch.linspace(-1.0, 1.0, 1023), torch.zeros(1),
@@ -122,11 +143,11 @@ def test_lanes_softplus_is_accurate_over_its_whole_range(kernel_calls):
     def worst(low, high):
         return relative[(x >= low) & (x < high)].max().item()
 
-    # exp(x) as 2^(x log2 e) in float carries the rounding of x log2 e: a relative 6e-8 of |x| in the exponent
-    assert worst(-20.0, 20.0) <= 5e-7
-    assert worst(-87.0, -20.0) <= 2e-6
+    central, tail, tail_end, below_range = SOFTPLUS_BOUNDS[WIDTH]
+    assert worst(-20.0, 20.0) <= central
+    assert worst(tail_end, -20.0) <= tail
     assert torch.equal(y[x >= 20.0], x[x >= 20.0].double())  # the threshold: x itself, as torch's
-    assert y[x < -88.0].abs().max().item() <= 1.2e-38  # below the float range: 0 (flushed) or the denormal
+    assert y[x < -88.0].abs().max().item() <= below_range
     assert y[x == 0.0].item() == pytest.approx(0.6931471805599453, rel=1e-7)
 
 
@@ -143,63 +164,9 @@ def streamed_and_cached():
 
 def test_an_output_beyond_the_caches_is_streamed_to_the_same_values(kernel_calls):
     inputs, whole, first = streamed_and_cached()
-    assert kernel_calls.count(("forward_lanes_f32", 0)) == 2
+    assert kernel_calls.count(("forward_lanes_f32", 0) if WIDTH else ("forward_f32", 0)) == 2
     assert torch.equal(whole[:1], first)
     assert_matches(whole, scan_module.selective_scan_chunked(**inputs, delta_softplus=True), rel=2e-5, what="y")
-
-
-_PROBE = """
-import json, sys, torch
-sys.path.insert(0, {tests!r})
-from mvsmamba.ssm import cpu_kernel, selective_scan_reference
-from test_selective_scan import make_inputs, run_with_grads
-from mvsmamba.ssm.selective_scan import selective_scan_cpu
-import importlib
-module = importlib.import_module("mvsmamba.ssm.selective_scan")
-assert cpu_kernel.load() is not None, cpu_kernel.unavailable_reason()
-calls = []
-original = module._kernel_status
-module._kernel_status = lambda f, *a: calls.append((f, original(f, *a))) or calls[-1][1]
-errors = {{}}
-for length in (5, 64, 131):
-    inputs = make_inputs(dim=32, length=length, d_state=16, groups=2)
-    ref, ref_grads = run_with_grads(selective_scan_reference, inputs, delta_softplus=True)
-    out, grads = run_with_grads(selective_scan_cpu, inputs, delta_softplus=True)
-    for name, a, b in [("y", out[0], ref[0]), ("last", out[1], ref[1])] + [(k, grads[k], ref_grads[k]) for k in grads]:
-        errors[f"{{name}}@{{length}}"] = ((a - b).abs().max() / b.abs().max()).item()
-from mvsmamba.ssm import causal_conv1d
-from test_causal_conv1d import grads_of, make, reference
-for width in (2, 4, 5):  # the width-4 sweep and the tap-by-tap one
-    x, weight, bias = make(length=70, width=width)
-    as_double = [t.double() for t in (x, weight, bias)]
-    upstream = torch.randn(x.shape)
-    ref, ref_grads = grads_of(lambda *a: reference(*a, "silu"), *as_double, upstream.double())
-    out, grads = grads_of(lambda *a: causal_conv1d(*a, activation="silu", backend="cpu"), x, weight, bias, upstream)
-    pairs = [("conv", out, ref)] + [(f"conv-grad{{i}}", g, r) for i, (g, r) in enumerate(zip(grads, ref_grads))]
-    for name, a, b in pairs:
-        errors[f"{{name}}@{{width}}"] = ((a.double() - b).abs().max() / b.abs().max()).item()
-from test_cpu_kernel_lanes import streamed_and_cached
-_, whole, first = streamed_and_cached()
-print(json.dumps({{"errors": errors, "lanes": ["forward_lanes_f32", 0] in [list(c) for c in calls],
-                  "streamed_equal": torch.equal(whole[:1], first)}}))
-"""
-
-
-@pytest.mark.parametrize("flags, lanes", [("-mno-avx512f", True), ("-mno-avx512f -mno-avx2 -mno-fma", False)],
-                         ids=["avx2", "plain"])
-def test_other_instruction_sets_build_and_match(flags, lanes, tmp_path):
-    # the AVX2 lanes and the plain C++ loops, built from the same sources with the instruction sets switched off (the
-    # causal convolution's loops too)
-    env = dict(os.environ, MVSMAMBA_KERNEL_FLAGS=flags, MVSMAMBA_KERNEL_CACHE=str(tmp_path))
-    tests = os.path.dirname(__file__)
-    done = subprocess.run([sys.executable, "-c", _PROBE.format(tests=tests)], env=env, capture_output=True,
-                          text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
-    result = json.loads(done.stdout.strip().splitlines()[-1])
-    assert result["lanes"] is lanes
-    assert result["streamed_equal"]
-    worst = max(result["errors"].values())
-    assert worst <= 2e-5, result["errors"]
 
 
 def test_the_kernel_leaves_the_threads_float_modes_as_it_found_them():

@@ -3,6 +3,7 @@ dispatch and errors."""
 from __future__ import annotations
 
 import importlib
+import os
 import shutil
 
 import pytest
@@ -308,7 +309,8 @@ def test_bad_shapes_raise_clear_errors(change, message, backend):
         selective_scan(**inputs, backend=backend)
 
 
-@pytest.mark.skipif(shutil.which("g++") is None, reason="no C++ compiler")
+@pytest.mark.skipif(shutil.which("g++") is None or os.environ.get("MVSMAMBA_CPU_KERNEL") == "0",
+                    reason="no C++ compiler, or the kernel switched off")
 def test_cpu_kernel_builds_where_a_compiler_is():
     # with g++ on PATH a fallback to the PyTorch scan would hide a broken kernel: it must load
     assert cpu_kernel.load() is not None, cpu_kernel.unavailable_reason()

@@ -5,8 +5,8 @@ import logging
 import numpy as np
 import pytest
 
-from mvsmamba import loggers
-from mvsmamba.tasks import build
+from mvsmamba.training import loggers
+from mvsmamba.training.tasks import build
 
 # aggregation=none: the loggers do not care which network they log, and it is the fastest
 TINY = ["aggregation=none", "data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
@@ -91,7 +91,7 @@ def test_tiny_fit_logs_metrics_panels_and_point_clouds_to_every_logger(compose_c
     cloud = np.random.default_rng(0).uniform(0, 1, (300, 6)) * [1, 1, 1, 255, 255, 255]
     assert loggers.log_point_cloud(trainer.loggers, cloud, "pointcloud/scan2", max_points=100) == 2
     assert wandb_files(tmp_path, "media/object3D/pointcloud/scan2_*")
-    assert not [r for r in caplog.records if r.name == "mvsmamba.loggers" and r.levelno >= logging.WARNING]
+    assert not [r for r in caplog.records if r.name == "mvsmamba.training.loggers" and r.levelno >= logging.WARNING]
 
 
 def fake_validation_step(with_gt, b=2, h=64, w=64):
@@ -145,9 +145,9 @@ def test_a_failing_wandb_is_one_warning_and_the_run_continues(compose_config, of
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(Run, "log", full_disk)
-    with caplog.at_level(logging.WARNING, logger="mvsmamba.loggers"):
+    with caplog.at_level(logging.WARNING, logger="mvsmamba.training.loggers"):
         trainer = fit(compose_config, "logger=many")
-    warnings = [r for r in caplog.records if r.name == "mvsmamba.loggers"]
+    warnings = [r for r in caplog.records if r.name == "mvsmamba.training.loggers"]
     assert len(warnings) == 1 and "WandbLogger" in warnings[0].getMessage()
     assert "No space left on device" in warnings[0].getMessage()
     assert calls["n"] == 1  # switched off after the first failure

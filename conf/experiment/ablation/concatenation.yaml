@@ -1,6 +1,6 @@
 # @package _global_
 # Feature concatenation (Tab. 6): source/reference-centred, static/dynamic.
-# `python src/train.py -m experiment=ablation/concatenation [data=dtu data.root=...]`; then `python -m mvsmamba.report <sweep dir>`.
+# `python src/train.py -m experiment=ablation/concatenation [data=dtu data.root=...]`; then `python -m mvsmamba.tools.report <sweep dir>`.
 task_name: ablation_concatenation
 hydra:
   sweeper:

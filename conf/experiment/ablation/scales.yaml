@@ -1,6 +1,6 @@
 # @package _global_
 # Placement of DM and SDM across FPN scales (Tab. 5).
-# `python src/train.py -m experiment=ablation/scales [data=dtu data.root=...]`; then `python -m mvsmamba.report <sweep dir>`.
+# `python src/train.py -m experiment=ablation/scales [data=dtu data.root=...]`; then `python -m mvsmamba.tools.report <sweep dir>`.
 task_name: ablation_scales
 hydra:
   sweeper:

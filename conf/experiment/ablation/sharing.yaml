@@ -1,6 +1,6 @@
 # @package _global_
 # Weight sharing of the four DM Mamba blocks (Tab. 7).
-# `python src/train.py -m experiment=ablation/sharing [data=dtu data.root=...]`; then `python -m mvsmamba.report <sweep dir>`.
+# `python src/train.py -m experiment=ablation/sharing [data=dtu data.root=...]`; then `python -m mvsmamba.tools.report <sweep dir>`.
 task_name: ablation_sharing
 hydra:
   sweeper:

@@ -1,4 +1,4 @@
-"""Data: MVSNet file formats, sample building, one parser per layout (registry), synthetic DTU-like data."""
+"""Data: MVSNet file formats, sample building, one parser per layout (chosen by _target_), synthetic DTU-like data."""
 
 from mvsmamba.data.dtu import DTUTrainDataset
 from mvsmamba.data.io import (
@@ -17,12 +17,10 @@ from mvsmamba.data.io import (
 from mvsmamba.data.blendedmvs import BlendedMVSDataset
 from mvsmamba.data.colmap import ColmapDataset
 from mvsmamba.data.mvs_eval import DTUTestDataset, ETH3DDataset, TanksDataset
-from mvsmamba.data.registry import DATASETS, get_dataset, register_dataset
 from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale, stage_intrinsics
-from mvsmamba.data.synthetic import ensure_synthetic_dtu, generate_dtu_like
+from mvsmamba.data.synthetic import SyntheticDTU, generate_dtu_like
 
 __all__ = [
-    "DATASETS",
     "BlendedMVSDataset",
     "ColmapDataset",
     "Camera",
@@ -33,16 +31,14 @@ __all__ = [
     "MVSDataError",
     "build_proj_matrices",
     "check_image_size",
-    "ensure_synthetic_dtu",
+    "SyntheticDTU",
     "generate_dtu_like",
-    "get_dataset",
     "multiscale",
     "read_cam_file",
     "read_image",
     "read_mask",
     "read_pair_file",
     "read_pfm",
-    "register_dataset",
     "stage_intrinsics",
     "write_cam_file",
     "write_image",

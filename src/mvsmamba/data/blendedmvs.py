@@ -23,7 +23,6 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
-from mvsmamba.data.registry import register_dataset
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
 from mvsmamba.data.sample import build_proj_matrices, check_image_size
 
@@ -42,7 +41,6 @@ def blendedmvs_paths(root: Path, scan: str, vid: int) -> dict[str, Path]:
 
 
 
-@register_dataset("blendedmvs")
 class BlendedMVSDataset(Dataset):
     """BlendedMVS samples: every (scan, ref view of the scan's pair.txt); the sample dict is DTUTrainDataset's
     (``light`` omitted) plus ``depth_scale`` (float, scene units -> sample units).
@@ -52,6 +50,10 @@ class BlendedMVSDataset(Dataset):
     translations, depths and depth range on top of the normalisation. ``color_jitter`` (train only): brightness and
     contrast jitter (0.5, 0.5) per view. ``image_size`` (H, W): if given, the files must have it. Randomness is seeded exactly as in :class:`DTUTrainDataset`.
     """
+
+    #: the folder ``root`` must be, for messages
+    LAYOUT = ("low-res BlendedMVS (<scan>/blended_images/, <scan>/rendered_depth_maps/, <scan>/cams/), "
+              "e.g. data.root=/data/blendedmvs")
 
     def __init__(
         self,

@@ -30,7 +30,6 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file
-from mvsmamba.data.registry import register_dataset
 from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources, build_proj_matrices, view_pair_score
 
 __all__ = [
@@ -549,7 +548,6 @@ def known_pose_scene(scene: str | Path, max_size: int | None = None, n_sources: 
 # --------------------------------------------------------------------------------------- dataset
 
 
-@register_dataset("colmap")
 class ColmapDataset(Dataset):
     """Test samples (no depth) of the scenes ``root/{scan}`` (``scans=["."]`` for ``root`` itself): a COLMAP
     model when ``sparse/`` exists, else the known-pose ``cams/`` folder.
@@ -557,6 +555,10 @@ class ColmapDataset(Dataset):
     Sample: ``imgs`` (V, 3, H, W) in [0, 1] resized to :func:`output_size`, ``proj_matrices`` (stage -> (V, 2, 4, 4)),
     ``depth_values`` (2,) of the reference, ``scan``, ``ref_view``, ``src_views``, ``filename`` and ``image_name``.
     """
+
+    #: the folder ``root`` must be, for messages
+    LAYOUT = ("your scenes: <scan>/images/ with a COLMAP model in <scan>/sparse/ or MVSNet cams in <scan>/cams/, "
+              "e.g. data.root=/data/my_photos data.test_scans=[.]")
 
     def __init__(self, root: str | Path, scans: list[str] = (".",), split: str = "test", n_views: int = 5,
                  max_size: int | None = None, num_depths: int = 192, seed: int = 0) -> None:

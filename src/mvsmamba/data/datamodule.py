@@ -1,37 +1,18 @@
-"""LightningDataModule over any registered data-set layout; generates the synthetic set on first use."""
+"""LightningDataModule over any data-set layout (a data-set class chosen by ``_target_``); generates the synthetic
+set on first use."""
 from __future__ import annotations
 
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
-
-try:
-    import fcntl
-except ImportError:  # Windows
-    fcntl = None
+from typing import Any, Callable, Sequence
 
 import lightning as L
 from torch.utils.data import DataLoader, Dataset, default_collate
 
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.data.registry import get_dataset
 from mvsmamba.data.sampling import DatasetWrapper, EpochKeyed, EpochSampler, ResumableDataLoader
+from mvsmamba.utils.locks import acquire, folder_lock
 
 SPLITS = ("train", "val", "test")
-
-
-@contextmanager
-def _exclusive(lock_path: Path) -> Iterator[None]:
-    """An inter-process lock on ``lock_path`` (POSIX flock; no locking where fcntl does not exist)."""
-    lock_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(lock_path, "w") as handle:
-        if fcntl is not None:
-            fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            if fcntl is not None:
-                fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def read_scan_list(scans: Sequence[str] | str | None) -> list[str]:
@@ -75,29 +56,46 @@ def collate_skipping(samples: list[dict]) -> dict:
 
 
 class MVSDataModule(L.LightningDataModule):
-    """Train/val/test data sets of one layout (``dataset``, a registry name) under ``root``.
+    """Train/val/test data sets of one layout under ``root``.
 
-    options: keyword arguments for every split's data set; train_options/eval_options add to them per split (e.g.
-    robust training for train only). generator: optional callable ``(root, scans=[...]) -> path`` run in prepare_data
-    (the synthetic set). train_samples_per_epoch: draw that many training samples per epoch (a fresh random subset
-    each epoch) instead of all of them, for generated data sets whose epochs would otherwise be arbitrary.
-    skip_bad_samples: training samples with broken files (missing, unreadable, malformed, NaN depth) are left out of
-    their batch, counted and reported at the end of each epoch instead of stopping the run (off by default: a broken
-    file is an error naming it). Each sample is a dict as documented in DESIGN.md (imgs, proj_matrices, depth_values,
-    depth, mask, metadata).
+    dataset: the data-set class, called as ``dataset(root=, scans=, split=, n_views=, seed=, **options)`` (a Hydra
+    ``_partial_`` of e.g. :class:`~mvsmamba.data.dtu.DTUTrainDataset`). options: keyword arguments for every
+    split's data set; train_options/eval_options add to them per split (e.g. robust training for train only).
+    generator: optional generated data set (:class:`~mvsmamba.data.synthetic.SyntheticDTU`): ``root`` is then
+    the parent of its folders, one per set of generator parameters, generated in :meth:`prepare_data` and locked
+    (shared) from :meth:`setup` to :meth:`teardown`, so jobs with other settings never touch it.
+    train_samples_per_epoch: draw that many training samples per epoch (a fresh random subset each epoch) instead
+    of all of them, for generated data sets whose epochs would otherwise be arbitrary. skip_bad_samples: training
+    samples with broken files (missing, unreadable, malformed, NaN depth) are left out of their batch, counted and
+    reported at the end of each epoch instead of stopping the run (off by default: a broken file is an error naming
+    it). Each sample is a dict as documented in docs/architecture.md (imgs, proj_matrices, depth_values, depth,
+    mask, metadata).
     """
 
-    def __init__(self, root: str, dataset: str = "dtu", train_scans: Sequence[str] | str | None = None,
+    def __init__(self, root: str, dataset: Callable[..., Dataset], train_scans: Sequence[str] | str | None = None,
                  val_scans: Sequence[str] | str | None = None, test_scans: Sequence[str] | str | None = None,
-                 n_views: int = 5, eval_n_views: int | None = None, batch_size: int = 1, eval_batch_size: int = 1, num_workers: int = 0,
-                 options: dict[str, Any] | None = None, train_options: dict[str, Any] | None = None,
-                 eval_options: dict[str, Any] | None = None, generator: Callable[..., Any] | None = None,
-                 train_samples_per_epoch: int | None = None, skip_bad_samples: bool = False, seed: int = 0):
+                 n_views: int = 5, eval_n_views: int | None = None, batch_size: int = 1, eval_batch_size: int = 1,
+                 num_workers: int = 0, options: dict[str, Any] | None = None,
+                 train_options: dict[str, Any] | None = None, eval_options: dict[str, Any] | None = None,
+                 generator: Any | None = None, train_samples_per_epoch: int | None = None,
+                 skip_bad_samples: bool = False, seed: int = 0):
         super().__init__()
-        self.root = Path(root)
+        if not callable(dataset):
+            raise MVSDataError(f"data.dataset must be a data-set class (a _target_ with _partial_: true), "
+                               f"got {dataset!r}")
+        for name, value, low in (("batch_size", batch_size, 1), ("eval_batch_size", eval_batch_size, 1),
+                                 ("n_views", n_views, 2), ("num_workers", num_workers, 0)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise MVSDataError(f"data.{name} must be an integer >= {low}, got {value!r}")
+        if eval_n_views is not None and (not isinstance(eval_n_views, int) or eval_n_views < 2):
+            raise MVSDataError(f"eval.n_views must be an integer >= 2 (a reference and a source), got {eval_n_views!r}")
         self.dataset = dataset
         self.scans = {"train": read_scan_list(train_scans), "val": read_scan_list(val_scans),
                       "test": read_scan_list(test_scans)}
+        self.generator = generator
+        all_scans = list(dict.fromkeys(s for split in SPLITS for s in self.scans[split]))
+        self.root = Path(generator.folder(root, all_scans)) if generator is not None else Path(root)
+        self._generator_parent = Path(root)
         self.n_views = int(n_views)
         self.eval_n_views = int(eval_n_views) if eval_n_views is not None else self.n_views
         self.batch_size = int(batch_size)
@@ -106,42 +104,53 @@ class MVSDataModule(L.LightningDataModule):
         self.options = dict(options or {})
         self.split_options = {"train": dict(train_options or {}), "val": dict(eval_options or {}),
                               "test": dict(eval_options or {})}
-        self.generator = generator
         self.train_samples_per_epoch = train_samples_per_epoch
         self.skip_bad_samples = bool(skip_bad_samples)
         self.seed = int(seed)
         self.datasets: dict[str, Dataset] = {}
         self._train_loader: ResumableDataLoader | None = None
         self._resume_state: dict[str, int] | None = None
-        get_dataset(dataset)  # fail early on an unknown layout name
+        self._in_use = None  # the shared lock on a generated folder while it is read
+
+    @property
+    def layout(self) -> str:
+        """What the data-set class expects ``root`` to be (its ``LAYOUT``), for messages."""
+        cls = getattr(self.dataset, "func", self.dataset)
+        return getattr(cls, "LAYOUT", getattr(cls, "__name__", str(cls)))
 
     def prepare_data(self) -> None:
-        if self.generator is not None:
-            all_scans = list(dict.fromkeys(s for split in SPLITS for s in self.scans[split]))
-            # parallel sweep jobs share one data folder: the first generates, the others wait and reuse it
-            with _exclusive(self.root.parent / f".{self.root.name}.lock"):
-                self.generator(self.root, scans=all_scans)
+        if self.generator is not None and not self.generator.is_complete(self.root):
+            with folder_lock(self.root, shared=False):  # jobs with the same settings: one writes, the others wait
+                self.generator(self._generator_parent, scans=list(dict.fromkeys(
+                    s for split in SPLITS for s in self.scans[split])))
 
     def build(self, split: str) -> Dataset:
         """The data set of one split (validated at construction)."""
         if not self.root.exists():
-            raise FileNotFoundError(f"data root {self.root} does not exist (set data.root=...)")
+            raise FileNotFoundError(f"data root {self.root} does not exist: data.root must be {self.layout}")
         if not self.scans[split]:
             raise ValueError(f"no {split} scans configured (data.{split}_scans)")
         options = {**self.options, **self.split_options[split]}
         n_views = self.n_views if split == "train" else self.eval_n_views
-        dataset = get_dataset(self.dataset)(root=self.root, scans=self.scans[split], split=split,
-                                            n_views=n_views, seed=self.seed, **options)
+        dataset = self.dataset(root=self.root, scans=self.scans[split], split=split, n_views=n_views,
+                               seed=self.seed, **options)
         if split != "train":
             return dataset
         dataset = EpochKeyed(dataset)
         return SkipBadSamples(dataset) if self.skip_bad_samples else dataset
 
     def setup(self, stage: str | None = None) -> None:
+        if self.generator is not None and self._in_use is None:
+            self._in_use = acquire(self.root, shared=True)
         wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
         for split in wanted.get(stage, SPLITS) if stage else SPLITS:
             if split not in self.datasets and self.scans[split]:
                 self.datasets[split] = self.build(split)
+
+    def teardown(self, stage: str | None = None) -> None:
+        if self._in_use is not None:
+            self._in_use.close()
+            self._in_use = None
 
     def _batches_done(self) -> int:
         """Training batches of the current epoch already consumed (what a checkpoint saved now has trained on)."""

@@ -22,7 +22,6 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_mask, read_pair_file, read_pfm
-from mvsmamba.data.registry import register_dataset
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
 from mvsmamba.data.sample import build_proj_matrices, check_image_size
 
@@ -69,7 +68,6 @@ def raw_to_image(raw: np.ndarray, height: int, width: int, source: str = "raw ma
 
 
 
-@register_dataset("dtu")
 class DTUTrainDataset(Dataset):
     """DTU training samples: every (scan, ref view from pair.txt, light).
 
@@ -81,6 +79,10 @@ class DTUTrainDataset(Dataset):
     Randomness (:class:`~mvsmamba.data.training.SampleRandomness`): in training, a function of (seed, idx, epoch),
     so draws change every epoch, do not depend on which worker loads ``idx``, and repeat exactly in a resumed run.
     """
+
+    #: the folder ``root`` must be, for messages
+    LAYOUT = ("the DTU training set as MVSNet preprocesses it (Cameras/train/, Cameras/pair.txt, Rectified/, Depths_raw/), "
+              "e.g. data.root=/data/dtu_training")
 
     def __init__(
         self,

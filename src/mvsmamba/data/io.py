@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mvsmamba.atomic import atomic_path
+from mvsmamba.utils.atomic import atomic_path
 
 __all__ = [
     "MVSDataError",
@@ -284,7 +284,10 @@ def write_pair_file(path: PathLike, pairs: PairList) -> None:
 def _imread(path: PathLike, flags: int, what: str) -> np.ndarray:
     path = _require_file(path, what)
     # np.fromfile + imdecode also handles non-ASCII paths, which cv2.imread does not on every platform.
-    img = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), flags)
+    data = np.fromfile(str(path), dtype=np.uint8)
+    if data.size == 0:  # imdecode asserts on an empty buffer instead of returning None
+        raise MVSDataError(f"{path}: empty {what} file (0 bytes)")
+    img = cv2.imdecode(data, flags)
     if img is None:
         raise MVSDataError(f"{path}: cannot decode {what}")
     return img

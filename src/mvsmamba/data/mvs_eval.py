@@ -29,7 +29,6 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import Camera, MVSDataError, read_cam_file, read_image, read_pair_file
-from mvsmamba.data.registry import register_dataset
 from mvsmamba.data.sample import SIZE_MULTIPLE, build_proj_matrices, check_image_size
 
 __all__ = ["EVAL_DEFAULTS", "MVSEvalDataset", "DTUTestDataset", "TanksDataset", "ETH3DDataset", "prepare_view",
@@ -239,14 +238,14 @@ def _size(size) -> tuple[int, int] | None:
     return None if size is None else (int(size[0]), int(size[1]))
 
 
-@register_dataset("dtu_test")
 class DTUTestDataset(MVSEvalDataset):
     """DTU test set (1600x1200 images, 2-number depth lines): resized to fit 832x1152 (H, W) by default."""
 
     kind = "dtu_test"
+    LAYOUT = ("the DTU test set in the MVSNet evaluation layout (<scan>/images/, <scan>/cams/, <scan>/pair.txt), "
+              "e.g. data.root=/data/dtu_test")
 
 
-@register_dataset("tanks")
 class TanksDataset(MVSEvalDataset):
     """Tanks-and-Temples (scans like "intermediate/Family", or ``subset="intermediate"`` and "Family"): 1920x1080
     centre-cropped to 1920x1024 (cy -= 28), 21 views.
@@ -258,6 +257,8 @@ class TanksDataset(MVSEvalDataset):
     """
 
     kind = "tanks"
+    LAYOUT = ("Tanks-and-Temples in the MVSNet layout (intermediate/<scene>/ and advanced/<scene>/ with images/, cams_1/, pair.txt), "
+              "e.g. data.root=/data/tankandtemples")
 
     def _check_cameras(self, scan: str, cams: dict[int, Camera]) -> None:
         subset = self.subset or Path(scan).parts[0]
@@ -273,8 +274,9 @@ class TanksDataset(MVSEvalDataset):
             warnings.warn(message, stacklevel=3)
 
 
-@register_dataset("eth3d")
 class ETH3DDataset(MVSEvalDataset):
     """ETH3D (MVSNet-format high-res training scenes): 11 views, resized to fit 1600x2432 (H, W) by default."""
 
     kind = "eth3d"
+    LAYOUT = ("ETH3D high-res scenes in the MVSNet layout (<scene>/images/, <scene>/cams/, <scene>/pair.txt), "
+              "e.g. data.root=/data/eth3d")

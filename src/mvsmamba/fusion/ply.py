@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mvsmamba.atomic import atomic_path
+from mvsmamba.utils.atomic import atomic_path
 from mvsmamba.data.io import MVSDataError
 
 __all__ = ["PointCloud", "read_ply", "write_ply", "sidecar_path", "read_sidecar", "write_sidecar"]

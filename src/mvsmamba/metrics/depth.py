@@ -38,10 +38,16 @@ class DepthMetrics(Metric):
             self.within = self.within + torch.stack([(error < t).sum() for t in self.thresholds])
 
     def compute(self) -> dict[str, torch.Tensor]:
-        count = self.count.clamp(min=1).double()
-        result = {"mae": self.abs_error / count, "rmse": torch.sqrt(self.sq_error / count)}
-        for t, n in zip(self.thresholds, self.within):
-            result[f"prec_{t:g}mm"] = 100.0 * n.double() / count
-        if self.count == 0:
-            result = {k: torch.tensor(float("nan"), dtype=torch.float64) for k in result}
-        return {k: v.float() for k, v in result.items()}
+        return metrics_from_sums(self.abs_error, self.sq_error, self.count, self.within, self.thresholds)
+
+
+def metrics_from_sums(abs_error: torch.Tensor, sq_error: torch.Tensor, count: torch.Tensor, within: torch.Tensor,
+                      thresholds: Sequence[float]) -> dict[str, torch.Tensor]:
+    """MAE, RMSE and precision (%) from the sums :class:`DepthMetrics` keeps (float32 values; NaN without pixels)."""
+    n = count.clamp(min=1).double()
+    result = {"mae": abs_error / n, "rmse": torch.sqrt(sq_error / n)}
+    for t, k in zip(thresholds, within):
+        result[f"prec_{t:g}mm"] = 100.0 * k.double() / n
+    if count == 0:
+        result = {k: torch.tensor(float("nan"), dtype=torch.float64) for k in result}
+    return {k: v.float() for k, v in result.items()}

@@ -1,5 +1,5 @@
 """Performance against efficiency, like the paper's Figure 1: accuracy (overall or depth MAE, mm) against time per
-sample or parameters, bubble area = memory, for the rows of an ablation report (``python -m mvsmamba.report``)."""
+sample or parameters, bubble area = memory, for the rows of an ablation report (``python -m mvsmamba.tools.report``)."""
 from __future__ import annotations
 
 import csv

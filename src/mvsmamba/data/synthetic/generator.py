@@ -42,7 +42,7 @@ __all__ = [
     "DEFAULT_SCANS",
     "DEPTH_RANGE",
     "generate_dtu_like",
-    "ensure_synthetic_dtu",
+    "SyntheticDTU",
     "make_cameras",
     "make_scene",
     "raw_geometry",
@@ -739,6 +739,37 @@ def generate_dtu_like(
     return root
 
 
-def ensure_synthetic_dtu(root: str | Path, **params) -> Path:
-    """Make sure ``root`` holds the synthetic DTU-like set for ``params`` (see :func:`generate_dtu_like`)."""
-    return generate_dtu_like(root, **params)
+class SyntheticDTU:
+    """The embedded data set as a generator of folders: :meth:`folder` names the folder of ``parent`` that holds the
+    set for these parameters and scans (``128x192-49v-7l-10src-seed0-<hash>``), :meth:`__call__` generates it there
+    when it is not complete. Sets with other parameters live in other folders, so jobs of a sweep over generator
+    options never overwrite each other's data; the data module locks the folder while it reads it."""
+
+    def __init__(self, image_size: tuple[int, int] = (128, 192), n_views: int = 49, lights: int = 7,
+                 n_sources: int = 10, seed: int = 0, raw_images: bool = False):
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.n_views, self.lights, self.n_sources = int(n_views), int(lights), int(n_sources)
+        self.seed, self.raw_images = int(seed), bool(raw_images)
+
+    def params(self, scans) -> dict:
+        """The generator's manifest for ``scans``: every parameter and the generator version."""
+        return _params(scans, self.image_size, self.n_views, self.lights, self.seed, self.n_sources,
+                       self.raw_images)
+
+    def folder(self, parent: str | Path, scans) -> Path:
+        params = self.params(scans)
+        digest = zlib.crc32(json.dumps(params, sort_keys=True).encode()) & 0xFFFFFFFF
+        height, width = self.image_size
+        name = (f"{height}x{width}-{self.n_views}v-{self.lights}l-{self.n_sources}src-seed{self.seed}"
+                f"{'-raw' if self.raw_images else ''}-{digest:08x}")
+        return Path(parent) / name
+
+    def is_complete(self, folder: str | Path) -> bool:
+        """Whether ``folder`` holds a finished set (its manifest, written last, is there)."""
+        return (Path(folder) / MANIFEST).is_file()
+
+    def __call__(self, parent: str | Path, scans) -> Path:
+        folder = self.folder(parent, scans)
+        return generate_dtu_like(folder, scans=scans, image_size=self.image_size, n_views=self.n_views,
+                                 lights=self.lights, seed=self.seed, n_sources=self.n_sources,
+                                 raw_images=self.raw_images)

@@ -1,34 +1,9 @@
-"""The seam between the FPN and every feature-aggregation variant, and the registry that names them."""
+"""The seam between the FPN and every feature-aggregation variant (configs choose a variant by ``_target_``)."""
 from __future__ import annotations
-
-from typing import Callable
 
 import torch
 from torch import nn
 
-AGGREGATIONS: dict[str, type["FeatureAggregation"]] = {}
-
-
-def register_aggregation(name: str) -> Callable[[type], type]:
-    """Class decorator: make an aggregation module available by ``name``."""
-
-    def add(cls: type) -> type:
-        if name in AGGREGATIONS:
-            raise KeyError(f"aggregation {name!r} registered twice")
-        AGGREGATIONS[name] = cls
-        return cls
-
-    return add
-
-
-def get_aggregation(name: str) -> type["FeatureAggregation"]:
-    try:
-        return AGGREGATIONS[name]
-    except KeyError:
-        raise KeyError(f"unknown aggregation {name!r}; known: {sorted(AGGREGATIONS)}") from None
-
-
-@register_aggregation("none")
 class FeatureAggregation(nn.Module):
     """Hooks the FPN calls at fixed points; this base class changes nothing (the paper's "w/o aggregation").
 

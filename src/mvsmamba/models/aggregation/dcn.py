@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 from torchvision.ops import deform_conv2d
 
-from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
+from mvsmamba.models.aggregation.base import FeatureAggregation
 
 
 def _needs_grad(*tensors: torch.Tensor) -> bool:
@@ -79,7 +79,6 @@ class DeformableHead(nn.Sequential):
         )
 
 
-@register_aggregation("dcn")
 class DeformableAggregation(FeatureAggregation):
     """Deformable output heads on all four FPN scales, per view with shared weights.
 

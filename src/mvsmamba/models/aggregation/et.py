@@ -5,7 +5,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
+from mvsmamba.models.aggregation.base import FeatureAggregation
 from mvsmamba.models.cost_volume import projection
 
 
@@ -112,7 +112,6 @@ class EpipolarTransformerLayer(nn.Module):
         return self.norm3(src + self.dropout(self.linear2(self.dropout(F.relu(self.linear1(src))))))
 
 
-@register_aggregation("et")
 class EpipolarAggregation(FeatureAggregation):
     """Epipolar transformer on each source's encoder feature at ``scale`` (1/8); the reference is unchanged."""
 

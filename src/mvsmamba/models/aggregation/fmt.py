@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
+from mvsmamba.models.aggregation.base import FeatureAggregation
 
 
 def elu_feature_map(x: torch.Tensor) -> torch.Tensor:
@@ -88,7 +88,6 @@ class FMT(nn.Module):
         return ref, src.transpose(1, 2).reshape(b, s, c, h, w)
 
 
-@register_aggregation("fmt")
 class FMTAggregation(FeatureAggregation):
     """FMT on ``stage1`` (64 channels, 1/8), then per finer stage k: smooth3x3(up(reduce1x1(stage k-1)) + stage k)."""
 

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from mvsmamba.models.aggregation.base import FeatureAggregation, register_aggregation
+from mvsmamba.models.aggregation.base import FeatureAggregation
 from mvsmamba.models.aggregation.scans import (PAIR_SCANS, PEER_PAIR_SCANS, SINGLE_DIRECTIONS, ScanDirection, merge,
                                                pair_directions, scan, scan_indices)
 from mvsmamba.ssm import MambaBlock, parallel_blocks, rescale_prenorm_residual_
@@ -133,7 +133,6 @@ class SDMModule(DirectionalMamba):
         return _image(merge(outputs, indices, hp * wp), hp, wp, feature)[:, :, :h, :w]
 
 
-@register_aggregation("mamba")
 class MambaAggregation(FeatureAggregation):
     """MVSMamba's aggregation: DM modules on encoder scales, one SDM module shared by the decoder scales.
 

@@ -765,4 +765,16 @@ int mvsmamba_scan_forward_lanes_f32(const float* u, const float* delta, const fl
 #endif
 }
 
+// Channels per vector register of the lanes path this build compiled: 16 (AVX-512), 8 (AVX2 + FMA), 0 (none: every
+// shape takes the per-channel loops). The tests choose their shapes and accuracy bounds by it.
+int mvsmamba_lanes_width() {
+#if defined(__AVX512F__)
+  return 16;
+#elif defined(MVSMAMBA_AVX2)
+  return 8;
+#else
+  return 0;
+#endif
+}
+
 }  // extern "C"

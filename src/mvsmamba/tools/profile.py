@@ -1,8 +1,8 @@
 """Efficiency profile of one network configuration: parameters, peak memory, median time per sample.
 
-``python -m mvsmamba.profile --aggregation dm_sdm`` (defaults: 5 views at 832x1152, the paper's Table 1 setting)
+``python -m mvsmamba.tools.profile --aggregation dm_sdm`` (defaults: 5 views at 832x1152, the paper's Table 1 setting)
 prints one JSON object; :func:`efficiency_profile` returns the same dict for the ablation report. Peak memory is
-CUDA's max allocated on a GPU and the process's peak RSS on CPU (:func:`mvsmamba.callbacks.efficiency.peak_memory_gb`);
+CUDA's max allocated on a GPU and the process's peak RSS on CPU (:func:`mvsmamba.training.callbacks.efficiency.peak_memory_gb`);
 on CPU it is measured in a fresh subprocess so that nothing run before inflates it. Warm-up runs are excluded.
 """
 from __future__ import annotations
@@ -19,8 +19,8 @@ from typing import Callable, Sequence
 
 import torch
 
-from mvsmamba.callbacks.efficiency import peak_memory_gb
-from mvsmamba.host_memory import retain_freed_memory
+from mvsmamba.training.callbacks.efficiency import peak_memory_gb
+from mvsmamba.utils.host_memory import retain_freed_memory
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.mvsmamba import STAGES
 
@@ -28,7 +28,7 @@ __all__ = ["AGGREGATION_CONFIGS", "AUTOCAST", "ENTRY_POINTS", "MODES", "build_ne
            "measure_peak_memory", "retains_freed_memory", "synthetic_batch", "time_steps", "timed"]
 
 #: conf/aggregation/*.yaml of the checkout this package runs from
-AGGREGATION_CONFIGS = Path(__file__).resolve().parents[2] / "conf" / "aggregation"
+AGGREGATION_CONFIGS = Path(__file__).resolve().parents[3] / "conf" / "aggregation"
 
 
 def build_net(aggregation: str = "dm_sdm", overrides: Sequence[str] = ()) -> MVSMambaNet:
@@ -107,7 +107,7 @@ def inference_step(net: MVSMambaNet, batch: dict, precision: str = "32") -> Call
 def training_step(net: MVSMambaNet, batch: dict, precision: str = "32") -> Callable[[], torch.Tensor]:
     """One training step: forward (autocast to ``precision``), the paper's cross-entropy loss, backward, Adam (lr
     1e-3); float16 scales the loss as Lightning's "16-mixed" does. The step returns the loss."""
-    from mvsmamba.losses import CrossEntropyLoss
+    from mvsmamba.models.losses import CrossEntropyLoss
 
     net.train()
     loss_fn = CrossEntropyLoss()
@@ -197,7 +197,7 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
                         retain: bool | None = None, precision: str = "32", overrides: Sequence[str] = ()) -> dict:
     """Peak memory (GB) of ``mode`` for one config: CUDA max allocated, or on CPU the peak RSS of a subprocess
     (``peak_memory_gb``) and its rise over the RSS just before the first step (``peak_above_start_gb``). ``retain``:
-    whether the subprocess keeps freed memory (:mod:`mvsmamba.host_memory`); None, as the mode's entry point does."""
+    whether the subprocess keeps freed memory (:mod:`mvsmamba.utils.host_memory`); None, as the mode's entry point does."""
     if retain is None:
         retain = retains_freed_memory(mode)
     if torch.device(device).type == "cuda":
@@ -208,13 +208,13 @@ def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 
         torch.cuda.reset_peak_memory_stats(device)
         step()
         return {"peak_memory_gb": peak_memory_gb(torch.device(device))}
-    command = [sys.executable, "-m", "mvsmamba.profile", "--memory-child", "--aggregation", aggregation,
+    command = [sys.executable, "-m", "mvsmamba.tools.profile", "--memory-child", "--aggregation", aggregation,
                "--mode", mode, "--views", str(views), "--height", str(height), "--width", str(width),
                "--batch-size", str(batch_size), "--precision", precision,
                "--keep-freed-memory" if retain else "--system-allocator",
                *(f"--override={override}" for override in overrides)]
     # the child imports this very package, also when it is not installed but on sys.path
-    package_root = str(Path(__file__).resolve().parents[1])
+    package_root = str(Path(__file__).resolve().parents[2])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
     result = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
     return json.loads(result.stdout.strip().splitlines()[-1])
@@ -239,7 +239,7 @@ def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int 
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.profile", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.profile", description=__doc__.splitlines()[0])
     parser.add_argument("--aggregation", default="dm_sdm", help="a conf/aggregation/*.yaml name")
     parser.add_argument("--views", type=int, default=5)
     parser.add_argument("--height", type=int, default=832)

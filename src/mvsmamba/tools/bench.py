@@ -1,6 +1,6 @@
 """Speed benchmark of the aggregation variants against ``aggregation=none`` (issue #6).
 
-``python -m mvsmamba.bench`` times inference and a training step (forward + loss + backward + Adam, batch 1) of every
+``python -m mvsmamba.tools.bench`` times inference and a training step (forward + loss + backward + Adam, batch 1) of every
 variant at 512x640 with 5 views, float32 (``--precision bf16|fp16``: autocast), in one process with the variants
 interleaved (none, dm_sdm, none, dm_sdm, ...) for at least ``--repeats`` rounds and ``--seconds``, and prints the
 median wall and process-CPU seconds, their ratios to ``none`` and the median ratio within a round, whether the last
@@ -22,8 +22,8 @@ from typing import Sequence
 
 import torch
 
-from mvsmamba.host_memory import retain_freed_memory
-from mvsmamba.profile import (AGGREGATION_CONFIGS, AUTOCAST, MODES, build_net, measure_peak_memory,
+from mvsmamba.utils.host_memory import retain_freed_memory
+from mvsmamba.tools.profile import (AGGREGATION_CONFIGS, AUTOCAST, MODES, build_net, measure_peak_memory,
                               retains_freed_memory, synthetic_batch, timed)
 from mvsmamba.ssm.selective_scan import selective_scan
 
@@ -207,7 +207,7 @@ def _print_table(title: str, figures: dict) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     all_variants = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.bench", description=__doc__.splitlines()[0])
     parser.add_argument("--variants", default="none,dm_sdm",
                         help=f"comma-separated conf/aggregation names or 'all' ({', '.join(all_variants)})")
     parser.add_argument("--height", type=int, default=512)

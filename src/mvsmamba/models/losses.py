@@ -64,6 +64,3 @@ class L1Loss(StageLoss):
 
     per_stage = staticmethod(stage_l1)
 
-
-#: losses by the name of their config in conf/loss/
-LOSSES: dict[str, type[StageLoss]] = {"ce": CrossEntropyLoss, "l1": L1Loss}

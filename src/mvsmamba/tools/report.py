@@ -1,6 +1,6 @@
 """Ablation report: read a multirun's ``results.json`` files and print the paper's table beside our measurements.
 
-``python -m mvsmamba.report logs/ablation_components/multiruns/<date>_<time> [--split test]`` prints one row per run
+``python -m mvsmamba.tools.report logs/ablation_components/multiruns/<date>_<time> [--split test]`` prints one row per run
 in the paper's row order and writes ``report.md`` and ``report.csv`` into that folder. Our columns: parameters (M),
 depth metrics on the chosen split, time per sample and peak memory; the paper's: its columns for the same row.
 """

@@ -3,13 +3,13 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import lightning as L
 import torch
 from torch import nn
 
-from mvsmamba.losses import CrossEntropyLoss
+from mvsmamba.models.losses import CrossEntropyLoss
 from mvsmamba.models import STAGES
 
 log = logging.getLogger(__name__)
@@ -36,14 +36,26 @@ class MVSMambaModule(L.LightningModule):
     counted (``bad_samples``, per epoch and in all), logged as ``train/bad_samples`` and reported at each epoch's end.
     """
 
-    def __init__(self, net: nn.Module, loss: nn.Module | None = None,
+    def __init__(self, net: nn.Module | None = None, loss: nn.Module | None = None,
                  optimizer: Callable[..., torch.optim.Optimizer] | None = None,
-                 scheduler: Callable[..., Any] | None = None, max_nonfinite_in_a_row: int = 5):
+                 scheduler: Callable[..., Any] | None = None, max_nonfinite_in_a_row: int = 5,
+                 network: Mapping[str, Any] | None = None):
         super().__init__()
         # the optimizer and schedule are Hydra partials, kept out so that checkpoints load with weights_only=True
-        self.save_hyperparameters(ignore=["net", "loss", "optimizer", "scheduler"], logger=False)
+        self.save_hyperparameters(ignore=["net", "loss", "optimizer", "scheduler", "network"], logger=False)
+        if net is None:  # MVSMambaModule.load_from_checkpoint: the network the checkpoint records
+            if network is None:
+                raise ValueError("MVSMambaModule needs a network: net=, or network= (a checkpoint's record)")
+            from mvsmamba.checkpoints.records import build_network
+            from hydra.utils import instantiate
+
+            net = build_network(network)
+            loss = loss if loss is not None else instantiate(network["loss"])
         self.net = net
         self.loss = loss if loss is not None else CrossEntropyLoss()
+        #: what made this module's weights (:mod:`mvsmamba.checkpoints.records`), written into every checkpoint;
+        #: set by the entry points. ``input`` is filled in by the first training batch.
+        self.record: dict[str, Any] = {}
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.max_nonfinite_in_a_row = int(max_nonfinite_in_a_row)
@@ -74,6 +86,7 @@ class MVSMambaModule(L.LightningModule):
         if "imgs" not in batch:  # every sample of the batch was broken
             return None
         self._batch_names = describe_batch(batch)
+        self._note_input(batch)
         loss, _ = self._shared_step(batch, "train")
         if not torch.isfinite(loss):
             self._skip("loss")
@@ -81,10 +94,23 @@ class MVSMambaModule(L.LightningModule):
         return loss
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
-        """Re-apply weight-less network switches a converted official checkpoint records (the SDM token layout)."""
+        """Re-apply weight-less network switches a checkpoint records (the SDM token layout)."""
         from mvsmamba.checkpoints import restore_network_switches
 
         restore_network_switches(self.net, checkpoint)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Every checkpoint records the network and the run that made it (see :attr:`record`)."""
+        from mvsmamba.checkpoints.records import RECORD_KEY
+
+        if self.record:
+            checkpoint[RECORD_KEY] = self.record
+            checkpoint.setdefault("hyper_parameters", {})["network"] = self.record["network"]
+
+    def _note_input(self, batch: dict) -> None:
+        if self.record and "input" not in self.record and "imgs" in batch:
+            views, _, height, width = batch["imgs"].shape[1:]
+            self.record["input"] = {"n_views": int(views), "height": int(height), "width": int(width)}
 
     def on_train_epoch_end(self) -> None:
         count = len(self._bad_samples_epoch)

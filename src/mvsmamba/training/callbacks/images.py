@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import lightning as L
 
-from mvsmamba.loggers import image_loggers, log_images
+from mvsmamba.training.loggers import image_loggers, log_images
 from mvsmamba.visualization import depth_panel
 
 #: what a validation step returns, per sample (B, H, W); depth_gt/mask are absent on sets without ground truth

@@ -7,7 +7,7 @@ from typing import Any
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from mvsmamba.atomic import atomic_path
+from mvsmamba.utils.atomic import atomic_path
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):

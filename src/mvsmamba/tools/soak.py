@@ -1,6 +1,6 @@
 """Soak: a long CPU training run on synthetic data with the process memory sampled over time.
 
-    python -m mvsmamba.soak --steps 2000 [--every 50] [--csv soak.csv] [override ...]
+    python -m mvsmamba.tools.soak --steps 2000 [--every 50] [--csv soak.csv] [override ...]
 
 Trains through the same config, data module, LightningModule and callbacks as ``src/train.py`` (the trailing
 arguments are Hydra overrides of conf/train.yaml), samples the resident set size every ``--every`` steps and
@@ -77,12 +77,12 @@ def soak(steps: int = 2000, every: int = 50, overrides: Sequence[str] = (), work
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import open_dict
 
-    import mvsmamba.config  # noqa: F401  (config resolvers)
-    from mvsmamba import host_memory
-    from mvsmamba.tasks import build
+    import mvsmamba.utils.resolvers  # noqa: F401  (config resolvers)
+    from mvsmamba.utils import host_memory
+    from mvsmamba.training.tasks import build
 
     workdir = Path(workdir or tempfile.mkdtemp(prefix="mvsmamba-soak-"))
-    conf = Path(__file__).resolve().parents[2] / "conf"
+    conf = Path(__file__).resolve().parents[3] / "conf"
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
         cfg = compose(config_name="train", overrides=[*DEFAULT_OVERRIDES, f"+trainer.max_steps={steps}",
@@ -101,7 +101,7 @@ def soak(steps: int = 2000, every: int = 50, overrides: Sequence[str] = (), work
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.soak", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.soak", description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--every", type=int, default=50, help="sample the memory every N steps")
     parser.add_argument("--csv", type=Path, default=None, help="write the samples (step, seconds, rss_mb) here")

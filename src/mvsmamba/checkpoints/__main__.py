@@ -1,0 +1,67 @@
+"""``python -m mvsmamba.checkpoints convert OFFICIAL.ckpt NATIVE.ckpt`` and ``inspect X.ckpt``."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from mvsmamba.checkpoints.files import (BUFFER_SUFFIXES, CheckpointError, checkpoint_kind, is_state_dict,
+                                        read_checkpoint)
+from mvsmamba.checkpoints.official import convert_official
+from mvsmamba.checkpoints.records import RECORD_KEY, describe_network, network_of
+
+
+def describe(path: str | Path) -> dict[str, Any]:
+    """What ``inspect`` prints: kind, parameter count (BatchNorm statistics left out), epoch, keys."""
+    checkpoint = read_checkpoint(path, allow_pickle=True)
+    kind, description = checkpoint_kind(checkpoint)
+    state_of_kind = {"official": lambda c: c["model"], "native": lambda c: c["state_dict"],
+                     "lightning-other": lambda c: c["state_dict"]}
+    state = state_of_kind.get(kind, lambda c: c if is_state_dict(c) else {})(checkpoint)
+    parameters = sum(v.numel() for k, v in state.items() if not k.endswith(BUFFER_SUFFIXES))
+    info = {"file": str(path), "kind": kind, "what": description, "parameters": parameters, "tensors": len(state),
+            "epoch": checkpoint.get("epoch"), "global_step": checkpoint.get("global_step")}
+    record = checkpoint.get(RECORD_KEY) or {}
+    network = network_of(checkpoint)
+    if network is not None:
+        info["network"] = describe_network(network, record.get("choices"))
+    if record.get("input"):
+        info["trained on"] = "{n_views} views at {height}x{width}".format(**record["input"])
+    run = record.get("run") or {}
+    for key in ("output_dir", "fingerprint", "git_commit"):
+        if run.get(key):
+            info[f"run {key}"] = run[key]
+    if record.get("converted_from"):
+        info["converted_from"] = record["converted_from"]
+        info["official_epoch"] = record.get("official_epoch")
+    if "pytorch-lightning_version" in checkpoint:
+        info["lightning"] = checkpoint["pytorch-lightning_version"]
+    return info
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.checkpoints",
+                                     description="Convert the authors' checkpoints, inspect any checkpoint.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    convert = commands.add_parser("convert", help="official checkpoint -> native Lightning checkpoint")
+    convert.add_argument("official", type=Path)
+    convert.add_argument("native", type=Path)
+    inspect = commands.add_parser("inspect", help="kind, parameter count and epoch of a checkpoint")
+    inspect.add_argument("checkpoint", type=Path)
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "convert":
+            dst = convert_official(args.official, args.native)
+            print(f"wrote {dst}; evaluate with: python src/eval.py ckpt_path={dst}")
+        else:
+            for name, value in describe(args.checkpoint).items():
+                print(f"{name:>15}: {value:,}" if isinstance(value, int) and not isinstance(value, bool)
+                      else f"{name:>15}: {value}")
+    except (CheckpointError, FileNotFoundError) as error:
+        print(f"error: {error}")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

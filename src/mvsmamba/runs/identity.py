@@ -1,0 +1,83 @@
+"""What defines an experiment: the resolved config without the keys that only say where or how it runs.
+
+Two runs with the same :func:`fingerprint` train the same network on the same data in the same way, so one may
+resume the other's checkpoint; any other difference (aggregation, loss, seed, schedule, data options) makes them
+different experiments. :data:`NOT_THE_EXPERIMENT` lists what is left out, with the reason in a word.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any, Iterator, Mapping
+
+from omegaconf import DictConfig, OmegaConf
+
+#: dotted keys (and everything below them) that do not change what a run computes
+NOT_THE_EXPERIMENT: tuple[str, ...] = (
+    "ckpt_path", "ckpt_format",                      # where it resumes from
+    "paths", "hydra", "task_name",                   # where it writes
+    "logger", "callbacks", "extras", "tags",         # what it reports
+    "test", "eval", "retain_freed_memory",           # what it does after training, memory policy
+    "data.root", "data.num_workers",                 # where the data lies, how it is read
+    "data.eval_n_views", "data.eval_batch_size",     # evaluation only
+    "trainer.devices", "trainer.accelerator", "trainer.num_nodes", "trainer.strategy", "trainer.default_root_dir",
+    "trainer.enable_progress_bar", "trainer.log_every_n_steps", "trainer.plugins",
+    "aggregation.scan_backend", "model.net.aggregation.scan_backend",  # the same scan, another implementation
+)
+
+
+def _excluded(key: str) -> bool:
+    return any(key == skip or key.startswith(skip + ".") for skip in NOT_THE_EXPERIMENT)
+
+
+def _prune(node: Any, prefix: str) -> Any:
+    """``node`` without the excluded keys below ``prefix`` (a dotted path ending in '.')."""
+    if isinstance(node, Mapping):
+        return {str(k): _prune(v, f"{prefix}{k}.") for k, v in node.items() if not _excluded(f"{prefix}{k}")}
+    if isinstance(node, list):
+        return [_prune(v, prefix) for v in node]
+    return node
+
+
+def experiment_config(cfg: DictConfig) -> dict[str, Any]:
+    """The resolved config minus :data:`NOT_THE_EXPERIMENT` (plain types, ``???`` for unset mandatory values)."""
+    record = {}
+    for key in cfg:
+        if _excluded(str(key)):
+            continue
+        value = cfg._get_node(key)
+        if OmegaConf.is_config(value):
+            value = OmegaConf.to_container(value, resolve=True, throw_on_missing=False)
+        else:
+            value = cfg.get(key)
+        record[str(key)] = _prune(value, f"{key}.")
+    return record
+
+
+def fingerprint(experiment: Mapping[str, Any]) -> str:
+    """16 hex digits of SHA-256 over the experiment config (key order does not matter)."""
+    text = json.dumps(experiment, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _flatten(node: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    if isinstance(node, Mapping) and node:
+        for key, value in node.items():
+            yield from _flatten(value, f"{prefix}{key}.")
+    else:
+        yield prefix[:-1], node
+
+
+def differences(ours: Mapping[str, Any], theirs: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """{dotted key: (our value, their value)} for every leaf that differs (missing leaves are None)."""
+    a, b = dict(_flatten(ours)), dict(_flatten(theirs))
+    return {key: (a.get(key), b.get(key)) for key in sorted(a.keys() | b.keys()) if a.get(key) != b.get(key)}
+
+
+def describe_differences(diff: Mapping[str, tuple[Any, Any]], theirs: str = "theirs", shown: int = 4) -> str:
+    """'seed 1 (theirs 0), aggregation.dm_scales [0] (theirs [])' for :func:`differences` output (ours first,
+    ``theirs`` naming the other side); the first ``shown``, then how many more."""
+    parts = [f"{key} {a!r} ({theirs} {b!r})" for key, (a, b) in list(diff.items())[:shown]]
+    if len(diff) > shown:
+        parts.append(f"{len(diff) - shown} more")
+    return ", ".join(parts)

@@ -1,0 +1,395 @@
+"""What the entry points run: build everything from the composed config, train or evaluate, report the metrics.
+
+Every run writes ``run_info.json`` (:func:`mvsmamba.runs.run_record`: the experiment, its fingerprint, the job, the
+environment) and ``results.json``; every checkpoint it saves carries the network and the run
+(:mod:`mvsmamba.checkpoints.records`). ``train.py ckpt_path=last`` resumes the checkpoint of this experiment only
+(:mod:`mvsmamba.checkpoints.resume`); ``eval.py ckpt_path=<file>`` rebuilds the network the file records.
+"""
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import logging
+from pathlib import Path
+from typing import Any, Callable
+
+import hydra
+import lightning as L
+from hydra.core.hydra_config import HydraConfig
+from lightning.pytorch.utilities.exceptions import SIGTERMException
+from omegaconf import DictConfig, OmegaConf
+from rich.console import Console
+from rich.table import Table
+
+from mvsmamba.checkpoints import CheckpointError, find_resume_checkpoint
+from mvsmamba.checkpoints.records import (RECORD_KEY, apply_to_config, describe_network, make_record, network_config,
+                                          network_of)
+from mvsmamba.data import MVSDataError
+from mvsmamba.runs import run_record
+from mvsmamba.training.callbacks import DepthMetricsCallback, EfficiencyCallback
+from mvsmamba.training.callbacks import preemption
+from mvsmamba.utils import host_memory
+
+log = logging.getLogger(__name__)
+
+#: errors caused by what the user gave (paths, files, sizes, values): reported as one line, without a traceback
+INPUT_ERRORS = (MVSDataError, CheckpointError)
+
+#: exit status of a run stopped by SIGTERM/SIGUSR1 (or Ctrl-C) after saving its checkpoint: 128 + the signal
+PREEMPTED_EXIT_STATUS = 143
+INTERRUPTED_EXIT_STATUS = 130
+
+#: what to do about an OSError, by errno
+_OS_ERROR_HINTS = {
+    errno.EACCES: "choose a folder you can write (e.g. paths.log_dir=... or eval.output_dir=...)",
+    errno.EPERM: "choose a folder you can write (e.g. paths.log_dir=... or eval.output_dir=...)",
+    errno.EROFS: "the file system is read-only; choose another folder (e.g. paths.log_dir=...)",
+    errno.ENOSPC: "free some space there, or write elsewhere (paths.log_dir=..., eval.output_dir=...)",
+    errno.EDQUOT: "your disk quota is used up; free some space or write elsewhere (paths.log_dir=...)",
+}
+
+
+def describe_os_error(error: OSError) -> str:
+    """'No space left on device: <path> (free some space there, ...)' for an OSError with a file name."""
+    if error.filename is None:
+        return str(error)
+    hint = _OS_ERROR_HINTS.get(error.errno)
+    return f"{error.strerror or error}: {error.filename}" + (f" ({hint})" if hint else "")
+
+
+def _missing_value_message(cfg: DictConfig, key: str) -> str:
+    entry = "eval.py" if cfg.get("task_name") == "eval" else "train.py"
+    if key == "data.root":
+        choice = HydraConfig.get().runtime.choices.get("data") if HydraConfig.initialized() else None
+        layout = "its data set's folder"
+        try:
+            layout = getattr(hydra.utils.get_class(cfg.data.dataset["_target_"]), "LAYOUT", layout)
+        except Exception:  # noqa: BLE001 - a hint only
+            pass
+        return (f"data.root is not set: it must be {layout}; e.g. python src/{entry} data={choice or '...'} "
+                f"data.root=/path/to/it")
+    if key == "ckpt_path":
+        return ("ckpt_path is not set: the checkpoint to evaluate, e.g. "
+                "ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt, ckpt_path=last (the newest run of this "
+                "experiment) or ckpt_path=null (an untrained network)")
+    return f"{key} is not set (??? in the config): give it on the command line, e.g. python src/{entry} {key}=..."
+
+
+def check_mandatory(cfg: DictConfig) -> None:
+    """Every mandatory value (``???``) is set, else one line naming the first key and what to put there."""
+    missing = sorted(k for k in OmegaConf.missing_keys(cfg) if not k.startswith("hydra"))
+    if missing:
+        raise MVSDataError(_missing_value_message(cfg, missing[0]))
+
+
+def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
+    """Run an entry point's task; bad input ends the process with a one-line message and exit status 1, a stop
+    signal (checkpoint saved by :class:`~mvsmamba.training.callbacks.PreemptionCheckpoint`) with 143 (130 for
+    Ctrl-C)."""
+    try:
+        check_mandatory(cfg)
+        host_memory.configure(cfg)
+        return task(cfg)
+    except INPUT_ERRORS as error:
+        raise SystemExit(f"error: {error}") from None
+    except OSError as error:
+        raise SystemExit(f"error: {describe_os_error(error)}") from None
+    except SIGTERMException:
+        interrupted = preemption.stop_signal() == "SIGINT"
+        log.warning("run stopped by %s; resume it with ckpt_path=last", "Ctrl-C" if interrupted else "a signal")
+        raise SystemExit(INTERRUPTED_EXIT_STATUS if interrupted else PREEMPTED_EXIT_STATUS) from None
+
+
+def _instantiate_dict(cfg: DictConfig | None) -> list[Any]:
+    """Instantiate every entry of a group like callbacks/logger that holds named ``_target_`` nodes."""
+    if not cfg:
+        return []
+    return [hydra.utils.instantiate(node) for node in cfg.values() if node is not None and "_target_" in node]
+
+
+def _choices() -> dict[str, str]:
+    if not HydraConfig.initialized():
+        return {}
+    return {k: v for k, v in HydraConfig.get().runtime.choices.items() if not k.startswith("hydra")}
+
+
+def build(cfg: DictConfig, run: dict | None = None) -> tuple[L.LightningDataModule, L.LightningModule, L.Trainer]:
+    """Data module, LightningModule and Trainer from a config composed from conf/train.yaml or conf/eval.yaml; the
+    module records the network and ``run`` (default: this run's record) in every checkpoint it saves."""
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule = hydra.utils.instantiate(cfg.data)
+    model = hydra.utils.instantiate(cfg.model)
+    model.record = make_record(cfg, run if run is not None else run_record(cfg), _choices())
+    callbacks = _instantiate_dict(cfg.get("callbacks"))
+    loggers = _instantiate_dict(cfg.get("logger"))
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    return datamodule, model, trainer
+
+
+def _callback_results(trainer: L.Trainer, kind: type) -> dict:
+    return next((c.results for c in trainer.callbacks if isinstance(c, kind)), {})
+
+
+def _depth_metrics(trainer: L.Trainer) -> dict[str, dict[str, float]]:
+    return _callback_results(trainer, DepthMetricsCallback)
+
+
+def print_metrics(results: dict[str, dict[str, float]], title: str) -> None:
+    """A table of depth metrics per split (MAE/RMSE mm, precision %)."""
+    if not results:
+        return
+    names = list(next(iter(results.values())))
+    table = Table(title=title)
+    table.add_column("split")
+    for name in names:
+        table.add_column(name.replace("_", " "), justify="right")
+    for split, values in results.items():
+        table.add_row(split, *(f"{values[n]:.3f}" for n in names))
+    Console().print(table)
+
+
+def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dict | None = None,
+                  **extra: Any) -> Path:
+    """``results.json`` in the run's output folder: the overrides that define the run, its size and its metrics
+    (what :mod:`mvsmamba.tools.report` reads back from a multirun)."""
+    overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    record = {"task": cfg.get("task_name"), "overrides": overrides, "choices": _choices(),
+              "seed": cfg.get("seed"), "params": n_params, "metrics": results, "efficiency": efficiency or {},
+              **extra}
+    path = Path(cfg.paths.output_dir) / "results.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2, default=str))
+    return path
+
+
+def _start_run(cfg: DictConfig) -> dict:
+    """Create the output folder and write ``run_info.json``; returns the run's record."""
+    output_dir = Path(cfg.paths.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    record = run_record(cfg)
+    (output_dir / "run_info.json").write_text(json.dumps(record, indent=2, default=str))
+    return record
+
+
+def resolve_checkpoint(cfg: DictConfig, run: dict | None = None) -> str | None:
+    """``ckpt_path=last``: the newest ``last.ckpt`` written by a run of this experiment (see
+    :mod:`mvsmamba.checkpoints.resume`); other values pass through."""
+    path = cfg.get("ckpt_path")
+    if path != "last":
+        return path
+    return str(find_resume_checkpoint(cfg.paths.log_dir, cfg.task_name, run or run_record(cfg)))
+
+
+def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
+    """Fit (validating every epoch), then evaluate the final weights on the test scans when cfg.test."""
+    from mvsmamba.checkpoints import check_resumable
+
+    run = _start_run(cfg)
+    ckpt_path = resolve_checkpoint(cfg, run)
+    datamodule, model, trainer = build(cfg, run)
+    n_params = sum(p.numel() for p in model.net.parameters())
+    log.info("network: %s parameters", f"{n_params:,}")
+    if ckpt_path is not None:
+        theirs = check_resumable(ckpt_path, model.net, network_config(cfg))
+        model.record["run"]["resumed_from"] = str(ckpt_path)
+        log.info("resuming %s (written by %s)", ckpt_path, (theirs.get("run") or {}).get("output_dir", "an older run"))
+    trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+    if cfg.get("test"):
+        trainer.test(model, datamodule=datamodule)
+    results = _depth_metrics(trainer)
+    print_metrics(results, f"depth metrics ({n_params:,} parameters)")
+    if trainer.is_global_zero:  # under DDP every rank gets here; one writes
+        write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
+                      skipped_steps=model.skipped_steps, bad_samples=model.bad_samples)
+    return results
+
+
+# ------------------------------------------------------------------------------------------------- evaluation
+
+def _test_dataset(datamodule) -> Any:
+    datamodule.prepare_data()  # a generated set is generated before anything reads it
+    datamodule.setup("test")
+    dataset = datamodule.datasets["test"]
+    return getattr(dataset, "dataset", dataset)
+
+
+def _fusion_for(cfg: DictConfig, scan: str) -> Any:
+    """The configured fusion; a per-scene config (``scene: auto``, Tanks) takes the scan's folder name."""
+    node = cfg.fusion
+    if node.get("scene") == "auto":
+        return hydra.utils.instantiate(node, scene=Path(scan).name)
+    return hydra.utils.instantiate(node)
+
+
+def fuse_predictions(cfg: DictConfig, predictions: Path, points: Path, scans: list[str]) -> dict[str, dict]:
+    """Fuse every scan's prediction folder into ``points/{scan}.ply`` (+ ``.json`` sidecar with the settings). A
+    scan whose fusion keeps no point leaves no PLY: its record says so (``points`` 0, ``ply`` None)."""
+    import torch
+    from rich.progress import track
+
+    from mvsmamba.fusion import fuse_scan
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    records = {}
+    for scan in track(scans, description="fusing scans", disable=len(scans) < 2):
+        fusion = _fusion_for(cfg, scan)
+        ply = points / f"{scan}.ply"
+        record = fuse_scan(predictions / scan, fusion, ply, device=device)
+        if record["points"] == 0:
+            for path in (ply, ply.with_suffix(".json")):  # an empty cloud must not look like a result
+                path.unlink(missing_ok=True)
+            record = {**record, "ply": None}
+            log.warning("fusion of %s kept no point: %s removed everything (lower fusion.confidence_threshold, or "
+                        "check the predictions); no PLY written", scan, fusion.settings())
+        else:
+            log.info("%s: %s points (%s fusion)", scan, f"{record['points']:,}", fusion.method)
+        records[scan] = record
+    return records
+
+
+def point_cloud_metrics(cfg: DictConfig, points: Path, scans: list[str]) -> dict[str, dict]:
+    """DTU accuracy/completeness (mm) when ``eval.dtu_gt_dir`` is set, Tanks-and-Temples P/R/F (%) when
+    ``eval.tanks_gt_dir`` is; per scan and mean, each with the fusion settings that produced it."""
+    results: dict[str, dict] = {}
+    if not scans:
+        return results
+    if cfg.eval.get("dtu_gt_dir"):
+        from mvsmamba.evaluation.dtu import evaluate_scans
+
+        rows = evaluate_scans(points, cfg.eval.dtu_gt_dir, scans,
+                              output=points / "dtu_eval.csv")
+        results["dtu"] = {r["scan"]: {k: r[k] for k in ("acc", "comp", "overall", "points", "fusion")} for r in rows}
+    if cfg.eval.get("tanks_gt_dir"):
+        from mvsmamba.evaluation.tanks import evaluate_scene
+
+        results["tanks"] = {scan: {k: v for k, v in evaluate_scene(points / f"{scan}.ply", cfg.eval.tanks_gt_dir,
+                                                                  Path(scan).name).items()
+                                   if k in ("precision", "recall", "fscore", "tau", "fusion")} for scan in scans}
+    return results
+
+
+def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None]:
+    """The checkpoint to evaluate (path, and its contents when native); a native checkpoint's recorded network
+    replaces the configured one in ``cfg`` (explicit overrides that contradict it are an error)."""
+    from mvsmamba.checkpoints import read_checkpoint
+
+    ckpt_path = resolve_checkpoint(cfg)
+    if ckpt_path is None or cfg.get("ckpt_format", "native") != "native":
+        return ckpt_path, None
+    checkpoint = read_checkpoint(ckpt_path, allow_pickle=True)
+    network = network_of(checkpoint)
+    if network is None:
+        log.warning("%s records no network (an older checkpoint): building the configured one", ckpt_path)
+        return ckpt_path, checkpoint
+    overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    record = dict(checkpoint.get(RECORD_KEY) or {})
+    apply_to_config(cfg, network, overrides, str(ckpt_path), record.get("choices"))
+    trained = record.get("input") or {}
+    eval_views = cfg.data.get("eval_n_views") or cfg.data.get("n_views")
+    log.info("built the network %s records: %s%s", ckpt_path, describe_network(network, record.get("choices")),
+             f", trained on {trained['n_views']} views at {trained['height']}x{trained['width']}" if trained else "")
+    if trained and eval_views and int(eval_views) != int(trained["n_views"]):
+        log.warning("evaluating with %d views; %s was trained with %d", int(eval_views), ckpt_path,
+                    int(trained["n_views"]))
+    return ckpt_path, checkpoint
+
+
+def _producer(cfg: DictConfig, model: L.LightningModule) -> dict[str, Any]:
+    """What decides the maps an evaluation writes: the weights, the network, the test data and its options."""
+    from mvsmamba.training.callbacks.predictions import weights_digest
+
+    data = OmegaConf.to_container(cfg.data, resolve=True)
+    for key in ("batch_size", "eval_batch_size", "num_workers", "train_scans", "val_scans", "train_options",
+                "train_samples_per_epoch", "skip_bad_samples"):
+        data.pop(key, None)
+    return {"weights": weights_digest(model.net), "network": network_config(cfg), "data": data,
+            "checkpoint_format": cfg.get("ckpt_format", "native")}
+
+
+def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions: Path,
+                       thresholds) -> tuple[dict, list[str]]:
+    """Test into ``predictions`` (views of the same producer reused); metrics over every view's record."""
+    from torch.utils.data import Subset
+
+    from mvsmamba.training.callbacks.predictions import (PredictionWriter, claim_output_dir, is_written,
+                                                         metrics_from_views, views_records, write_scan_pairs)
+
+    overwrite = bool(cfg.eval.get("overwrite", False))
+    producer = claim_output_dir(predictions, _producer(cfg, model), overwrite)
+    png = bool(cfg.eval.get("png", True))
+    trainer.callbacks.append(PredictionWriter(predictions, png=png, producer=producer, thresholds=thresholds))
+    dataset = _test_dataset(datamodule)
+    keys = [dataset.sample_key(i) for i in range(len(dataset))]
+    keep = [i for i, (scan, ref) in enumerate(keys)
+            if overwrite or not is_written(predictions / scan, ref, producer, png)]
+    if len(keep) < len(keys):
+        log.info("%d of %d views already written under %s by this producer (eval.overwrite=true redoes them)",
+                 len(keys) - len(keep), len(keys), predictions)
+        datamodule.datasets["test"] = Subset(dataset, keep)
+    if keep:
+        trainer.test(model, datamodule=datamodule)
+    results = dict(_depth_metrics(trainer))
+    records, missing = views_records(predictions, keys, producer)
+    if missing:  # trainer.limit_test_batches, or views that failed
+        log.warning("%d of %d views of the test split are not written (e.g. %s/%08d): the metrics cover the other "
+                    "%d", len(missing), len(keys), *missing[0], len(records))
+    view_metrics = metrics_from_views(records, thresholds)
+    if view_metrics:
+        results["test"] = view_metrics  # over every view written for the split, reused or computed now
+    scans = list(dict.fromkeys(scan for scan, _ in keys))
+    for scan in scans:
+        write_scan_pairs(predictions / scan, dataset.scan_pairs(scan), producer)
+    return results, scans
+
+
+def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
+    """Test a checkpoint on the data set's test scans: depth metrics where there is ground truth, depth and
+    confidence maps (``eval.outputs``), fused point clouds (``eval.fuse``) and their DTU / Tanks scores.
+
+    With outputs written, the views an earlier evaluation of the same producer (weights, network, data options)
+    wrote into ``eval.output_dir`` are reused, and the depth metrics are computed from every view's record, so a
+    resumed evaluation reports the same numbers as an uninterrupted one. A folder of another producer is an error
+    (``eval.overwrite=true`` redoes every view there)."""
+    from mvsmamba.checkpoints import load_checkpoint_weights
+    from mvsmamba.utils.locks import FolderBusyError, acquire
+
+    run = _start_run(cfg)
+    ckpt_path, checkpoint = _load_for_evaluation(cfg)
+    datamodule, model, trainer = build(cfg, run)
+    if ckpt_path is not None:
+        load_checkpoint_weights(model, checkpoint if checkpoint is not None else ckpt_path,
+                                cfg.get("ckpt_format", "native"), origin=str(ckpt_path))
+    else:
+        log.warning("ckpt_path=null: evaluating an untrained network")
+    output_dir = Path(cfg.eval.get("output_dir") or cfg.paths.output_dir)
+    record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native")}
+    thresholds = next((c.thresholds for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), (1, 2, 4))
+    if not cfg.eval.get("outputs", True):
+        trainer.test(model, datamodule=datamodule)
+        results = dict(_depth_metrics(trainer))
+        print_metrics(results, "depth metrics")
+    else:
+        predictions = output_dir / "predictions"
+        try:
+            lock = acquire(predictions, shared=False, wait=False)  # one evaluation writes a folder at a time
+        except FolderBusyError as error:
+            raise MVSDataError(f"{error}: another evaluation is writing there; wait for it or use another "
+                               "eval.output_dir") from None
+        with contextlib.closing(lock):
+            results, scans = _write_predictions(cfg, datamodule, model, trainer, predictions, thresholds)
+        print_metrics(results, "depth metrics")
+        record["predictions"] = str(predictions)
+        if cfg.eval.get("fuse", True):
+            from mvsmamba.training.loggers import log_point_cloud
+
+            fused = fuse_predictions(cfg, predictions, output_dir / "points", scans)
+            for scan, r in fused.items():  # 3D objects for the loggers that show them (wandb, tensorboard)
+                if r["ply"] is not None:
+                    log_point_cloud(trainer.loggers, r["ply"], f"points/{scan}")
+            record["fusion"] = {scan: {k: r[k] for k in ("ply", "points", "fusion")} for scan, r in fused.items()}
+            record["point_clouds"] = point_cloud_metrics(cfg, output_dir / "points",
+                                                         [s for s, r in fused.items() if r["points"]])
+    n_params = sum(p.numel() for p in model.net.parameters())
+    write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback), **record)
+    return results
