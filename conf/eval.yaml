@@ -13,6 +13,8 @@ defaults:
   - paths: default
   - hydra: default
   - experiment: null
+  # debug=tiny|fdr|overfit|limit|profiler: quick runs that check the pipeline (conf/debug/)
+  - debug: null
 
 task_name: eval
 seed: 0

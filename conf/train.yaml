@@ -12,6 +12,8 @@ defaults:
   - paths: default
   - hydra: default
   - experiment: null
+  # debug=tiny|fdr|overfit|limit|profiler: quick runs that check the pipeline (conf/debug/)
+  - debug: null
 
 task_name: train
 # seeds initialisation, data order, view sampling and augmentation

@@ -1,5 +1,5 @@
-"""A test-only callback that parks a training run at a known batch boundary until a signal arrives, so that the
-resume tests send SIGTERM/SIGUSR1/SIGKILL from outside at a deterministic step instead of racing the trainer."""
+"""Test-only callbacks that park a run at a known batch until a signal or a kill arrives, so that the resume tests
+send SIGTERM/SIGUSR1/SIGINT/SIGKILL from outside at a deterministic step instead of racing the trainer."""
 from __future__ import annotations
 
 import time
@@ -23,3 +23,16 @@ class WaitForSignalAt(Callback):
         deadline = time.monotonic() + self.timeout
         while not trainer.received_sigterm and time.monotonic() < deadline:
             time.sleep(0.01)
+
+
+class ParkAfterTestBatch(Callback):
+    """After test batch ``batch`` write ``marker`` and wait (at most ``timeout`` s) to be killed: an evaluation
+    interrupted at a chosen view."""
+
+    def __init__(self, batch: int, marker: str, timeout: float = 120.0):
+        self.batch, self.marker, self.timeout = batch, Path(marker), timeout
+
+    def on_test_batch_end(self, trainer: L.Trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        if batch_idx == self.batch:
+            self.marker.write_text(str(batch_idx))
+            time.sleep(self.timeout)

@@ -1,5 +1,6 @@
-"""A training run killed at any moment (SIGKILL, or SIGTERM/SIGUSR1 as SLURM sends them) and resumed with
-ckpt_path=last ends with the same weights and metrics as the uninterrupted run: bit for bit on CPU."""
+"""A training run killed at any moment (SIGKILL, SIGTERM/SIGUSR1 as SLURM sends them, Ctrl-C) and resumed with
+ckpt_path=last ends with the same weights and metrics as the uninterrupted run: bit for bit on CPU. And
+ckpt_path=last resumes a run of the same experiment only, in a sweep the same job, never another run's weights."""
 import json
 import os
 import signal
@@ -67,7 +68,7 @@ def assert_same(resumed: tuple[dict, dict], reference: tuple[dict, dict]) -> Non
     assert metrics == ref_metrics
 
 
-@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM", "SIGUSR1"])
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM", "SIGUSR1", "SIGINT"])
 def test_a_killed_run_resumes_to_the_uninterrupted_result(uninterrupted, how):
     tmp, reference = uninterrupted
     name = f"killed_{how}"
@@ -83,8 +84,8 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(uninterrupted, how):
     if how == "SIGKILL":  # nothing is saved on the way out: the resume starts from epoch 1's last.ckpt
         assert code == -signal.SIGKILL
         assert saved["global_step"] == 4
-    else:  # a stop signal saves last.ckpt at the next batch boundary and exits with 143
-        assert code == 143, output[-3000:]
+    else:  # a stop signal saves last.ckpt at the next batch boundary and exits with 143 (130 for Ctrl-C)
+        assert code == (130 if how == "SIGINT" else 143), output[-3000:]
         assert "resume with ckpt_path=last" in output
         assert saved["global_step"] == STOP_STEP  # mid-epoch: the resume must restore the data order
     resumed_name = f"resumed_{how}"
@@ -93,3 +94,61 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(uninterrupted, how):
     code, output = finish(start(tmp, resumed_name, "ckpt_path=last"))
     assert code == 0, output[-3000:]
     assert_same(final_state(tmp, resumed_name), reference)
+
+
+# ----------------------------------------------------------------------------------------------- whose checkpoint
+
+TINY = ["debug=tiny", "test=false", "~logger", "~callbacks.lr_monitor"]
+
+
+def train_run(entry_point, tmp: Path, *overrides: str):
+    flags = [o for o in overrides if o.startswith("-")]
+    done = entry_point("train", *flags, *TINY, f"paths.root_dir={tmp}", *(o for o in overrides if o not in flags))
+    return done.returncode, done.stdout + done.stderr
+
+
+def resumed_from(output: str) -> str:
+    line = next(line for line in output.splitlines() if "ckpt_path=last: resuming" in line)
+    return line.split("resuming ", 1)[1].split(" (run", 1)[0]
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory, entry_point):
+    """Runs of two different configs (the full network, then the one without aggregation: the newer one)."""
+    tmp = tmp_path_factory.mktemp("whose")
+    for name, overrides in (("full", []), ("none", ["aggregation=none"])):
+        code, output = train_run(entry_point, tmp, f"hydra.run.dir={tmp}/logs/train/runs/{name}", *overrides)
+        assert code == 0, output[-3000:]
+    return tmp
+
+
+def test_last_resumes_the_run_of_the_same_config_not_the_newest(two_runs, entry_point):
+    tmp = two_runs
+    code, output = train_run(entry_point, tmp, f"hydra.run.dir={tmp}/logs/train/runs/again", "ckpt_path=last")
+    assert code == 0, output[-3000:]
+    assert resumed_from(output) == str(tmp / "logs/train/runs/full/checkpoints/last.ckpt")
+
+
+def test_without_a_run_of_the_same_config_last_is_one_line_listing_what_was_found(two_runs, entry_point):
+    tmp = two_runs
+    code, output = train_run(entry_point, tmp, f"hydra.run.dir={tmp}/logs/train/runs/other", "ckpt_path=last",
+                             "seed=7")
+    assert code == 1, output[-3000:]
+    line = output.strip().splitlines()[-1]
+    assert line.startswith("error: ckpt_path=last: none of the 2 last.ckpt") and "Traceback" not in output
+    assert f"{tmp}/logs/train/runs/full (differs in seed 7 (there 0))" in line
+    assert f"{tmp}/logs/train/runs/none (differs in aggregation=dm_sdm (there none), seed 7 (there 0))" in line
+
+
+def test_each_job_of_a_sweep_resumes_its_own_checkpoint(tmp_path, entry_point):
+    sweep = ["-m", "seed=1,2", f"hydra.sweep.dir={tmp_path}/logs/train/multiruns/first"]
+    code, output = train_run(entry_point, tmp_path, *sweep)
+    assert code == 0, output[-3000:]
+    # the sweep again in another folder (a new launch), then requeued into its own folder: each job its own
+    for folder in ("second", "first"):
+        code, output = train_run(entry_point, tmp_path, "-m", "seed=1,2", "ckpt_path=last",
+                                 f"hydra.sweep.dir={tmp_path}/logs/train/multiruns/{folder}")
+        assert code == 0, output[-3000:]
+        chosen = [line.split("resuming ", 1)[1].split(" (run", 1)[0] for line in output.splitlines()
+                  if "ckpt_path=last: resuming" in line]
+        assert chosen == [f"{tmp_path}/logs/train/multiruns/first/{job}/checkpoints/last.ckpt" for job in (0, 1)]

@@ -5,3 +5,7 @@ sweep:
   subdir: ${hydra.job.num}
 job:
   chdir: false
+callbacks:
+  # a log folder that cannot be made is one line, not Hydra's traceback
+  output_folder:
+    _target_: mvsmamba.training.hydra_callbacks.OutputFolderCheck

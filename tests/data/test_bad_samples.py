@@ -17,7 +17,8 @@ TINY = ["data.generator.image_size=[64,64]", "data.generator.n_views=12", "data.
 
 
 def broken_data(compose_config, *overrides):
-    """Generate the tiny set, then give view 0 a NaN depth map and truncate view 7's image (light 3)."""
+    """Generate the tiny set, then give view 0 a NaN depth map, truncate view 7's image and empty view 9's (light
+    3)."""
     datamodule, model, trainer = build(compose_config("train", [*TINY, *overrides]))
     datamodule.prepare_data()
     paths = dtu_paths(datamodule.root, "scan1", 0, 3)
@@ -26,6 +27,7 @@ def broken_data(compose_config, *overrides):
     write_pfm(paths["depth"], depth)
     image = dtu_paths(datamodule.root, "scan1", 7, 3)["image"]
     image.write_bytes(image.read_bytes()[:100])
+    dtu_paths(datamodule.root, "scan1", 9, 3)["image"].write_bytes(b"")
     return datamodule, model, trainer, paths["depth"], image
 
 
@@ -41,6 +43,8 @@ def test_a_broken_sample_stops_training_naming_the_file(compose_config):
             errors.append(str(error))
     assert any(str(depth_path) in e and "NaN/inf (first at row 5, column 7)" in e for e in errors)
     assert any(str(image_path) in e for e in errors)
+    empty = dtu_paths(datamodule.root, "scan1", 9, 3)["image"]
+    assert any(e == f"{empty}: empty image file (0 bytes)" for e in errors)
     with pytest.raises(MVSDataError):
         trainer.fit(model, datamodule=datamodule)
 

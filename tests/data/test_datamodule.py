@@ -87,3 +87,46 @@ def test_standard_dtu_lists_ship_with_the_package():
     test = read_scan_list(package_path("data/lists/dtu/test.txt"))
     assert [int(s[4:]) for s in test] == [1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 62, 75, 77,
                                            110, 114, 118]
+
+
+def test_generator_settings_each_have_their_own_folder_and_one_in_use_is_locked(datamodule, tmp_path):
+    import subprocess
+    import sys
+
+    small = datamodule(generator=SyntheticDTU(image_size=(64, 64), n_views=12))
+    wide = datamodule(generator=SyntheticDTU(image_size=(64, 128), n_views=12))
+    assert small.root.parent == wide.root.parent == tmp_path / "synthetic" and small.root != wide.root
+    assert small.root.name.startswith("64x64-12v-7l-10src-seed0-")
+    small.prepare_data()
+    small.setup("fit")  # in use from here to teardown
+    files = sorted(p.relative_to(small.root) for p in small.root.rglob("*"))
+    stamps = [p.stat().st_mtime_ns for p in sorted(small.root.rglob("*"))]
+    wide.prepare_data()  # a job with other settings, while the first one reads its data
+    wide.setup("fit")
+    assert sorted(p.relative_to(small.root) for p in small.root.rglob("*")) == files
+    assert [p.stat().st_mtime_ns for p in sorted(small.root.rglob("*"))] == stamps
+    assert next(iter(small.train_dataloader()))["imgs"].shape[-1] == 64
+    assert next(iter(wide.train_dataloader()))["imgs"].shape[-1] == 128
+    probe = ("import sys; from mvsmamba.utils.locks import FolderBusyError, acquire\n"
+             "try:\n    acquire(sys.argv[1], shared=False, wait=False)\nexcept FolderBusyError:\n    print('busy')\n"
+             "else:\n    print('free')")
+
+    def writer_would(folder):
+        return subprocess.run([sys.executable, "-c", probe, str(folder)], capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    assert writer_would(small.root) == "busy"  # no generator may rewrite a folder that is being read
+    small.teardown("fit")
+    assert writer_would(small.root) == "free"
+    # the same settings again: the folder is reused as it is
+    again = datamodule(generator=SyntheticDTU(image_size=(64, 64), n_views=12))
+    again.prepare_data()
+    assert again.root == small.root and [p.stat().st_mtime_ns for p in sorted(small.root.rglob("*"))] == stamps
+    wide.teardown("fit")
+
+
+@pytest.mark.parametrize("key, value", [("batch_size", 0), ("batch_size", -1), ("eval_batch_size", 0),
+                                        ("n_views", 1), ("num_workers", -2)])
+def test_a_nonsensical_size_is_an_error_naming_the_key(datamodule, key, value):
+    with pytest.raises(MVSDataError, match=rf"data.{key} must be an integer >= \d, got {value}"):
+        datamodule(**{key: value})

@@ -125,6 +125,20 @@ def test_missing_and_garbled_files_are_named(tmp_path):
         evaluate_scans(tmp_path / "empty", root, [1])
 
 
+def test_an_empty_prediction_or_a_ground_truth_with_nan_points_is_an_error_naming_the_file(tmp_path):
+    root = write_gt(tmp_path / "gt", 1, grid())
+    write_ply(tmp_path / "empty.ply", np.zeros((0, 3)))
+    with pytest.raises(MVSDataError, match=r"empty.ply: the predicted cloud holds no points \(a fusion that kept "):
+        evaluate_scan(tmp_path / "empty.ply", root, 1)
+    write_ply(tmp_path / "pred.ply", grid())
+    stl = grid()
+    stl[[3, 8]] = np.nan
+    write_gt(root, 1, stl)
+    with pytest.raises(MVSDataError, match=r"stl001_total.ply: the ground-truth cloud holds 2 points with NaN/inf "
+                                           r"coordinates \(the first is point 3\)"):
+        evaluate_scan(tmp_path / "pred.ply", root, 1)
+
+
 def test_synthetic_ground_truth_files(tmp_path):
     root = write_dtu_eval_ground_truth(tmp_path, ["scan2"], image_size=(32, 48), n_views=4, spacing_mm=1.0)
     gt = load_ground_truth(root, "scan2")

@@ -36,6 +36,18 @@ def recorded_run(path: Path) -> dict[str, Any] | None:
     return None
 
 
+def _how_they_differ(run: Mapping[str, Any], theirs: Mapping[str, Any]) -> str:
+    """Group choices first ('aggregation=dm_sdm (there none)'), then the keys outside the groups that differ."""
+    ours_chosen, their_chosen = run.get("choices") or {}, theirs.get("choices") or {}
+    groups = [g for g in sorted(ours_chosen.keys() | their_chosen.keys()) if ours_chosen.get(g) != their_chosen.get(g)]
+    parts = [f"{g}={ours_chosen.get(g)} (there {their_chosen.get(g)})" for g in groups]
+    diff = {k: v for k, v in differences(run.get("experiment") or {}, theirs.get("experiment") or {}).items()
+            if not any(k == g or k.startswith(g + ".") for g in groups)}
+    if diff:
+        parts.append(describe_differences(diff, "there", shown=3))
+    return ", ".join(parts) or "nothing recorded (an older run record)"
+
+
 def _rank(path: Path, theirs: Mapping[str, Any], run: Mapping[str, Any]) -> tuple:
     own = str(path.resolve().parent.parent) == run.get("output_dir")
     job, their_job = run.get("job") or {}, theirs.get("job") or {}
@@ -62,12 +74,8 @@ def find_resume_checkpoint(log_dir: str | Path, task_name: str, run: Mapping[str
     if not matches:
         described = []
         for path, theirs in others[:SHOWN]:
-            if theirs is None:
-                why = "records no run: written by another version or not a checkpoint"
-            else:
-                why = "differs in " + describe_differences(differences(run.get("experiment") or {},
-                                                                       theirs.get("experiment") or {}),
-                                                           "there", shown=3)
+            why = ("records no run: written by another version or not a checkpoint" if theirs is None
+                   else "differs in " + _how_they_differ(run, theirs))
             described.append(f"{path.parent.parent} ({why})")
         more = f", and {len(others) - SHOWN} more" if len(others) > SHOWN else ""
         raise CheckpointError(f"ckpt_path=last: none of the {len(others)} last.ckpt under {root} is of this "

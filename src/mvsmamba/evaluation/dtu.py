@@ -92,8 +92,22 @@ def load_ground_truth(dataset_dir: PathLike, scan: int | str) -> DTUGroundTruth:
     if bb.shape != (2, 3) or plane.shape != (4,) or obs["ObsMask"].ndim != 3:
         raise MVSDataError(f"{paths['obs_mask']}: expected BB (2, 3), a 3-D ObsMask and P (4,) in "
                            f"{paths['plane'].name}, got {bb.shape}, {obs['ObsMask'].shape}, {plane.shape}")
-    return DTUGroundTruth(read_ply(paths["stl"]).points, obs["ObsMask"].astype(bool), bb,
-                          float(np.asarray(obs["Res"]).reshape(-1)[0]), plane)
+    points = _finite_points(read_ply(paths["stl"]).points, paths["stl"], "ground-truth")
+    if not (np.isfinite(bb).all() and np.isfinite(plane).all()):
+        raise MVSDataError(f"{paths['obs_mask']} or {paths['plane'].name}: BB or P holds NaN/inf")
+    return DTUGroundTruth(points, obs["ObsMask"].astype(bool), bb, float(np.asarray(obs["Res"]).reshape(-1)[0]), plane)
+
+
+def _finite_points(points: np.ndarray, path: Path, what: str) -> np.ndarray:
+    """``points`` (N, 3), or an MVSDataError naming ``path`` when there are none or some are NaN/inf."""
+    if len(points) == 0:
+        raise MVSDataError(f"{path}: the {what} cloud holds no points" +
+                           (" (a fusion that kept nothing?)" if what == "predicted" else ""))
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise MVSDataError(f"{path}: the {what} cloud holds {int(bad.sum())} points with NaN/inf coordinates "
+                           f"(the first is point {int(np.argmax(bad))})")
+    return points
 
 
 def _in_observation_mask(points: np.ndarray, gt: DTUGroundTruth) -> np.ndarray:
@@ -130,7 +144,7 @@ def evaluate_scan(pred_ply: PathLike, dataset_dir: PathLike, scan: int | str, se
     Data"): ``acc``, ``comp``, ``overall`` in mm, point counts, ``fusion`` (from the PLY's sidecar, or None)."""
     start = time.perf_counter()
     gt = load_ground_truth(dataset_dir, scan)
-    result = evaluate_points(read_ply(pred_ply).points, gt, seed)
+    result = evaluate_points(_finite_points(read_ply(pred_ply).points, Path(pred_ply), "predicted"), gt, seed)
     sidecar = read_sidecar(pred_ply)
     result.update(scan=scan_number(scan), ply=str(pred_ply), fusion=sidecar.get("fusion") if sidecar else None,
                   seconds=round(time.perf_counter() - start, 3))

@@ -39,16 +39,41 @@ def _prune(node: Any, prefix: str) -> Any:
     return node
 
 
+def _derived(node: Any) -> bool:
+    """A value that only copies another key of the config (``${seed}``, ``${aggregation}``): that key counts."""
+    return isinstance(node, str) and node.startswith("${") and node.endswith("}") and ":" not in node
+
+
+def _own(node: Any) -> Any:
+    """The unresolved config without the keys that copy other keys."""
+    if isinstance(node, Mapping):
+        return {k: _own(v) for k, v in node.items() if not _derived(v)}
+    if isinstance(node, list):
+        return [_own(v) for v in node]
+    return node
+
+
+def _resolve_like(own: Any, resolved: Any) -> Any:
+    """``resolved`` restricted to the keys ``own`` keeps."""
+    if isinstance(own, Mapping) and isinstance(resolved, Mapping):
+        return {k: _resolve_like(v, resolved.get(k)) for k, v in own.items()}
+    return resolved
+
+
 def experiment_config(cfg: DictConfig) -> dict[str, Any]:
-    """The resolved config minus :data:`NOT_THE_EXPERIMENT` (plain types, ``???`` for unset mandatory values)."""
+    """The resolved config minus :data:`NOT_THE_EXPERIMENT` and minus keys that copy another key (plain types,
+    ``???`` for unset mandatory values)."""
     record = {}
     for key in cfg:
         if _excluded(str(key)):
             continue
-        value = cfg._get_node(key)
-        if OmegaConf.is_config(value):
-            value = OmegaConf.to_container(value, resolve=True, throw_on_missing=False)
+        node = cfg._get_node(key)
+        if OmegaConf.is_config(node):
+            own = _own(OmegaConf.to_container(node, resolve=False))
+            value = _resolve_like(own, OmegaConf.to_container(node, resolve=True, throw_on_missing=False))
         else:
+            if _derived(OmegaConf.to_container(cfg, resolve=False).get(key)):
+                continue
             value = cfg.get(key)
         record[str(key)] = _prune(value, f"{key}.")
     return record

@@ -17,6 +17,7 @@ from typing import Any, Callable
 import hydra
 import lightning as L
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
@@ -71,8 +72,8 @@ def _missing_value_message(cfg: DictConfig, key: str) -> str:
                 f"data.root=/path/to/it")
     if key == "ckpt_path":
         return ("ckpt_path is not set: the checkpoint to evaluate, e.g. "
-                "ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt, ckpt_path=last (the newest run of this "
-                "experiment) or ckpt_path=null (an untrained network)")
+                "ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt (it rebuilds its own network), or "
+                "ckpt_path=null (an untrained network)")
     return f"{key} is not set (??? in the config): give it on the command line, e.g. python src/{entry} {key}=..."
 
 
@@ -83,6 +84,14 @@ def check_mandatory(cfg: DictConfig) -> None:
         raise MVSDataError(_missing_value_message(cfg, missing[0]))
 
 
+def _users_error(error: BaseException) -> BaseException | None:
+    """The user's error behind ``error`` (Hydra wraps what a constructor raises in an InstantiationException), or
+    None when it is a bug."""
+    while isinstance(error, InstantiationException) and error.__cause__ is not None:
+        error = error.__cause__
+    return error if isinstance(error, (*INPUT_ERRORS, OSError)) else None
+
+
 def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
     """Run an entry point's task; bad input ends the process with a one-line message and exit status 1, a stop
     signal (checkpoint saved by :class:`~mvsmamba.training.callbacks.PreemptionCheckpoint`) with 143 (130 for
@@ -91,10 +100,11 @@ def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
         check_mandatory(cfg)
         host_memory.configure(cfg)
         return task(cfg)
-    except INPUT_ERRORS as error:
-        raise SystemExit(f"error: {error}") from None
-    except OSError as error:
-        raise SystemExit(f"error: {describe_os_error(error)}") from None
+    except (*INPUT_ERRORS, OSError, InstantiationException) as error:
+        cause = _users_error(error)
+        if cause is None:
+            raise
+        raise SystemExit(f"error: {describe_os_error(cause) if isinstance(cause, OSError) else cause}") from None
     except SIGTERMException:
         interrupted = preemption.stop_signal() == "SIGINT"
         log.warning("run stopped by %s; resume it with ckpt_path=last", "Ctrl-C" if interrupted else "a signal")
@@ -274,7 +284,10 @@ def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None]:
     replaces the configured one in ``cfg`` (explicit overrides that contradict it are an error)."""
     from mvsmamba.checkpoints import read_checkpoint
 
-    ckpt_path = resolve_checkpoint(cfg)
+    ckpt_path = cfg.get("ckpt_path")
+    if ckpt_path == "last":
+        raise CheckpointError("ckpt_path=last resumes a training run of the same experiment; eval.py takes the "
+                              "checkpoint file to evaluate (e.g. logs/train/runs/<run>/checkpoints/last.ckpt)")
     if ckpt_path is None or cfg.get("ckpt_format", "native") != "native":
         return ckpt_path, None
     checkpoint = read_checkpoint(ckpt_path, allow_pickle=True)
@@ -300,8 +313,9 @@ def _producer(cfg: DictConfig, model: L.LightningModule) -> dict[str, Any]:
     from mvsmamba.training.callbacks.predictions import weights_digest
 
     data = OmegaConf.to_container(cfg.data, resolve=True)
+    # what only training reads (the data seed drives training draws: test samples are deterministic)
     for key in ("batch_size", "eval_batch_size", "num_workers", "train_scans", "val_scans", "train_options",
-                "train_samples_per_epoch", "skip_bad_samples"):
+                "train_samples_per_epoch", "skip_bad_samples", "seed"):
         data.pop(key, None)
     return {"weights": weights_digest(model.net), "network": network_config(cfg), "data": data,
             "checkpoint_format": cfg.get("ckpt_format", "native")}

@@ -1,0 +1,84 @@
+"""An evaluation rerun into the same folder reuses only the views the same producer (weights, network, data
+options) wrote, and its metrics cover every view of the split, whether computed now or reused; an evaluation that
+keeps no point writes its metrics and no empty cloud."""
+import json
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mvsmamba.data import MVSDataError
+from mvsmamba.training.tasks import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+#: an untrained network (seeded) on the tiny synthetic test scan: 12 views in 6 batches
+EVAL = ["debug=tiny", "ckpt_path=null", "eval.fuse=false", "~callbacks.efficiency"]
+
+
+def predictions(folder: Path) -> Path:
+    return folder / "predictions" / "scan2"
+
+
+def test_a_killed_evaluation_resumes_to_the_uninterrupted_metrics(tmp_path, compose_config, entry_point):
+    reference = evaluate(compose_config("eval", [*EVAL, f"eval.output_dir={tmp_path / 'whole'}"]))
+    assert reference["test"]["mae"] > 0
+    stop = random.randrange(5)  # the batch after which the run is killed
+    marker, folder = tmp_path / "parked", tmp_path / "killed"
+    args = [sys.executable, str(ROOT / "src" / "eval.py"), *EVAL, f"paths.root_dir={tmp_path}",
+            f"eval.output_dir={folder}", "+callbacks.park._target_=signal_gate.ParkAfterTestBatch",
+            f"+callbacks.park.batch={stop}", f"+callbacks.park.marker={marker}"]
+    env = {"PYTHONPATH": f"{ROOT / 'src'}:{ROOT / 'tests'}"}
+    process = subprocess.Popen(args, cwd=ROOT, env={**__import__("os").environ, **env}, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 240
+    while not marker.exists():
+        assert process.poll() is None and time.monotonic() < deadline, process.communicate()[0][-3000:]
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=60)
+    written = len(list((predictions(folder) / "depth_est").glob("*.json")))
+    assert written == 2 * stop, f"killed after batch {stop}"  # the parked batch was computed, not written
+    done = entry_point("eval", *EVAL, f"paths.root_dir={tmp_path}", f"eval.output_dir={folder}",
+                       f"hydra.run.dir={tmp_path / 'rerun'}")
+    assert done.returncode == 0, done.stderr[-3000:]
+    if written:
+        assert f"{written} of 12 views already written" in done.stdout + done.stderr
+    assert json.loads((tmp_path / "rerun" / "results.json").read_text())["metrics"]["test"] == reference["test"]
+    # every view written: nothing is recomputed, and the metrics are still those of the whole split
+    again = evaluate(compose_config("eval", [*EVAL, f"eval.output_dir={folder}"]))
+    assert again == {"test": reference["test"]}
+
+
+def test_a_rerun_with_other_weights_never_reuses_the_maps(tmp_path, compose_config):
+    folder = tmp_path / "shared"
+    evaluate(compose_config("eval", [*EVAL, f"eval.output_dir={folder}"]))
+    depth = predictions(folder) / "depth_est" / "00000003.pfm"
+    before = depth.read_bytes()
+    other = compose_config("eval", [*EVAL, "seed=1", f"eval.output_dir={folder}"])  # other initial weights
+    with pytest.raises(MVSDataError, match=r"holds predictions of another producer \(differs in: weights\); "
+                                           r"reusing them would mix runs.*eval.overwrite=true"):
+        evaluate(other)
+    assert depth.read_bytes() == before
+    results = evaluate(compose_config("eval", [*EVAL, "seed=1", f"eval.output_dir={folder}", "eval.overwrite=true"]))
+    assert depth.read_bytes() != before and results["test"]["mae"] > 0
+    # other data options change the maps too: another test view count
+    with pytest.raises(MVSDataError, match=r"differs in: data"):
+        evaluate(compose_config("eval", [*EVAL, "seed=1", "eval.n_views=2", f"eval.output_dir={folder}"]))
+
+
+def test_a_deleted_picture_is_redone_and_an_empty_fusion_writes_metrics_and_no_cloud(tmp_path, compose_config):
+    folder = tmp_path / "eval"
+    overrides = ["debug=tiny", "ckpt_path=null", f"eval.output_dir={folder}", "fusion.confidence_threshold=1.1"]
+    first = evaluate(compose_config("eval", overrides))
+    record = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert record["metrics"]["test"] == first["test"]
+    assert record["fusion"]["scan2"]["points"] == 0 and record["fusion"]["scan2"]["ply"] is None
+    assert not list((folder / "points").glob("*.ply"))  # no cloud that looks like a result
+    picture = predictions(folder) / "depth_est" / "00000004.png"
+    picture.unlink()
+    assert evaluate(compose_config("eval", overrides)) == first
+    assert picture.is_file()
