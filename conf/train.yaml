@@ -25,7 +25,10 @@ retain_freed_memory: false
 # views at validation/test time (null: data.n_views), e.g. 5 on DTU, 21 on Tanks-and-Temples
 eval:
   n_views: null
-# resume from this checkpoint
+# resume this checkpoint (its network, optimizer, schedule and data position); "last": the newest last.ckpt of a run
+# of this same experiment
 ckpt_path: null
+# start from this checkpoint's weights with a fresh optimizer and schedule (fine-tuning, e.g. DTU -> BlendedMVS)
+init_from: null
 # after fitting, evaluate the final weights on the data set's test scans and print the depth metrics
 test: true

@@ -130,3 +130,21 @@ def test_train_with_a_bad_checkpoint_is_one_line_before_training(bad, sdm_run, t
                 "other_variant": "holds aggregation=sdm"}[bad]
     assert last_line.startswith("error: ") and expected in last_line, done.stderr[-2000:]
     assert "Traceback" not in done.stderr and "Epoch 0" not in done.stdout
+
+
+def test_fine_tuning_starts_from_the_weights_of_a_checkpoint_of_the_same_network(sdm_run, compose_config):
+    from mvsmamba.training.tasks import build, starting_point
+
+    last = sdm_run[3]
+    cfg = compose_config("train", [*TINY, "aggregation=sdm", f"init_from={last}", "experiment=blendedmvs_finetune",
+                                   "data=synthetic", "trainer=cpu"])
+    assert cfg.model.optimizer.lr == 0.0005 and list(cfg.model.scheduler.milestone_epochs) == [6, 8, 10, 12]
+    datamodule, model, trainer = build(cfg)
+    starting_point(cfg, model, None)
+    assert model.record["run"]["initialised_from"] == str(last)
+    expected = load_network(last).state_dict()
+    assert all(torch.equal(v, expected[k]) for k, v in model.net.state_dict().items())
+    other = compose_config("train", [*TINY, f"init_from={last}"])  # the full network: not the sdm row's
+    _, model, _ = build(other)
+    with pytest.raises(CheckpointError, match=r"init_from=.* holds aggregation=sdm .*not the network this run "):
+        starting_point(other, model, None)

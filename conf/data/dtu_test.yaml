@@ -1,5 +1,6 @@
-# DTU test set in the MVSNet evaluation layout ({scan}/images, {scan}/cams, {scan}/pair.txt), 1600x1200 images
-# resized to fit 832x1152 (H, W; -> 832x1088); use options.max_size=[1152,1600] for the high-resolution protocol.
+# DTU test set in the MVSNet evaluation layout ({scan}/images, {scan}/cams, {scan}/pair.txt) as the authors test
+# MVSMamba: 5 views of 1200x1600 resized into the bound 864x1152 -> 832x1152, depth range [425, 931.15].
+# data=dtu_test_highres: the bound 1200x1600 -> 1152x1600 (MVSMamba*). docs/evaluation.md has the whole protocol.
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
 dataset:
@@ -15,11 +16,17 @@ eval_batch_size: 1
 num_workers: 4
 seed: ${seed}
 options:
-  max_size: [832, 1152]
+  # a bound (H, W), the authors' max_h, max_w: fit isotropically, then floor each side to a multiple of 64
+  max_size: [864, 1152]
+  # bilinear resampling and K scaled by the size ratios, as the authors' test loader
+  interpolation: linear
+  intrinsics: authors
   camera_set: cams
   num_depths: 192
-  # DTU's 2-number depth line "425 2.5": [425, 425 + 2.5 * 1.06 * 192] as in training (dtu.yaml's reader)
+  # DTU's 2-number depth line "425 2.5": the authors test on the last of their np.arange hypotheses,
+  # [425, 425 + 2.5 * 1.06 * 191] = [425, 931.15] (training spans 192 intervals: 933.8)
   interval_scale: 1.06
+  depth_end: arange
 train_options: {}
 eval_options: {}
 generator: null

@@ -1,4 +1,5 @@
-# ETH3D high-res training scenes in the MVSNet evaluation layout: resized to fit 1600x2432 (H, W), 11 views.
+# ETH3D high-res training scenes in the MVSNet evaluation layout, as the paper tests (following MVSFormer++): 11
+# views resized to exactly 1600x2432 (H, W), dynamic fusion with confidence 0.5 for every scene (conf/fusion/eth3d).
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
 dataset:
@@ -14,7 +15,10 @@ eval_batch_size: 1
 num_workers: 4
 seed: ${seed}
 options:
-  max_size: [1600, 2432]
+  max_size: null
+  image_size: [1600, 2432]
+  interpolation: linear
+  intrinsics: authors
   camera_set: cams
   num_depths: 192
 train_options: {}

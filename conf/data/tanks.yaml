@@ -1,6 +1,7 @@
-# Tanks-and-Temples in the MVSNet evaluation layout ({subset}/{scene}/images, cams or cams_1, pair.txt): 1920x1080
-# centre-cropped to 1920x1024 (cy -= 28). The intermediate set needs the short-range cameras (cams_1); the advanced
-# set: test_scans=${pkg_path:data/lists/tanks/advanced.txt} (its mapping entry below picks cams).
+# Tanks-and-Temples in the MVSNet evaluation layout ({subset}/{scene}/images, cams_1, pair.txt, new_pair.txt), as the
+# authors test: 21 views of 1920x1080 centre-cropped to 1920x1024 (cy -= 28), short-range cameras (cams_1) for both
+# sets, the network's sources from new_pair.txt where it exists (fusion checks pair.txt's). The advanced set:
+# test_scans=${pkg_path:data/lists/tanks/advanced.txt}.
 _target_: mvsmamba.data.datamodule.MVSDataModule
 root: ???
 dataset:
@@ -18,9 +19,10 @@ seed: ${seed}
 options:
   crop_size: [1024, 1920]
   max_size: null
-  camera_set:
-    intermediate: cams_1
-    advanced: cams
+  # one folder for every scene, or per subset, e.g. {intermediate: cams_1, advanced: cams}
+  camera_set: cams_1
+  # "auto": new_pair.txt (MVSFormer's 20 candidate sources) where it exists; "pair.txt": always pair.txt
+  pair_file: auto
   num_depths: 192
 train_options: {}
 eval_options: {}

@@ -46,7 +46,7 @@ def test_dtu_raw_trains_high_resolution_crops_and_tests(compose_config, tmp_path
 def test_test_only_sets_predict_through_the_eval_task(compose_config, tmp_path, kind):
     if kind == "eth3d":
         root = write_eval_layout(tmp_path / kind, ["courtyard"], (128, 192), n_views=5, kind="eth3d")
-        data, scan = [f"data.root={root}", "data.test_scans=[courtyard]", "data.options.max_size=[128,192]"], "courtyard"
+        data, scan = [f"data.root={root}", "data.test_scans=[courtyard]", "data.options.image_size=[128,192]"], "courtyard"
     else:
         write_colmap_model(tmp_path / kind, n_views=5, image_size=(128, 192), seed=1)
         data, scan = [f"data.root={tmp_path / kind}", "data.options.max_size=192"], kind  # "." is named after its folder
@@ -83,7 +83,8 @@ def test_eval_writes_maps_fuses_them_and_a_rerun_skips_what_is_written(compose_c
     depth = read_pfm(folder / "depth_est" / "00000002.pfm")
     cam = read_cam_file(folder / "cams" / "00000002_cam.txt")
     assert depth.shape == (128, 192) and cam.intrinsic[0, 2] < 192  # K at the depth map's resolution
-    assert np.isfinite(depth).all() and (cam.depth_min, cam.depth_max) == pytest.approx((425.0, 933.8), abs=0.01)
+    # the authors' test range: the last of np.arange(425, ..., 2.5 * 1.06) over 192 hypotheses
+    assert np.isfinite(depth).all() and (cam.depth_min, cam.depth_max) == pytest.approx((425.0, 931.15), abs=0.01)
     assert (folder / "depth_est" / "00000002.png").is_file()
     record = json.loads((tmp_path / "out" / "results.json").read_text())
     assert record["fusion"]["scan1"]["points"] > 0 and record["fusion"]["scan1"]["fusion"]["method"] == "standard"

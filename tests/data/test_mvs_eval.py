@@ -18,7 +18,7 @@ from warping import warp_source
 N_VIEWS = 6
 DTU_SIZE, DTU_MAX = (120, 200), (96, 192)      # -> scale 0.8 -> 96x160 -> floored to 64x128
 TANKS_SIZE, TANKS_CROP = (128, 192), (64, 192)  # rows 32..96 kept, cy -= 32
-ETH_SIZE = (128, 192)                           # fits the default 1600x2432: no resize
+ETH_SIZE = (128, 192)                           # kept as it is (image_size=None)
 
 
 @pytest.fixture(scope="module")
@@ -38,13 +38,15 @@ def datasets(layouts):
         "dtu_test": DTUTestDataset(layouts["dtu_test"], ["scan1"], n_views=4, max_size=DTU_MAX),
         "tanks": TanksDataset(layouts["tanks"], ["intermediate/Family"], n_views=4, crop_size=TANKS_CROP,
                               camera_set="cams_1"),
-        "eth3d": ETH3DDataset(layouts["eth3d"], ["office"], n_views=4),
+        "eth3d": ETH3DDataset(layouts["eth3d"], ["office"], n_views=4, image_size=None),
     }
 
 
 def test_resize_rule_real_numbers():
+    # the authors' scale_mvs_input: DTU's 1200x1600 into their bounds
+    assert resized_size(1200, 1600, (864, 1152)) == (832, 1152)    # s = 0.72: 864 -> 832, 1152
+    assert resized_size(1200, 1600, (1200, 1600)) == (1152, 1600)  # no scaling, 1200 floored to 1152
     assert resized_size(1200, 1600, (832, 1152)) == (832, 1088)    # s = 832/1200; 1109.3 -> 1088
-    assert resized_size(1200, 1600, (1152, 1600)) == (1152, 1536)   # s = 0.96
     assert resized_size(4032, 6048, (1600, 2432)) == (1600, 2368)   # s = 1600/4032; 2400 -> 2368
     assert resized_size(1080, 1920, (4000, 4000)) == (1024, 1920)   # never upscaled, only floored
     K = np.array([[1000.0, 0.0, 960.0], [0.0, 1000.0, 540.0], [0.0, 0.0, 1.0]])
@@ -77,17 +79,21 @@ def test_dtu_test_resize_and_range(layouts, datasets):
     torch.testing.assert_close(s["proj_matrices"]["stage1"][0, 1, :2, :3],
                                torch.tensor(K[:2] / 8, dtype=torch.float32))
     torch.testing.assert_close(s["proj_matrices"]["stage4"][0, 0], torch.tensor(cam.extrinsic, dtype=torch.float32))
-    # 2-number line "425 2.5": MIN + INTERVAL * num_depths (* interval_scale)
-    torch.testing.assert_close(s["depth_values"], torch.tensor([425.0, 425.0 + 2.5 * 192]))
+    # 2-number line "425 2.5": the last of the authors' np.arange(192) hypotheses, MIN + INTERVAL * 191
+    torch.testing.assert_close(s["depth_values"], torch.tensor([425.0, 425.0 + 2.5 * 191]))
     scaled = DTUTestDataset(layouts["dtu_test"], ["scan1"], n_views=4, max_size=DTU_MAX, interval_scale=1.06,
                             num_depths=96)
-    torch.testing.assert_close(scaled[1]["depth_values"], torch.tensor([425.0, 425.0 + 2.5 * 1.06 * 96]))
+    torch.testing.assert_close(scaled[1]["depth_values"], torch.tensor([425.0, 425.0 + 2.5 * 1.06 * 95]))
+    spanned = DTUTestDataset(layouts["dtu_test"], ["scan1"], n_views=4, max_size=DTU_MAX, interval_scale=1.06,
+                             depth_end="span")  # as training: 192 intervals
+    torch.testing.assert_close(spanned[1]["depth_values"], torch.tensor([425.0, 425.0 + 2.5 * 1.06 * 192]))
 
 
 def test_defaults_table():
-    assert EVAL_DEFAULTS["dtu_test"] == {"n_views": 5, "max_size": (832, 1152), "crop_size": None}
+    assert EVAL_DEFAULTS["dtu_test"] == {"n_views": 5, "max_size": (864, 1152), "image_size": None,
+                                         "crop_size": None, "depth_end": "arange"}
     assert EVAL_DEFAULTS["tanks"]["crop_size"] == (1024, 1920) and EVAL_DEFAULTS["tanks"]["n_views"] == 21
-    assert EVAL_DEFAULTS["eth3d"]["max_size"] == (1600, 2432) and EVAL_DEFAULTS["eth3d"]["n_views"] == 11
+    assert EVAL_DEFAULTS["eth3d"]["image_size"] == (1600, 2432) and EVAL_DEFAULTS["eth3d"]["n_views"] == 11
 
 
 def test_tanks_crop_shifts_cy(layouts, datasets):

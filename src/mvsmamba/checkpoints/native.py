@@ -84,15 +84,19 @@ def load_network(path: PathOrDict, scan_backend: str | None = None) -> nn.Module
     return net.eval()
 
 
-def check_resumable(path: str | Path, net: nn.Module, network: Mapping[str, dict]) -> dict:
-    """Before a trainer resumes ``path``: it must be a native Lightning checkpoint with loop state whose weights fit
-    ``net`` and whose recorded network (if any) is ``network`` (the run's own, scan backend aside). Returns the
-    checkpoint's record (empty for older checkpoints); raises a one-line :class:`CheckpointError` otherwise."""
+def check_resumable(path: str | Path, net: nn.Module, network: Mapping[str, dict],
+                    needs_training_state: bool = True) -> dict:
+    """Before a trainer resumes ``path`` (or starts from its weights: ``needs_training_state=False``): it must be
+    a native checkpoint whose weights fit ``net``, whose recorded network (if any) is ``network`` (the run's own,
+    scan backend aside) and, to resume, with loop state. Returns the checkpoint's record (empty for older
+    checkpoints); raises a one-line :class:`CheckpointError` otherwise."""
     checkpoint = read_checkpoint(path, allow_pickle=True)
     kind, description = checkpoint_kind(checkpoint)
+    what = "ckpt_path" if needs_training_state else "init_from"
     if kind != "native":
-        hint = " (the authors' release: evaluate it with eval.py ckpt_format=official)" if kind == "official" else ""
-        raise CheckpointError(f"ckpt_path={path} cannot be resumed: it is {description}{hint}")
+        hint = (" (the authors' release: convert it with python -m mvsmamba.checkpoints convert)"
+                if kind == "official" else "")
+        raise CheckpointError(f"{what}={path} cannot be used: it is {description}{hint}")
     recorded = network_of(checkpoint)
     if recorded is not None:
         ignore = {"aggregation": ("scan_backend",)}
@@ -103,12 +107,12 @@ def check_resumable(path: str | Path, net: nn.Module, network: Mapping[str, dict
             diff.update({f"{part}.{k}": v for k, v in differences(ours, theirs).items()})
         if diff:
             raise CheckpointError(
-                f"ckpt_path={path} holds {describe_network(recorded, checkpoint[RECORD_KEY].get('choices'))}, "
+                f"{what}={path} holds {describe_network(recorded, checkpoint[RECORD_KEY].get('choices'))}, "
                 f"not the network this run configures ({describe_differences(diff, 'checkpoint')}): resume it with "
                 "the overrides it was trained with (its run folder's .hydra/overrides.yaml)")
     check_fits(net, native_state_dict(checkpoint, str(path)), [], str(path), _recorded_as(checkpoint),
                target="the configured network")
-    if "loops" not in checkpoint:
+    if needs_training_state and "loops" not in checkpoint:
         raise CheckpointError(f"ckpt_path={path} holds weights but no training state (a converted or exported "
-                              "checkpoint): evaluate it with eval.py, or fine-tune from its weights")
+                              "checkpoint): evaluate it with eval.py, or start from its weights with init_from=")
     return dict(checkpoint.get(RECORD_KEY) or {})

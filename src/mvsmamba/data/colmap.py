@@ -30,7 +30,7 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file
-from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources, build_proj_matrices, view_pair_score
+from mvsmamba.data.sample import resized_intrinsics, SIZE_MULTIPLE, best_sources, build_proj_matrices, view_pair_score
 
 __all__ = [
     "CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoint", "ColmapModel", "MVSScene",
@@ -362,13 +362,12 @@ def output_size(height: int, width: int, max_size: int | None) -> tuple[int, int
 
 
 def _resize_K(K_corner: np.ndarray, size: tuple[int, int], new: tuple[int, int]) -> np.ndarray:
-    """Corner-convention K at ``size`` (H, W) -> the project's pixel-centre K at ``new`` (H, W)."""
+    """Corner-convention K at ``size`` (H, W) -> the project's pixel-centre K at ``new`` (H, W), by the exact
+    pixel-centre mapping (your photos are not tied to a released checkpoint's convention)."""
     K = K_corner.copy()
-    K[0] *= new[1] / size[1]
-    K[1] *= new[0] / size[0]
     K[0, 2] -= 0.5
     K[1, 2] -= 0.5
-    return K
+    return resized_intrinsics(K, size, new, "exact")
 
 
 # ---------------------------------------------------------------------------------------- scenes
@@ -377,7 +376,8 @@ def _resize_K(K_corner: np.ndarray, size: tuple[int, int], new: tuple[int, int])
 @dataclass
 class MVSScene:
     """One scene ready for MVS: per view (V) the image path, K (3, 3) at ``size``, world->camera (4, 4),
-    depth range (2,); pairs as in pair.txt; ``size`` = (H, W) of the network images; ``file_size`` the files'."""
+    depth range (2,); pairs as in pair.txt, by position; ``size`` = (H, W) of the network images; ``file_size`` the
+    files'."""
 
     names: list[str]
     paths: list[Path]
@@ -387,6 +387,11 @@ class MVSScene:
     pairs: list[tuple[int, list[tuple[int, float]]]]
     size: tuple[int, int]
     file_size: tuple[int, int]
+    #: the view id of each position, which outputs are named by (known poses: the cam files' numbers)
+    ids: list[int] | None = None
+
+    def view_id(self, position: int) -> int:
+        return position if self.ids is None else self.ids[position]
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -491,23 +496,40 @@ def known_pose_scores(extrinsics: np.ndarray, K: np.ndarray, depth_ranges: np.nd
     return scores
 
 
+def _known_pose_views(image_dir: Path, cam_dir: Path) -> tuple[list[str], list[int]]:
+    """The image names and view ids of a known-pose scene: one view per camera file and image. Ids are the numbers
+    of MVSNet-style names (``00000005.jpg`` is view 5), else the position in name order; a camera file without
+    its image, or an image without its camera file, is an error naming the file."""
+    images = {Path(name).stem: name for name in _disk_images(image_dir)}
+    cams = sorted(p.name[: -len("_cam.txt")] for p in cam_dir.glob("*_cam.txt")) if cam_dir.is_dir() else []
+    for stem in cams:
+        if stem not in images:
+            raise MVSDataError(f"{cam_dir / (stem + '_cam.txt')}: its image {image_dir / stem}.* is missing "
+                               f"(one of {', '.join(sorted(IMAGE_SUFFIXES))})")
+    for stem, name in images.items():
+        if stem not in cams:
+            raise MVSDataError(f"{cam_dir / (stem + '_cam.txt')}: no camera file for image {name!r} (cams/ must hold "
+                               "one per image)")
+    stems = sorted(images)
+    ids = [int(stem) for stem in stems] if all(stem.isdigit() for stem in stems) else list(range(len(stems)))
+    return [images[stem] for stem in stems], ids
+
+
 def known_pose_scene(scene: str | Path, max_size: int | None = None, n_sources: int = 10,
                      num_depths: int = 192) -> MVSScene:
     """An :class:`MVSScene` from ``scene/images/*`` and ``scene/cams/{stem}_cam.txt`` (K for the image file's size,
-    pixel centres at integers); pairs from ``scene/pair.txt`` (ids = images in name order) or
+    pixel centres at integers); pairs from ``scene/pair.txt`` (in view ids: see :func:`_known_pose_views`) or
     :func:`known_pose_scores`. A 2-number depth line gives max = min + interval * ``num_depths``."""
     scene = Path(scene)
     image_dir, cam_dir = scene / "images", scene / "cams"
     if not image_dir.is_dir():
         raise FileNotFoundError(f"{image_dir}: image folder not found")
-    names = _disk_images(image_dir)
+    names, ids = _known_pose_views(image_dir, cam_dir)
     if len(names) < 2:
         raise MVSDataError(f"{image_dir}: {len(names)} image(s), MVS needs at least 2")
     cams, file_size = [], None
     for name in names:
         cam_file = cam_dir / f"{Path(name).stem}_cam.txt"
-        if not cam_file.is_file():
-            raise MVSDataError(f"{cam_file}: no camera file for image {name!r} (cams/ must hold one per image)")
         cam = read_cam_file(cam_file)
         h, w = _image_size(image_dir / name)
         file_size = file_size or (h, w)
@@ -535,14 +557,17 @@ def known_pose_scene(scene: str | Path, max_size: int | None = None, n_sources: 
     ranges = np.array([r for _, r in cams])
     pair_path = scene / "pair.txt"
     if pair_path.is_file():
-        pairs = read_pair_file(pair_path)
-        bad = [v for ref, srcs in pairs for v in (ref, *(s for s, _ in srcs)) if not 0 <= v < len(names)]
+        position = {view: i for i, view in enumerate(ids)}
+        listed = read_pair_file(pair_path)
+        bad = [v for ref, srcs in listed for v in (ref, *(s for s, _ in srcs)) if v not in position]
         if bad:
-            raise MVSDataError(f"{pair_path}: view id {bad[0]} is not among the {len(names)} images (ids = images "
-                               f"in name order)")
+            known = "the numbers of the camera files" if ids != list(range(len(ids))) else "images in name order"
+            raise MVSDataError(f"{pair_path}: view {bad[0]} has no camera file and image in {scene} (view ids: "
+                               f"{known}, {ids[0]}..{ids[-1]})")
+        pairs = [(position[ref], [(position[s], score) for s, score in srcs]) for ref, srcs in listed]
     else:
         pairs = best_sources(known_pose_scores(E, K, ranges, file_size), min(n_sources, len(names) - 1))
-    return MVSScene(names, [image_dir / n for n in names], K_out, E, ranges, pairs, size, file_size)
+    return MVSScene(names, [image_dir / n for n in names], K_out, E, ranges, pairs, size, file_size, ids)
 
 
 # --------------------------------------------------------------------------------------- dataset
@@ -590,7 +615,8 @@ class ColmapDataset(Dataset):
 
     def sample_key(self, idx: int) -> tuple[str, int]:
         """(scan name as in the samples' ``scan``, reference view id) of sample ``idx``, without reading it."""
-        return self.scan_name(self.samples[idx][0]), self.samples[idx][1]
+        scan, ref, _ = self.samples[idx]
+        return self.scan_name(scan), self.scenes[scan].view_id(ref)
 
     def scan_name(self, scan: str) -> str:
         """The name outputs use: the folder's own name for the root scene "."."""
@@ -600,7 +626,8 @@ class ColmapDataset(Dataset):
         """The scan's whole pair list (every scored source, e.g. the 10 that fusion checks); ``scan`` as in
         :meth:`sample_key`."""
         folder = next(key for key in self.scenes if self.scan_name(key) == scan)
-        return self.scenes[folder].pairs
+        sc = self.scenes[folder]
+        return [(sc.view_id(ref), [(sc.view_id(s), score) for s, score in srcs]) for ref, srcs in sc.pairs]
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -626,8 +653,8 @@ class ColmapDataset(Dataset):
             "proj_matrices": build_proj_matrices(sc.extrinsics[views], sc.K[views]),
             "depth_values": torch.tensor(sc.depth_ranges[ref], dtype=torch.float32),
             "scan": name,
-            "ref_view": ref,
-            "src_views": torch.tensor(srcs, dtype=torch.long),
-            "filename": f"{name}/{ref:08d}",
+            "ref_view": sc.view_id(ref),
+            "src_views": torch.tensor([sc.view_id(s) for s in srcs], dtype=torch.long),
+            "filename": f"{name}/{sc.view_id(ref):08d}",
             "image_name": sc.names[ref],
         }

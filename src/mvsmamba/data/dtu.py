@@ -153,16 +153,27 @@ class DTUTrainDataset(Dataset):
         self._ranked = {ref: [s for s, _ in sorted(srcs, key=lambda p: -p[1])] for ref, srcs in self.pairs}
 
         first = dtu_paths(self.root, self.scans[0], self.pairs[0][0], self.lights[0])
+        first_depth = read_pfm(first["depth"])
         if self.raw:
             height, width = self.raw_crop
             check_image_size(height, width, f"raw_crop {list(self.raw_crop)}")
             centre_crop(read_image(first["raw_image"]), height, width, str(first["raw_image"]))
-            centre_crop(read_pfm(first["depth"]), height, width, str(first["depth"]))
+            centre_crop(first_depth, height, width, str(first["depth"]))
         else:
             height, width = read_image(first["image"]).shape[:2]
             check_image_size(height, width, str(first["image"]))
-            raw_to_image(read_pfm(first["depth"]), height, width, str(first["depth"]))
+            raw_to_image(first_depth, height, width, str(first["depth"]))
         self.image_size = (height, width)
+        #: (H, W) of every raw depth map and mask: one camera rig, one sensor (real DTU: 1200x1600)
+        self.raw_size = first_depth.shape[:2]
+
+    def _raw_sized(self, raw: np.ndarray, path: Path, what: str) -> np.ndarray:
+        """``raw`` if it has the data set's raw size; a map of another size would be cropped out of place."""
+        if raw.shape[:2] != self.raw_size:
+            raise MVSDataError(f"{path}: {what} is {raw.shape[1]}x{raw.shape[0]} (WxH), the data set's raw maps "
+                               f"are {self.raw_size[1]}x{self.raw_size[0]} (first: view {self.pairs[0][0]} of "
+                               f"{self.scans[0]})")
+        return raw
 
     def sample_key(self, idx: int) -> tuple[str, int]:
         """(scan, reference view id) of sample ``idx``, without reading it."""
@@ -213,8 +224,10 @@ class DTUTrainDataset(Dataset):
             intrinsics.append(K)
 
         ref_paths = dtu_paths(self.root, scan, ref, light)
-        depth = prepare(read_depth_map(ref_paths["depth"]), str(ref_paths["depth"])) * np.float32(scale)
-        mask = prepare(read_mask(ref_paths["mask"]).astype(np.float32), str(ref_paths["mask"]))
+        raw_depth = self._raw_sized(read_depth_map(ref_paths["depth"]), ref_paths["depth"], "depth map")
+        raw_mask = self._raw_sized(read_mask(ref_paths["mask"]), ref_paths["mask"], "mask")
+        depth = prepare(raw_depth, str(ref_paths["depth"])) * np.float32(scale)
+        mask = prepare(raw_mask.astype(np.float32), str(ref_paths["mask"]))
         cam = self.cameras[ref]
         depth_max = cam.depth_min + cam.depth_interval * self.interval_scale * self.num_depths
         return {

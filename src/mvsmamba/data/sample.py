@@ -12,8 +12,8 @@ import torch
 
 from mvsmamba.data.io import MVSDataError
 
-__all__ = ["STAGE_SCALES", "SIZE_MULTIPLE", "stage_intrinsics", "build_proj_matrices", "multiscale",
-           "check_image_size"]
+__all__ = ["STAGE_SCALES", "SIZE_MULTIPLE", "RESIZE_CONVENTIONS", "stage_intrinsics", "build_proj_matrices",
+           "multiscale", "check_image_size", "resized_intrinsics"]
 
 STAGE_SCALES: dict[str, float] = {"stage1": 1 / 8, "stage2": 1 / 4, "stage3": 1 / 2, "stage4": 1.0}
 SIZE_MULTIPLE = 64
@@ -28,6 +28,38 @@ def stage_intrinsics(K_full: np.ndarray) -> dict[str, np.ndarray]:
         K[:2] *= s
         out[stage] = K
     return out
+
+
+def _scaled_by_ratio(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    K = K.copy()
+    K[0] *= sx
+    K[1] *= sy
+    return K
+
+
+def _scaled_about_pixel_centres(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    # a pixel centre at u maps to (u + 0.5) * s - 0.5 when the image is resampled by s (centres at integers)
+    K = _scaled_by_ratio(K, sx, sy)
+    K[0, 2] += 0.5 * sx - 0.5
+    K[1, 2] += 0.5 * sy - 0.5
+    return K
+
+
+#: how K follows an image resized by (sx, sy) = (new_w / w, new_h / h):
+#: "authors" scales the first two rows by the ratios (MVSNet's and the MVSMamba authors' test loaders; off by
+#: 0.5 (1 - s) px from the exact mapping, about 0.16 px for DTU's 1600x1200 -> 1152x832); "exact" maps pixel
+#: centres (cx' = (cx + 0.5) sx - 0.5)
+RESIZE_CONVENTIONS = {"authors": _scaled_by_ratio, "exact": _scaled_about_pixel_centres}
+
+
+def resized_intrinsics(K: np.ndarray, size: tuple[int, int], new_size: tuple[int, int],
+                       convention: str) -> np.ndarray:
+    """K (3, 3) of an image of ``size`` (H, W), pixel centres at integers -> K of the image resized to
+    ``new_size`` (H, W), by ``convention`` (:data:`RESIZE_CONVENTIONS`)."""
+    if convention not in RESIZE_CONVENTIONS:
+        raise ValueError(f"convention must be one of {sorted(RESIZE_CONVENTIONS)}, got {convention!r}")
+    return RESIZE_CONVENTIONS[convention](np.asarray(K, dtype=np.float64), new_size[1] / size[1],
+                                          new_size[0] / size[0])
 
 
 def build_proj_matrices(extrinsics, K_full) -> dict[str, torch.Tensor]:

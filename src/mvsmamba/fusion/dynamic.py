@@ -1,9 +1,10 @@
 """Dynamic consistency fusion (D2HC-RMVSNet's dynamic check, with MVSMamba's DTU and Tanks-and-Temples settings).
 
 Levels i in [first_level, end_level): a source agrees at level i if dist < i * dist_base px and
-|diff| < growth(i) * diff_base, growth = log10(max(i, 1.05)) on DTU and i on Tanks. A pixel is kept if at some
-level i at least i sources agree, or if at the last level at least ``end_level`` sources agree; the sources
-agreeing at the last level are averaged with the reference depth.
+|diff| < growth(i) * diff_base, growth = log10(max(i, 1.05)) on DTU and i on Tanks; diff is the depth difference
+in scene units, or relative to the reference depth (``relative_diff``, MVSFormer++'s ETH3D default). A pixel is
+kept if at some level i at least i sources agree, or if at the last level at least ``end_level`` sources agree; the
+sources agreeing at the last level are averaged with the reference depth.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ class DynamicFusion(ConsistencyFusion):
     def __init__(self, confidence_threshold: float = 0.55, first_level: int = 1, end_level: int = 11,
                  dist_base: float = 0.25, diff_base: float = 0.5, diff_growth: str = "log10",
                  keep_reference_above: float | None = 0.75, confidence: str = "final", source_chunk: int = 4,
-                 scene: str | None = None):
+                 scene: str | None = None, relative_diff: bool = False):
         super().__init__(confidence_threshold, keep_reference_above, confidence, source_chunk)
         if diff_growth not in DIFF_GROWTH:
             raise ValueError(f"diff_growth must be one of {sorted(DIFF_GROWTH)}, got {diff_growth!r}")
@@ -61,6 +62,7 @@ class DynamicFusion(ConsistencyFusion):
         self.first_level, self.end_level = int(first_level), int(end_level)
         self.dist_base, self.diff_base = float(dist_base), float(diff_base)
         self.diff_growth = diff_growth
+        self.relative_diff = bool(relative_diff)
         self.scene = scene
         levels = range(self.first_level, self.end_level)
         self.n_levels = len(levels)
@@ -73,8 +75,10 @@ class DynamicFusion(ConsistencyFusion):
         # both limits grow with the level: the first level passing both is the later of the two first levels
         dist_limits = torch.tensor(self.dist_limits, dtype=rep.dist.dtype, device=rep.dist.device)
         diff_limits = torch.tensor(self.diff_limits, dtype=rep.dist.dtype, device=rep.dist.device)
+        diff = rep.depth_diff / depth_ref.clamp_min(torch.finfo(depth_ref.dtype).tiny) if self.relative_diff \
+            else rep.depth_diff
         return torch.maximum(torch.bucketize(rep.dist, dist_limits, right=True),
-                             torch.bucketize(rep.depth_diff, diff_limits, right=True))
+                             torch.bucketize(diff, diff_limits, right=True))
 
     def keep(self, counts: torch.Tensor) -> torch.Tensor:
         levels = torch.arange(self.first_level, self.end_level, device=counts.device)
@@ -83,7 +87,7 @@ class DynamicFusion(ConsistencyFusion):
     def settings(self) -> dict:
         return {**super().settings(), "first_level": self.first_level, "end_level": self.end_level,
                 "dist_base": self.dist_base, "diff_base": self.diff_base, "diff_growth": self.diff_growth,
-                "scene": self.scene}
+                "relative_diff": self.relative_diff, "scene": self.scene}
 
 
 def dtu_dynamic_fusion(**overrides) -> DynamicFusion:

@@ -191,19 +191,30 @@ def resolve_checkpoint(cfg: DictConfig, run: dict | None = None) -> str | None:
     return str(find_resume_checkpoint(cfg.paths.log_dir, cfg.task_name, run or run_record(cfg)))
 
 
+def starting_point(cfg: DictConfig, model: L.LightningModule, ckpt_path: str | None) -> None:
+    """Check the checkpoint a run resumes (``ckpt_path``), or load the weights it starts from (``init_from``),
+    against the run's own network, and record which in the module's record."""
+    from mvsmamba.checkpoints import check_resumable, load_checkpoint_weights
+
+    if ckpt_path is not None:
+        theirs = check_resumable(ckpt_path, model.net, network_config(cfg))
+        model.record["run"]["resumed_from"] = str(ckpt_path)
+        log.info("resuming %s (written by %s)", ckpt_path, (theirs.get("run") or {}).get("output_dir", "an older run"))
+    elif cfg.get("init_from"):
+        check_resumable(cfg.init_from, model.net, network_config(cfg), needs_training_state=False)
+        load_checkpoint_weights(model, cfg.init_from)
+        model.record["run"]["initialised_from"] = str(cfg.init_from)
+        log.info("starting from the weights of %s (fresh optimizer and schedule)", cfg.init_from)
+
+
 def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Fit (validating every epoch), then evaluate the final weights on the test scans when cfg.test."""
-    from mvsmamba.checkpoints import check_resumable
-
     run = _start_run(cfg)
     ckpt_path = resolve_checkpoint(cfg, run)
     datamodule, model, trainer = build(cfg, run)
     n_params = sum(p.numel() for p in model.net.parameters())
     log.info("network: %s parameters", f"{n_params:,}")
-    if ckpt_path is not None:
-        theirs = check_resumable(ckpt_path, model.net, network_config(cfg))
-        model.record["run"]["resumed_from"] = str(ckpt_path)
-        log.info("resuming %s (written by %s)", ckpt_path, (theirs.get("run") or {}).get("output_dir", "an older run"))
+    starting_point(cfg, model, ckpt_path)
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
     if cfg.get("test"):
         trainer.test(model, datamodule=datamodule)
