@@ -96,19 +96,16 @@ def test_the_nn_conv1d_weight_layout_is_accepted():
 
 
 @needs_kernel
-def test_auto_runs_the_kernel_where_it_applies_and_torch_elsewhere(monkeypatch):
-    calls = []
-    original = conv_module._call
-    monkeypatch.setattr(conv_module, "_call",
-                        lambda function, *args: calls.append(function) or original(function, *args))
+def test_auto_runs_the_kernel_where_it_applies_and_torch_elsewhere(kernel_calls):
+    calls = kernel_calls
     x, weight, b = make()
     causal_conv1d(x, weight, b, "silu")
-    assert calls == ["forward"]
+    assert calls == [("causal_conv1d_forward_f32", 0)]
     for args in [(x.bfloat16(), weight.bfloat16(), b.bfloat16()),  # no bf16 kernel
                  make(width=17)]:  # wider than the kernel's buffers
         out = causal_conv1d(*args, activation="silu")
         torch.testing.assert_close(out.double(), reference(*[t.double() for t in args], "silu"), rtol=2e-2, atol=2e-2)
-    assert calls == ["forward"]
+    assert calls == [("causal_conv1d_forward_f32", 0)]
 
 
 def test_without_the_kernel_auto_falls_back_and_cpu_says_why(monkeypatch):

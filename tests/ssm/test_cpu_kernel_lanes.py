@@ -30,25 +30,10 @@ def test_the_build_is_the_one_asked_for():
     assert WIDTH in (0, 8, 16)
 
 
-@pytest.fixture
-def kernel_calls(monkeypatch):
-    """The kernel functions the scan called, with the status each returned."""
-    calls = []
-    original = scan_module._kernel_status
-
-    def spy(function, *args):
-        status = original(function, *args)
-        calls.append((function, status))
-        return status
-
-    monkeypatch.setattr(scan_module, "_kernel_status", spy)
-    return calls
-
-
 def lanes_ran(calls) -> bool:
     """Whether the lanes path computed a forward, which it must wherever the build has one."""
-    ran = ("forward_lanes_f32", 0) in calls
-    return ran if WIDTH else not ran and ("forward_f32", 0) in calls
+    ran = ("scan_forward_lanes_f32", 0) in calls
+    return ran if WIDTH else not ran and ("scan_forward_f32", 0) in calls
 
 
 @pytest.mark.parametrize("length", [1, 15, 16, 17, 64, 65, 203])
@@ -77,8 +62,8 @@ def test_shapes_the_lanes_do_not_take_fall_back_to_the_per_channel_loop(kernel_c
     per_group = WIDTH // 2 or 8
     inputs = make_inputs(dim=3 * per_group, length=40, d_state=16, groups=3)
     compare_backends(inputs, backend="cpu")
-    assert ("forward_f32", 0) in kernel_calls
-    assert ("forward_lanes_f32", 0) not in kernel_calls
+    assert ("scan_forward_f32", 0) in kernel_calls
+    assert ("scan_forward_lanes_f32", 0) not in kernel_calls
 
 
 def extreme_inputs():
@@ -164,7 +149,7 @@ def streamed_and_cached():
 
 def test_an_output_beyond_the_caches_is_streamed_to_the_same_values(kernel_calls):
     inputs, whole, first = streamed_and_cached()
-    assert kernel_calls.count(("forward_lanes_f32", 0) if WIDTH else ("forward_f32", 0)) == 2
+    assert kernel_calls.count(("scan_forward_lanes_f32", 0) if WIDTH else ("scan_forward_f32", 0)) == 2
     assert torch.equal(whole[:1], first)
     assert_matches(whole, scan_module.selective_scan_chunked(**inputs, delta_softplus=True), rel=2e-5, what="y")
 

@@ -61,6 +61,8 @@ class MVSMambaNet(nn.Module):
         if depth_values.dim() != 2 or depth_values.shape[0] != batch:
             raise ValueError(f"depth_values must be (B, D), got {tuple(depth_values.shape)}")
         near, far = depth_values[:, 0], depth_values[:, -1]
+        if torch.compiler.is_compiling():  # a check of values would break the graph; eager runs check them
+            return
         if not (torch.isfinite(depth_values).all() and (near > 0).all() and (far > near).all()):
             bad = int(torch.nonzero(~(torch.isfinite(near) & torch.isfinite(far) & (near > 0) & (far > near)))[0])
             raise ValueError(f"depth range of sample {bad} must satisfy 0 < min < max, got "

@@ -12,9 +12,9 @@ def _slices_apply(x: torch.Tensor, weight: torch.Tensor) -> bool:
     to its slow reference loop (its oneDNN test sizes a 5-D input by N*C*D*H, small for a few hypotheses), 3x slower
     for the whole regularizer here, while 2-D ones of batch D go to oneDNN. From batch 2 on PyTorch itself picks
     oneDNN, which is then 10-60 % faster than the slices."""
-    return (x.shape[0] == 1 and x.device.type == "cpu" and x.dtype == torch.float32 and weight.dtype == torch.float32
-            and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
-            and not torch.is_autocast_enabled("cpu"))
+    return (not torch.compiler.is_compiling() and x.shape[0] == 1 and x.device.type == "cpu"
+            and x.dtype == torch.float32 and weight.dtype == torch.float32 and torch.backends.mkldnn.is_available()
+            and torch.backends.mkldnn.enabled and not torch.is_autocast_enabled("cpu"))
 
 
 def _conv_slices(x: torch.Tensor, conv: nn.Conv3d, depth: int) -> torch.Tensor:

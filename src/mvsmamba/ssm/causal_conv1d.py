@@ -6,8 +6,8 @@ x (batch, channels, L), weight (channels, K), bias (channels,) or None, activati
 ``F.conv1d(x, weight[:, None], bias, padding=K - 1, groups=channels)[..., :L]`` followed by the activation.
 
 Backends: ``"cpu"``, one pass of the fused C++ kernel (``csrc/causal_conv1d_cpu.cpp``, forward and backward; the
-backward recomputes the pre-activation instead of keeping it), for CPU tensors computed in float32/float64 and
-K <= 16; ``"torch"``, plain PyTorch; ``"auto"`` (the default), the kernel where it applies and PyTorch otherwise.
+backward recomputes the pre-activation instead of keeping it; the operator ``mvsmamba::causal_conv1d_forward``), for
+CPU tensors computed in float32/float64 and K <= 16; ``"torch"``, plain PyTorch; ``"auto"`` (the default), the kernel where it applies and PyTorch otherwise.
 The computation runs in the widest dtype of x, weight and bias, and the output comes in x's: a bfloat16 x with the
 module's float32 weight (autocast) is convolved in float32 and rounded once, as mamba-ssm's kernel does.
 """
@@ -21,13 +21,12 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from mvsmamba.ssm import cpu_kernel
+from mvsmamba.ssm.cpu_kernel import ops as kernel_ops
 
 __all__ = ["ACTIVATIONS", "CONV_BACKENDS", "causal_conv1d"]
 
 ACTIVATIONS = (None, "silu")
 CONV_BACKENDS = ("auto", "cpu", "torch")
-_KERNEL_DTYPES = {torch.float32: "f32", torch.float64: "f64"}
-_KERNEL_MAX_WIDTH = 16  # the kernel's limit
 
 
 def causal_conv1d(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None, activation: Optional[str] = None, *,
@@ -42,11 +41,11 @@ def causal_conv1d(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None, acti
     if backend == "cpu" and not kernel:
         raise ValueError("causal_conv1d: backend 'cpu' needs the compiled kernel "
                          f"({cpu_kernel.unavailable_reason() or 'available'}), CPU tensors computed in float32 or "
-                         f"float64 and a kernel width of at most {_KERNEL_MAX_WIDTH}")
+                         f"float64 and a kernel width of at most {kernel_ops.MAX_WIDTH}")
     x_, weight_, bias_ = (None if t is None else t.to(dtype) for t in (x, weight, bias))
     if kernel:
-        out = _KernelConv.apply(x_.contiguous(), weight_.contiguous(), None if bias_ is None else bias_.contiguous(),
-                                silu)
+        out = kernel_ops.causal_conv1d(x_.contiguous(), weight_.contiguous(),
+                                       None if bias_ is None else bias_.contiguous(), silu)
     else:
         out = _torch_conv(x_, weight_, bias_)
         out = F.silu(out) if silu else out
@@ -74,8 +73,8 @@ def _check(x, weight, bias, activation, backend) -> Tensor:
 
 def _kernel_applies(tensors: list[Tensor], width: int, dtype: torch.dtype) -> bool:
     """tensors: x, weight and bias (if any); dtype: the one they are computed in."""
-    return (all(t.device.type == "cpu" for t in tensors) and dtype in _KERNEL_DTYPES and width <= _KERNEL_MAX_WIDTH
-            and tensors[0].shape[-1] > 0 and cpu_kernel.load() is not None)
+    return (all(t.device.type == "cpu" for t in tensors) and dtype in kernel_ops.DTYPES and width <= kernel_ops.MAX_WIDTH
+            and tensors[0].shape[-1] > 0 and cpu_kernel.available())
 
 
 def _torch_conv(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
@@ -93,36 +92,3 @@ def _torch_conv(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
     for j in range(1, width):
         out = torch.addcmul(out, padded[..., j:j + length], weight[:, j:j + 1])
     return out
-
-
-def _call(function: str, dtype: torch.dtype, *args) -> None:
-    """Run kernel function ``mvsmamba_causal_conv1d_<function>`` for ``dtype``, which must accept its arguments."""
-    status = cpu_kernel.call(f"mvsmamba_causal_conv1d_{function}_{_KERNEL_DTYPES[dtype]}", *args)
-    if status != 0:
-        raise RuntimeError(f"causal_conv1d: the cpu kernel's {function} refused its arguments (status {status})")
-
-
-class _KernelConv(torch.autograd.Function):
-    """forward(x (batch, channels, L), weight (channels, K), bias (channels,) or None, silu), all contiguous CPU
-    tensors of one dtype; the backward recomputes the pre-activation from the saved x."""
-
-    @staticmethod
-    def forward(ctx, x, weight, bias, silu):
-        batch, channels, length = x.shape
-        out = torch.empty_like(x)
-        _call("forward", x.dtype, x, weight, bias, out, batch, channels, length, weight.shape[1], bool(silu))
-        ctx.save_for_backward(x, weight, bias)
-        ctx.silu = silu
-        return out
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, grad_out):
-        x, weight, bias = ctx.saved_tensors
-        batch, channels, length = x.shape
-        grad_x = torch.empty_like(x)
-        grad_weight = x.new_empty(batch, channels, weight.shape[1])  # per batch element, summed below
-        grad_bias = None if bias is None else x.new_empty(batch, channels)
-        _call("backward", x.dtype, x, weight, bias, grad_out.to(x.dtype).contiguous(), grad_x, grad_weight, grad_bias,
-              batch, channels, length, weight.shape[1], bool(ctx.silu))
-        return grad_x, grad_weight.sum(0), None if bias is None else grad_bias.sum(0), None

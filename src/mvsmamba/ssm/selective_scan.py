@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from mvsmamba.ssm import _external, cpu_kernel
+from mvsmamba.ssm.cpu_kernel import ops as kernel_ops
 
 __all__ = [
     "BACKENDS",
@@ -436,85 +437,15 @@ def _shared_groups(B: Tensor, C: Tensor) -> int:
 # --------------------------------------------------------------------------------------------------------------------
 #
 # One pass over L per channel with its N states in registers, delta's bias and softplus, the D skip and the silu(z)
-# gate fused in (csrc/selective_scan_cpu.cpp). For the backward the forward keeps the state entering every chunk of
-# _KERNEL_CHUNK steps; the backward rescans one chunk at a time from there and walks it back, so memory is
-# (batch, dim, L / chunk, N) instead of (batch, dim, L, N).
-
-_KERNEL_CHUNK = 64
-_KERNEL_DTYPES = {torch.float32: "f32", torch.float64: "f64"}
-_KERNEL_MAX_STATE = 256  # the kernel's stack buffers
-
-
-def _kernel_status(function: str, *args) -> int:
-    """Call kernel function ``mvsmamba_scan_<function>`` (see :func:`cpu_kernel.call`) and return its status."""
-    return cpu_kernel.call(f"mvsmamba_scan_{function}", *args)
-
-
-def _kernel_call(name: str, dtype: torch.dtype, *args) -> None:
-    """Call kernel function ``name`` (forward/backward) for ``dtype``, which must accept its arguments."""
-    status = _kernel_status(f"{name}_{_KERNEL_DTYPES[dtype]}", *args)
-    if status != 0:
-        raise RuntimeError(f"selective_scan: the cpu kernel's {name} refused its arguments (status {status})")
-
-
-def _time_major(x: Tensor) -> Tensor:
-    """(batch, G, N, L) -> (batch, G, L, N), contiguous: the layout of the per-channel kernels."""
-    return x.transpose(-1, -2).contiguous()
-
-
-class _KernelScan(torch.autograd.Function):
-    """The whole scan on the C++ kernel: forward(u, delta, A, B, C, D, z, delta_bias, delta_softplus) with
-    u, delta, z (batch, dim, L), A (dim, N), B, C (batch, G, N, L), D, delta_bias (dim,) or None, all contiguous
-    and of one dtype -> y (batch, dim, L) and the last state (batch, dim, N).
-
-    The forward runs the kernel's channels-in-lanes path where it applies (float32, N = 16, whole vectors of
-    channels per group), which reads B and C as they are; the per-channel forward and the backward take them
-    time-major, (batch, G, L, N), transposed here when they run."""
-
-    @staticmethod
-    def forward(ctx, u, delta, A, B, C, D, z, delta_bias, delta_softplus):
-        batch, dim, length = u.shape
-        groups, d_state = B.shape[1], A.shape[1]
-        sizes = (batch, dim, length, d_state, groups, _KERNEL_CHUNK, bool(delta_softplus))
-        n_chunks = -(-length // _KERNEL_CHUNK)
-        checkpoints = u.new_empty(batch, dim, n_chunks, d_state) if any(ctx.needs_input_grad) else None
-        y = u.new_empty(batch, dim, length)
-        last_state = u.new_empty(batch, dim, d_state)
-        outputs = (y, last_state, checkpoints)
-        if u.dtype != torch.float32 or _kernel_status("forward_lanes_f32", u, delta, A, B, C, D, z, delta_bias,
-                                                      *outputs, *sizes) != 0:
-            _kernel_call("forward", u.dtype, u, delta, A, _time_major(B), _time_major(C), D, z, delta_bias,
-                         *outputs, *sizes)
-        ctx.save_for_backward(u, delta, A, B, C, D, z, delta_bias, checkpoints)
-        ctx.sizes = sizes
-        ctx.set_materialize_grads(False)
-        return y, last_state
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, grad_y, grad_last):
-        u, delta, A, B, C, D, z, delta_bias, checkpoints = ctx.saved_tensors
-        B_t, C_t = _time_major(B), _time_major(C)
-        batch, dim, _, d_state = ctx.sizes[:4]
-        grad_y = u.new_zeros(u.shape) if grad_y is None else grad_y.to(u.dtype).contiguous()
-        grad_last = None if grad_last is None else grad_last.to(u.dtype).contiguous()
-        grad_u, grad_delta = torch.empty_like(u), torch.empty_like(u)
-        grad_A = u.new_empty(batch, dim, d_state)  # per batch element, summed below (as grad_D, grad_delta_bias)
-        grad_B_t, grad_C_t = torch.empty_like(B_t), torch.empty_like(C_t)
-        grad_D = None if D is None else u.new_empty(batch, dim)
-        grad_z = None if z is None else torch.empty_like(z)
-        grad_bias = None if delta_bias is None else u.new_empty(batch, dim)
-        _kernel_call("backward", u.dtype, u, delta, A, B_t, C_t, D, z, delta_bias, checkpoints, grad_y, grad_last,
-                     grad_u, grad_delta, grad_A, grad_B_t, grad_C_t, grad_D, grad_z, grad_bias, *ctx.sizes)
-        return (grad_u, grad_delta, grad_A.sum(0), grad_B_t.transpose(-1, -2), grad_C_t.transpose(-1, -2),
-                None if D is None else grad_D.sum(0), grad_z,
-                None if delta_bias is None else grad_bias.sum(0), None)
-
+# gate fused in (csrc/selective_scan_cpu.cpp), called as the operator mvsmamba::selective_scan_forward
+# (cpu_kernel/ops.py). For the backward the forward keeps the state entering every chunk of 64 steps; the backward
+# rescans one chunk at a time from there and walks it back, so memory is (batch, dim, L / chunk, N) instead of
+# (batch, dim, L, N).
 
 def _kernel_applies(u: Tensor, A: Tensor, dtype: torch.dtype) -> bool:
     """True when the C++ kernel can run these arguments (CPU, float32/64 compute, N within its buffers)."""
-    return (u.device.type == "cpu" and dtype in _KERNEL_DTYPES and A.shape[1] <= _KERNEL_MAX_STATE
-            and cpu_kernel.load() is not None)
+    return (u.device.type == "cpu" and dtype in kernel_ops.DTYPES and A.shape[1] <= kernel_ops.MAX_STATE
+            and cpu_kernel.available())
 
 
 def selective_scan_cpu(
@@ -543,9 +474,9 @@ def selective_scan_cpu(
         return None if x is None else x.to(dtype).contiguous()
 
     groups = _shared_groups(B, C)
-    y, last_state = _KernelScan.apply(ready(u), ready(delta), ready(A), ready(_grouped(B, groups)),
-                                      ready(_grouped(C, groups)), ready(D), ready(z), ready(delta_bias),
-                                      delta_softplus)
+    y, last_state = kernel_ops.selective_scan(ready(u), ready(delta), ready(A), ready(_grouped(B, groups)),
+                                              ready(_grouped(C, groups)), ready(D), ready(z), ready(delta_bias),
+                                              delta_softplus)
     y = y.to(u.dtype)
     return (y, last_state) if return_last_state else y
 

@@ -33,7 +33,7 @@ try:
 except ImportError:  # Windows: builds are not serialised between processes
     fcntl = None
 
-__all__ = ["KernelUnavailableWarning", "SOURCES", "build", "cache_dir", "call", "lanes_width", "library_path",
+__all__ = ["KernelUnavailableWarning", "SOURCES", "available", "build", "cache_dir", "call", "lanes_width", "library_path",
            "load", "pointer", "unavailable_reason", "verify"]
 
 _CSRC = Path(__file__).resolve().parent.parent / "csrc"
@@ -219,6 +219,13 @@ def _load() -> tuple[Optional[ctypes.CDLL], Optional[str]]:
 def load() -> Optional[ctypes.CDLL]:
     """The loaded kernel library, or None when it cannot be built or is disabled (see :func:`unavailable_reason`)."""
     return _load()[0]
+
+
+@torch.compiler.assume_constant_result
+def available() -> bool:
+    """Whether the kernel is loaded: :func:`load` is not None (a constant to ``torch.compile``, which does not trace
+    into the build)."""
+    return load() is not None
 
 
 def unavailable_reason() -> Optional[str]:
