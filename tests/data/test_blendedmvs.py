@@ -50,7 +50,7 @@ def test_sample_contract(val_set):
     for stage, div in {"stage1": 8, "stage2": 4, "stage3": 2, "stage4": 1}.items():
         assert s["proj_matrices"][stage].shape == (4, 2, 4, 4)
         assert s["depth"][stage].shape == (H // div, W // div) == s["mask"][stage].shape
-    assert s["src_views"].shape == (3,) and s["filename"] == f"{s['scan']}/{s['ref_view']:08d}"
+    assert s["src_views"].shape == (3,) and s["filename"].format("depth_est") == f"{s['scan']}/depth_est/{s['ref_view']:08d}"
     assert s["mask"]["stage4"].mean() > 0.9
 
 

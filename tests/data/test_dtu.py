@@ -57,7 +57,7 @@ def test_sample_contract(root, val_set):
     pairs = dict(read_pair_file(root / "Cameras" / "pair.txt"))
     assert (scan, light) == ("scan1", 1) and ref == 2
     assert sample["src_views"].dtype == torch.long and sample["src_views"].tolist() == [s for s, _ in pairs[ref][:4]]
-    assert sample["filename"] == f"scan1/{ref:08d}"
+    assert sample["filename"] == f"scan1/{{}}/{ref:08d}"
     cam = read_cam_file(root / "Cameras" / "train" / f"{ref:08d}_cam.txt")
     torch.testing.assert_close(full[0, 1, :2, :3].double(), torch.from_numpy(cam.intrinsic[:2] * 4), rtol=1e-6,
                                atol=1e-4)

@@ -23,8 +23,8 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
-from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
-from mvsmamba.data.sample import build_proj_matrices, check_image_size
+from mvsmamba.data.sample import check_image_size, make_sample
+from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours
 
 __all__ = ["BlendedMVSDataset", "blendedmvs_paths", "NORMALISED_DEPTH_MIN"]
 
@@ -188,15 +188,6 @@ class BlendedMVSDataset(Dataset):
         cam = self.cameras[scan][ref]
         mask = ((raw >= cam.depth_min) & (raw <= cam.depth_max)).astype(np.float32)
         depth = raw * np.float32(scale)
-        return {
-            "imgs": torch.stack(imgs).contiguous(),
-            "proj_matrices": build_proj_matrices(np.stack(extrinsics), np.stack(intrinsics)),
-            "depth_values": torch.tensor([cam.depth_min * scale, cam.depth_max * scale], dtype=torch.float32),
-            "depth": stage_tensors(depth),
-            "mask": stage_tensors(mask),
-            "depth_scale": float(scale),
-            "scan": scan,
-            "ref_view": ref,
-            "src_views": torch.tensor(src_views, dtype=torch.long),
-            "filename": f"{scan}/{ref:08d}",
-        }
+        return make_sample(imgs, np.stack(extrinsics), np.stack(intrinsics),
+                           (cam.depth_min * scale, cam.depth_max * scale), scan, ref, src_views, depth=depth,
+                           mask=mask, source=str(depth_path), depth_scale=float(scale))

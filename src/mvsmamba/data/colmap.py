@@ -30,7 +30,7 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file
-from mvsmamba.data.sample import resized_intrinsics, SIZE_MULTIPLE, best_sources, build_proj_matrices, view_pair_score
+from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources, make_sample, resized_intrinsics, view_pair_score
 
 __all__ = [
     "CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoint", "ColmapModel", "MVSScene",
@@ -648,13 +648,6 @@ class ColmapDataset(Dataset):
             imgs.append(torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1))
         # "." (root itself) is named after the folder, so that outputs of several roots do not collide
         name = self.scan_name(scan)
-        return {
-            "imgs": torch.stack(imgs).contiguous(),
-            "proj_matrices": build_proj_matrices(sc.extrinsics[views], sc.K[views]),
-            "depth_values": torch.tensor(sc.depth_ranges[ref], dtype=torch.float32),
-            "scan": name,
-            "ref_view": sc.view_id(ref),
-            "src_views": torch.tensor([sc.view_id(s) for s in srcs], dtype=torch.long),
-            "filename": f"{name}/{sc.view_id(ref):08d}",
-            "image_name": sc.names[ref],
-        }
+        return make_sample(imgs, sc.extrinsics[views], sc.K[views], tuple(sc.depth_ranges[ref]), name,
+                           sc.view_id(ref), [sc.view_id(s) for s in srcs], source=str(sc.paths[ref]),
+                           image_name=sc.names[ref])

@@ -22,8 +22,8 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_mask, read_pair_file, read_pfm
-from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours, stage_tensors
-from mvsmamba.data.sample import build_proj_matrices, check_image_size
+from mvsmamba.data.sample import check_image_size, make_sample
+from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours
 
 __all__ = ["DTUTrainDataset", "centre_crop", "raw_to_image", "dtu_paths", "cam_path"]
 
@@ -230,15 +230,5 @@ class DTUTrainDataset(Dataset):
         mask = prepare(raw_mask.astype(np.float32), str(ref_paths["mask"]))
         cam = self.cameras[ref]
         depth_max = cam.depth_min + cam.depth_interval * self.interval_scale * self.num_depths
-        return {
-            "imgs": torch.stack(imgs).contiguous(),
-            "proj_matrices": build_proj_matrices(np.stack(extrinsics), np.stack(intrinsics)),
-            "depth_values": torch.tensor([cam.depth_min * scale, depth_max * scale], dtype=torch.float32),
-            "depth": stage_tensors(depth),
-            "mask": stage_tensors(mask),
-            "scan": scan,
-            "light": light,
-            "ref_view": ref,
-            "src_views": torch.tensor(src_views, dtype=torch.long),
-            "filename": f"{scan}/{ref:08d}",
-        }
+        return make_sample(imgs, np.stack(extrinsics), np.stack(intrinsics), (cam.depth_min * scale, depth_max * scale),
+                           scan, ref, src_views, depth=depth, mask=mask, source=str(ref_paths["depth"]), light=light)

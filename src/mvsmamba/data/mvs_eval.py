@@ -36,7 +36,7 @@ import torch
 from torch.utils.data import Dataset
 
 from mvsmamba.data.io import Camera, MVSDataError, read_cam_file, read_image, read_pair_file
-from mvsmamba.data.sample import SIZE_MULTIPLE, build_proj_matrices, check_image_size, resized_intrinsics
+from mvsmamba.data.sample import SIZE_MULTIPLE, check_image_size, make_sample, resized_intrinsics
 
 __all__ = ["EVAL_DEFAULTS", "INTERPOLATIONS", "MVSEvalDataset", "DTUTestDataset", "TanksDataset", "ETH3DDataset",
            "prepare_view", "resized_size", "depth_range"]
@@ -265,15 +265,8 @@ class MVSEvalDataset(Dataset):
             intrinsics.append(K)
         depth_min, depth_max = depth_range(self.cameras[scan][ref], self.num_depths, self.interval_scale,
                                            self.depth_end)
-        return {
-            "imgs": torch.stack(imgs).contiguous(),
-            "proj_matrices": build_proj_matrices(np.stack(extrinsics), np.stack(intrinsics)),
-            "depth_values": torch.tensor([depth_min, depth_max], dtype=torch.float32),
-            "scan": scan,
-            "ref_view": ref,
-            "src_views": torch.tensor(src_views, dtype=torch.long),
-            "filename": f"{scan}/{{}}/{ref:08d}",
-        }
+        return make_sample(imgs, np.stack(extrinsics), np.stack(intrinsics), (depth_min, depth_max), scan, ref,
+                           src_views, source=str(self.image_path(scan, ref)))
 
 
 def _size(size) -> tuple[int, int] | None:

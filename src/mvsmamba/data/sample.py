@@ -1,10 +1,13 @@
-"""Building the network's inputs from parsed cameras, depths and masks (shared by every layout parser).
+"""The sample every data set yields (:class:`Sample`, built by :func:`make_sample` alone) and the pieces it is made
+of: per-stage cameras, multi-scale maps, the size rule, camera scaling on resize, view selection.
 
 Stages follow the cascade: ``stage1`` is 1/8 of the image size (coarsest), ``stage2`` 1/4, ``stage3`` 1/2,
-``stage4`` full size.
+``stage4`` full size. The contract is written out in docs/architecture.md.
 """
 
 from __future__ import annotations
+
+from typing import Any, Sequence, TypedDict
 
 import cv2
 import numpy as np
@@ -12,8 +15,8 @@ import torch
 
 from mvsmamba.data.io import MVSDataError
 
-__all__ = ["STAGE_SCALES", "SIZE_MULTIPLE", "RESIZE_CONVENTIONS", "stage_intrinsics", "build_proj_matrices",
-           "multiscale", "check_image_size", "resized_intrinsics"]
+__all__ = ["STAGE_SCALES", "SIZE_MULTIPLE", "RESIZE_CONVENTIONS", "Sample", "make_sample", "stage_intrinsics",
+           "build_proj_matrices", "multiscale", "check_image_size", "resized_intrinsics"]
 
 STAGE_SCALES: dict[str, float] = {"stage1": 1 / 8, "stage2": 1 / 4, "stage3": 1 / 2, "stage4": 1.0}
 SIZE_MULTIPLE = 64
@@ -90,6 +93,81 @@ def multiscale(x: np.ndarray) -> dict[str, np.ndarray]:
     h, w = x.shape[:2]
     return {stage: (cv2.resize(x, (int(w * s), int(h * s)), interpolation=cv2.INTER_NEAREST) if s < 1 else x.copy())
             for stage, s in STAGE_SCALES.items()}
+
+
+class Sample(TypedDict, total=False):
+    """One multi-view sample, reference view first (V views, H x W pixels, stage s at 1/8, 1/4, 1/2, 1 of H x W).
+
+    Always: ``imgs`` float32 (V, 3, H, W) in [0, 1]; ``proj_matrices`` {stage: float32 (V, 2, 4, 4)}, ``[:, 0]``
+    world -> camera, ``[:, 1, :3, :3]`` K at the stage's size, ``[:, 1, 3, 3] = 1``; ``depth_values`` float32 (2,)
+    [near, far] in the cameras' unit (mm on DTU); ``scan`` str; ``ref_view`` int; ``src_views`` int64 (V - 1,);
+    ``filename`` "{scan}/{}/{ref:08d}" (format with a folder name, e.g. "depth_est"). With ground truth:
+    ``depth`` {stage: float32 (H_s, W_s)} in the same unit, 0 where unknown, and ``mask`` {stage: float32
+    (H_s, W_s)} 1 where the depth counts. Layout extras: ``light`` (DTU), ``depth_scale`` (BlendedMVS),
+    ``image_name`` (COLMAP).
+    """
+
+    imgs: torch.Tensor
+    proj_matrices: dict[str, torch.Tensor]
+    depth_values: torch.Tensor
+    scan: str
+    ref_view: int
+    src_views: torch.Tensor
+    filename: str
+    depth: dict[str, torch.Tensor]
+    mask: dict[str, torch.Tensor]
+    light: int
+    depth_scale: float
+    image_name: str
+
+
+#: the layout-specific keys a sample may carry besides the contract's
+SAMPLE_EXTRAS = ("light", "depth_scale", "image_name")
+
+
+def _stage_maps(x: np.ndarray) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in multiscale(x).items()}
+
+
+def make_sample(imgs: Sequence[torch.Tensor] | torch.Tensor, extrinsics: np.ndarray, intrinsics: np.ndarray,
+                depth_range: tuple[float, float], scan: str, ref_view: int, src_views: Sequence[int],
+                depth: np.ndarray | None = None, mask: np.ndarray | None = None, source: str = "sample",
+                **extras: Any) -> Sample:
+    """The :class:`Sample` of views ``imgs`` ((3, H, W) each, or (V, 3, H, W)), their world -> camera
+    ``extrinsics`` (V, 4, 4) and full-size ``intrinsics`` (V, 3, 3), the reference's ``depth_range`` and, with
+    ground truth, its ``depth`` and ``mask`` (H, W) maps; checked here, for every data set (``source`` names the
+    sample in errors)."""
+    imgs = torch.stack(list(imgs)) if not isinstance(imgs, torch.Tensor) else imgs
+    views = 1 + len(src_views)
+    if imgs.dim() != 4 or imgs.shape[:2] != (views, 3) or imgs.dtype != torch.float32:
+        raise MVSDataError(f"{source}: images must be float32 ({views}, 3, H, W), got {tuple(imgs.shape)} "
+                           f"{imgs.dtype}")
+    height, width = imgs.shape[2:]
+    check_image_size(height, width, source)
+    near, far = (float(v) for v in depth_range)
+    if not (np.isfinite(near) and np.isfinite(far) and 0 < near < far):
+        raise MVSDataError(f"{source}: depth range [{near:g}, {far:g}] must satisfy 0 < min < max")
+    unknown = set(extras) - set(SAMPLE_EXTRAS)
+    if unknown:
+        raise ValueError(f"make_sample: unknown sample keys {sorted(unknown)} (known extras: {SAMPLE_EXTRAS})")
+    sample: Sample = {
+        "imgs": imgs.contiguous(),
+        "proj_matrices": build_proj_matrices(np.asarray(extrinsics), np.asarray(intrinsics)),
+        "depth_values": torch.tensor([near, far], dtype=torch.float32),
+        "scan": scan,
+        "ref_view": int(ref_view),
+        "src_views": torch.tensor([int(v) for v in src_views], dtype=torch.long),
+        "filename": f"{scan}/{{}}/{int(ref_view):08d}",
+    }
+    for name, value in (("depth", depth), ("mask", mask)):
+        if value is None:
+            continue
+        if value.shape != (height, width):
+            raise MVSDataError(f"{source}: the {name} map is {value.shape[1]}x{value.shape[0]}, the images "
+                               f"{width}x{height}")
+        sample[name] = _stage_maps(value)
+    sample.update(extras)
+    return sample
 
 
 def check_image_size(height: int, width: int, source: str) -> None:

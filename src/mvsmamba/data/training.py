@@ -9,12 +9,6 @@ import torch
 from torch.utils.data import get_worker_info
 from torchvision.transforms import functional as TF
 
-from mvsmamba.data.sample import multiscale
-
-
-def stage_tensors(x: np.ndarray) -> dict[str, torch.Tensor]:
-    """(H, W) map -> ``stage1..stage4`` float32 tensors (nearest downsampling, see :func:`multiscale`)."""
-    return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in multiscale(x).items()}
 
 
 class SampleRandomness:

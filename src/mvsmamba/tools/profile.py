@@ -17,12 +17,12 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
+import numpy as np
 import torch
 
 from mvsmamba.training.callbacks.efficiency import peak_memory_gb
 from mvsmamba.utils.host_memory import retain_freed_memory
 from mvsmamba.models import MVSMambaNet
-from mvsmamba.models.mvsmamba import STAGES
 
 __all__ = ["AGGREGATION_CONFIGS", "AUTOCAST", "ENTRY_POINTS", "MODES", "build_net", "efficiency_profile",
            "measure_peak_memory", "retains_freed_memory", "synthetic_batch", "time_steps", "timed"]
@@ -55,26 +55,23 @@ def build_net(aggregation: str = "dm_sdm", overrides: Sequence[str] = ()) -> MVS
 def synthetic_batch(batch: int = 1, views: int = 5, height: int = 512, width: int = 640,
                     device: str | torch.device = "cpu") -> dict[str, torch.Tensor | dict[str, torch.Tensor]]:
     """Random images seen by rectified cameras 20 mm apart along x, with the per-stage cameras, depth range (mm) and
-    a ground-truth depth plane and mask per stage: the inputs and targets of one training/test batch."""
+    a ground-truth depth plane and mask per stage: the inputs and targets of one training/test batch, made of
+    samples of the data sets' own contract (:func:`~mvsmamba.data.sample.make_sample`)."""
+    from torch.utils.data import default_collate
+
+    from mvsmamba.data.sample import make_sample
+
     generator = torch.Generator().manual_seed(0)
-    imgs = torch.rand(batch, views, 3, height, width, generator=generator)
-    intrinsics = torch.tensor([[1.2 * width, 0, width / 2], [0, 1.2 * width, height / 2], [0, 0, 1.0]])
-    proj, depth_gt, mask = {}, {}, {}
-    for index, stage in enumerate(STAGES):
-        scale = 2.0 ** (index - len(STAGES) + 1)
-        cameras = torch.zeros(batch, views, 2, 4, 4)
-        cameras[:, :, 0] = torch.eye(4)
-        cameras[:, :, 0, 0, 3] = -20.0 * torch.arange(views, dtype=torch.float32)
-        cameras[:, :, 1, :3, :3] = intrinsics
-        cameras[:, :, 1, :2] *= scale
-        cameras[:, :, 1, 3, 3] = 1
-        proj[stage] = cameras.to(device)
-        size = (batch, int(height * scale), int(width * scale))
-        depth_gt[stage] = torch.full(size, 700.0, device=device)
-        mask[stage] = torch.ones(size, device=device)
-    depth_values = torch.tensor([[425.0, 935.0]]).repeat(batch, 1)
-    return {"imgs": imgs.to(device), "proj_matrices": proj, "depth_values": depth_values.to(device),
-            "depth": depth_gt, "mask": mask}
+    K = np.array([[1.2 * width, 0, width / 2], [0, 1.2 * width, height / 2], [0, 0, 1.0]])
+    extrinsics = np.repeat(np.eye(4)[None], views, axis=0)
+    extrinsics[:, 0, 3] = -20.0 * np.arange(views)
+    samples = [make_sample(torch.rand(views, 3, height, width, generator=generator), extrinsics,
+                           np.repeat(K[None], views, axis=0), (425.0, 935.0), "synthetic", 0, range(1, views),
+                           depth=np.full((height, width), 700.0, np.float32),
+                           mask=np.ones((height, width), np.float32)) for _ in range(batch)]
+    collated = default_collate(samples)
+    return {key: {s: v.to(device) for s, v in value.items()} if isinstance(value, dict) else value.to(device)
+            for key, value in collated.items() if key in ("imgs", "proj_matrices", "depth_values", "depth", "mask")}
 
 
 def _sync(device: torch.device) -> None:
