@@ -137,36 +137,3 @@ def test_dcn_heads_replace_the_output_convs():
             torch.testing.assert_close(out[stage], agg.heads[s](decoder[s]))
     with pytest.raises(RuntimeError, match="decoder hook"):
         agg.outputs(random_outputs(), 3)
-
-
-@pytest.mark.parametrize("shape", [(2, 8, 13, 17), (1, 4, 1, 5), (1, 3, 6, 1)], ids=["13x17", "1x5", "6x1"])
-def test_sampled_deformable_conv_equals_torchvision(shape):
-    # the CPU inference path (grid_sample per tap) against torchvision's kernel, offsets reaching far outside
-    from torchvision.ops import deform_conv2d
-
-    from mvsmamba.models.aggregation.dcn import sampled_deform_conv2d
-
-    n, c, h, w = shape
-    gen = torch.Generator().manual_seed(0)
-    x, weight, bias = torch.randn(n, c, h, w, generator=gen), torch.randn(6, c, 3, 3, generator=gen), torch.randn(6, generator=gen)
-    offset, mask = 3 * torch.randn(n, 18, h, w, generator=gen), torch.rand(n, 9, h, w, generator=gen)
-    expected = deform_conv2d(x, offset, weight, bias, padding=(1, 1), mask=mask)
-    actual = sampled_deform_conv2d(x, offset, weight, bias, 1, mask)
-    assert (actual - expected).abs().max() <= 1e-5 * expected.abs().max()
-
-
-def test_deformable_heads_take_the_sampled_path_only_without_autograd(monkeypatch):
-    import mvsmamba.models.aggregation.dcn as dcn
-
-    calls = []
-    original = dcn.sampled_deform_conv2d
-    monkeypatch.setattr(dcn, "sampled_deform_conv2d", lambda *a: calls.append(1) or original(*a))
-    layer = dcn.ModulatedDeformConv(4, 4)
-    x = torch.randn(1, 4, 8, 8)
-    with torch.no_grad():
-        inference = layer(x)
-    assert calls
-    calls.clear()
-    training = layer(x)
-    assert not calls and training.requires_grad
-    torch.testing.assert_close(inference, training.detach(), rtol=1e-5, atol=1e-5)

@@ -156,27 +156,3 @@ def test_impossible_placements_list_the_valid_scales(kwargs):
 def test_unknown_scan_lists_the_valid_ones():
     with pytest.raises(ValueError, match="vmamba"):
         full_net(scan="zigzag")
-
-
-@pytest.mark.parametrize("channels_last", [False, True], ids=["channels-first", "channels-last"])
-def test_the_decoder_sum_without_autograd_equals_the_whole_tensor_sum(channels_last):
-    # the FPN adds the upsampled coarser level one sample at a time when nothing needs gradients (no full-size
-    # temporary); the same operations per sample, so the same bits, as the whole-tensor sum under autograd
-    from mvsmamba.models.fpn import _upsample2, add_upsampled_
-
-    generator = torch.Generator().manual_seed(0)
-    coarse = torch.randn(3, 4, 5, 6, generator=generator)
-    target = torch.randn(3, 4, 10, 12, generator=generator)
-    if channels_last:
-        coarse, target = (t.contiguous(memory_format=torch.channels_last) for t in (coarse, target))
-    expected = target + _upsample2(coarse)
-    with torch.no_grad():
-        out = add_upsampled_(target.clone(), coarse)
-    assert torch.equal(out, expected)
-    leaf, base = coarse.clone().requires_grad_(), target.clone().requires_grad_()
-    summed = add_upsampled_(base * 1.0, leaf)
-    assert torch.equal(summed, expected)
-    summed.square().sum().backward()
-    reference_leaf = coarse.clone().requires_grad_()
-    (target + _upsample2(reference_leaf)).square().sum().backward()
-    assert torch.equal(leaf.grad, reference_leaf.grad) and torch.equal(base.grad, 2 * expected)

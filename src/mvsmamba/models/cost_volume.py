@@ -6,6 +6,8 @@ import math
 import torch
 import torch.nn.functional as F
 
+from mvsmamba.models import fast_paths
+
 
 def projection(proj: torch.Tensor) -> torch.Tensor:
     """(B, 2, 4, 4) [extrinsic, intrinsic] -> (B, 4, 4) world-to-pixel projection K @ [R|t]."""
@@ -58,10 +60,20 @@ def group_correlation(reference: torch.Tensor, warped: torch.Tensor, groups: int
     per_group = channels // groups
     ref = reference.view(batch, groups, per_group, 1, height, width)
     src = warped.view(batch, groups, per_group, num, height, width)
-    if torch.is_grad_enabled() and (src.requires_grad or ref.requires_grad):
-        # the loop below would cost a zero-filled full-size gradient per channel in the backward
-        return (src * ref).mean(2)
-    # without autograd, accumulated channel by channel: no (B, C, D, H, W) product, 5x faster than the mean
+    if fast_paths.enabled() and not fast_paths.needs_grad(src, ref):
+        return group_correlation_fast(ref, src)
+    return group_correlation_plain(ref, src)
+
+
+def group_correlation_plain(ref: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
+    """ref (B, G, C/G, 1, H, W), src (B, G, C/G, D, H, W) -> (B, G, D, H, W)."""
+    return (src * ref).mean(2)
+
+
+def group_correlation_fast(ref: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
+    """The same accumulated channel by channel: no (B, C, D, H, W) product. Inference only: under autograd the loop
+    would cost a zero-filled full-size gradient per channel in the backward."""
+    per_group = src.shape[2]
     cost = src[:, :, 0] * ref[:, :, 0]
     for k in range(1, per_group):
         cost = cost.addcmul_(src[:, :, k], ref[:, :, k])

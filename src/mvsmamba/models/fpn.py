@@ -7,6 +7,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mvsmamba.models import fast_paths
 from mvsmamba.models.aggregation.base import FeatureAggregation
 
 
@@ -27,14 +28,21 @@ def _upsample2(x: torch.Tensor) -> torch.Tensor:
 
 
 def add_upsampled_(target: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
-    """target (N, C, 2h, 2w) += bilinear x2 (align_corners) of coarse (N, C, h, w), in place; returns target.
+    """target (N, C, 2h, 2w) += bilinear x2 (align_corners) of coarse (N, C, h, w), in place; returns target."""
+    if fast_paths.enabled() and not fast_paths.needs_grad(target, coarse):
+        return add_upsampled_fast(target, coarse)
+    return add_upsampled_plain(target, coarse)
 
-    Without autograd it goes one sample at a time, so the upsampled tensor never exists whole: at full resolution
-    it would be (5, 64, 512, 640), 400 MB for one 5-view 512x640 inference, and a CPU process either pays for every
-    fresh buffer that large in page faults or keeps a hole that size in its heap. Under autograd the whole tensor
-    is added at once (in-place sums on slices would make the backward copy the gradient of target)."""
-    if torch.is_grad_enabled() and (target.requires_grad or coarse.requires_grad):
-        return target.add_(_upsample2(coarse))
+
+def add_upsampled_plain(target: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
+    return target.add_(_upsample2(coarse))
+
+
+def add_upsampled_fast(target: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
+    """One sample at a time, so the upsampled tensor never exists whole: at full resolution it would be (5, 64, 512,
+    640), 400 MB for one 5-view 512x640 inference, and a CPU process either pays for every fresh buffer that large
+    in page faults or keeps a hole that size in its heap. Inference only: in-place sums on slices would make the
+    backward copy the gradient of target."""
     for sample in range(target.shape[0]):
         target[sample:sample + 1].add_(_upsample2(coarse[sample:sample + 1]))
     return target
@@ -80,10 +88,9 @@ class FeatureNet(nn.Module):
         """imgs (B, V, 3, H, W) -> dict stage1..stage4 of (B, V, C_s, H/8..H, W/8..W); cameras go to the aggregation."""
         batch, views = imgs.shape[:2]
         x = imgs.flatten(0, 1)
-        if x.device.type == "cpu":
-            # oneDNN's CPU convolutions run on channels-last tensors without reordering each one to its blocked
-            # layout and back; every later convolution inherits the format. Measured on the 2-core CI machine at
-            # 5x512x640: inference 19-25 % faster, a training step 9-17 % (none, dm_sdm)
+        if fast_paths.enabled() and x.device.type == "cpu":
+            # the fast path: oneDNN's CPU convolutions run on channels-last tensors without reordering each one to
+            # its blocked layout and back; every later convolution inherits the format
             x = x.contiguous(memory_format=torch.channels_last)
         conv0 = self.conv0(x)
         conv1 = self.conv1(conv0)

@@ -5,15 +5,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mvsmamba.models import fast_paths
+
 
 def _slices_apply(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """True for a batch-1 float32 CPU volume outside autocast. There the regularizer runs as 2-D convolutions over
-    the hypotheses folded into the batch: PyTorch sends 3-D convolutions of a batch-1 volume, forward and backward,
-    to its slow reference loop (its oneDNN test sizes a 5-D input by N*C*D*H, small for a few hypotheses), 3x slower
-    for the whole regularizer here, while 2-D ones of batch D go to oneDNN. From batch 2 on PyTorch itself picks
-    oneDNN, which is then 10-60 % faster than the slices."""
-    return (not torch.compiler.is_compiling() and x.shape[0] == 1 and x.device.type == "cpu"
-            and x.dtype == torch.float32 and weight.dtype == torch.float32 and torch.backends.mkldnn.is_available()
+    """True for a batch-1 float32 CPU volume outside autocast: the fast path (:mod:`.fast_paths`) runs the
+    regularizer as 2-D convolutions over the hypotheses folded into the batch. PyTorch sends 3-D convolutions of a
+    batch-1 volume, forward and backward, to its slow reference loop (its oneDNN test sizes a 5-D input by N*C*D*H,
+    small for a few hypotheses), while 2-D ones of batch D go to oneDNN. From batch 2 on PyTorch itself picks
+    oneDNN, which is then faster than the slices."""
+    return (fast_paths.enabled() and x.shape[0] == 1 and x.device.type == "cpu" and x.dtype == torch.float32
+            and weight.dtype == torch.float32 and torch.backends.mkldnn.is_available()
             and torch.backends.mkldnn.enabled and not torch.is_autocast_enabled("cpu"))
 
 
@@ -101,10 +103,14 @@ class CostRegularizer(nn.Module):
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
         """volume (B, G, D, H, W), H and W multiples of 8 -> logits (B, D, H, W)."""
         if _slices_apply(volume, self.conv0.conv.weight):
-            return self.forward_slices(volume)
+            return self.forward_fast(volume)
+        return self.forward_plain(volume)
+
+    def forward_plain(self, volume: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` as 3-D convolutions."""
         return self.prob(self._unet(volume, lambda layer, x: layer(x))).squeeze(1)
 
-    def forward_slices(self, volume: torch.Tensor) -> torch.Tensor:
+    def forward_fast(self, volume: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` with the hypotheses folded into the batch, as 2-D convolutions (see :func:`_slices_apply`);
         the same parameters and the same results."""
         batch, groups, depth, height, width = volume.shape

@@ -9,17 +9,15 @@ import torch.nn.functional as F
 from torch import nn
 from torchvision.ops import deform_conv2d
 
+from mvsmamba.models import fast_paths
 from mvsmamba.models.aggregation.base import FeatureAggregation
-
-
-def _needs_grad(*tensors: torch.Tensor) -> bool:
-    return any(t.requires_grad for t in tensors)
 
 
 def sampled_deform_conv2d(x: torch.Tensor, offset: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
                           padding: int, mask: torch.Tensor) -> torch.Tensor:
     """torchvision's ``deform_conv2d`` (stride 1, one offset group) as one bilinear ``grid_sample`` and one 1x1
-    convolution per kernel tap, accumulated: about 2x faster than torchvision's CPU kernel at the heads' sizes. x (N, C, H, W); offset (N, 2k², H, W) as interleaved (dy, dx) per tap; mask (N, k², H, W);
+    convolution per kernel tap, accumulated (faster than torchvision's CPU kernel at the heads' sizes).
+    x (N, C, H, W); offset (N, 2k², H, W) as interleaved (dy, dx) per tap; mask (N, k², H, W);
     weight (O, C, k, k) -> (N, O, H, W). Samples outside the image read zeros, as torchvision's do."""
     batch, _, height, width = x.shape
     out_channels, _, kh, kw = weight.shape
@@ -56,9 +54,18 @@ class ModulatedDeformConv(nn.Module):
 
     def deform(self, x: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """x (N, C, H, W), offset (N, 2k², H, W), mask (N, k², H, W) -> (N, C_out, H, W)."""
-        if x.device.type == "cpu" and not (torch.is_grad_enabled() and _needs_grad(x, offset, mask, self.weight)):
-            return sampled_deform_conv2d(x, offset, self.weight, self.bias, self.padding, mask)
+        if (fast_paths.enabled() and x.device.type == "cpu"
+                and not fast_paths.needs_grad(x, offset, mask, self.weight)):
+            return self.deform_fast(x, offset, mask)
+        return self.deform_plain(x, offset, mask)
+
+    def deform_plain(self, x: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """torchvision's deformable convolution."""
         return deform_conv2d(x, offset, self.weight, self.bias, padding=(self.padding, self.padding), mask=mask)
+
+    def deform_fast(self, x: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The same as one grid_sample per tap (:func:`sampled_deform_conv2d`); inference only."""
+        return sampled_deform_conv2d(x, offset, self.weight, self.bias, self.padding, mask)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         o1, o2, mask = torch.chunk(self.conv_offset_mask(x), 3, dim=1)

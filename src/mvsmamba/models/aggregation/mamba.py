@@ -8,6 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
+from mvsmamba.models import fast_paths
 from mvsmamba.models.aggregation.base import FeatureAggregation
 from mvsmamba.models.aggregation.scans import (PAIR_SCANS, PEER_PAIR_SCANS, SINGLE_DIRECTIONS, ScanDirection, merge,
                                                pair_directions, scan, scan_indices)
@@ -43,15 +44,17 @@ class DirectionalMamba(nn.Module):
         blocks = [self.layers[k % len(self.layers)] for k in range(sequences.shape[1])]
         outputs = parallel_blocks(blocks, sequences)
         if self.mlp is not None:
-            outputs = outputs + self.norm(self._mlp(outputs))
+            fast = fast_paths.enabled() and fast_paths.needs_grad(outputs)
+            outputs = outputs + self.norm(self.mlp_fast(outputs) if fast else self.mlp_plain(outputs))
         return outputs
 
-    def _mlp(self, x: torch.Tensor) -> torch.Tensor:
-        if torch.is_grad_enabled() and x.requires_grad:
-            # the backward recomputes the 4x wider hidden layer (one matmul and a GELU) instead of keeping it and
-            # its GELU: about a quarter of the aggregation's training memory
-            return checkpoint(self.mlp, x, use_reentrant=False)
+    def mlp_plain(self, x: torch.Tensor) -> torch.Tensor:
         return self.mlp(x)
+
+    def mlp_fast(self, x: torch.Tensor) -> torch.Tensor:
+        """The MLP checkpointed: the backward recomputes the 4x wider hidden layer (one matmul and a GELU) instead of
+        keeping it and its GELU, about a quarter of the aggregation's training memory."""
+        return checkpoint(self.mlp, x, use_reentrant=False)
 
 
 def _tokens(feature: torch.Tensor) -> torch.Tensor:
