@@ -19,8 +19,8 @@ defaults:
 task_name: eval
 seed: 0
 # keep the memory of freed tensors in the process (glibc malloc on Linux; elsewhere nothing changes) instead of
-# mapping every tensor above 32 MB afresh: CPU inference at 5x512x640 is 1.5x faster, for about 20 % more peak RSS
-# (README, Speed); false gives glibc's default back
+# mapping every tensor above 32 MB afresh: faster CPU inference for a higher peak RSS (docs/benchmarks.md); false
+# gives glibc's default back
 retain_freed_memory: true
 # views at validation/test time (null: data.n_views), e.g. 5 on DTU, 21 on Tanks-and-Temples
 eval:

@@ -19,8 +19,8 @@ task_name: train
 # seeds initialisation, data order, view sampling and augmentation
 seed: 0
 # keep the memory of freed tensors in the process (glibc malloc on Linux; elsewhere nothing changes) instead of
-# mapping every tensor above 32 MB afresh: a CPU training step at 5x512x640 gains 14-19 %, for 30-37 % more peak
-# RSS (README, Speed). Off for training, where the peak decides what fits; eval.py has it on
+# mapping every tensor above 32 MB afresh: faster, for a higher peak RSS (docs/benchmarks.md). Off for training,
+# where the peak decides what fits; eval.py has it on
 retain_freed_memory: false
 # views at validation/test time (null: data.n_views), e.g. 5 on DTU, 21 on Tanks-and-Temples
 eval:

@@ -1,13 +1,14 @@
 """Configs: the documented contracts and Hydra's own errors for bad overrides."""
 import subprocess
 import sys
+from pathlib import Path
 
 import hydra
 import pytest
 
 from mvsmamba.training.module import MVSMambaModule
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def n_params(module):

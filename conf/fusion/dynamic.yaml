@@ -1,4 +1,4 @@
-# `fusion=dynamic` (DESIGN.md's spelling): MVSMamba's DTU dynamic fusion; Tanks-and-Temples: fusion=dynamic_tanks.
+# `fusion=dynamic`: MVSMamba's DTU dynamic fusion (the same as fusion=dynamic_dtu); Tanks-and-Temples: fusion=dynamic_tanks.
 defaults:
   - dynamic_dtu
   - _self_

@@ -9,25 +9,22 @@ from mvsmamba.data import MVSDataError, read_pfm, write_pfm
 from mvsmamba.data.dtu import dtu_paths
 from mvsmamba.training.tasks import build
 
-TINY = ["data.generator.image_size=[64,64]", "data.generator.n_views=12", "data.train_scans=[scan1]",
-        "data.val_scans=[scan2]", "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]",
-        "data.train_samples_per_epoch=null", "data.train_options.robust_training=false", "data.batch_size=2",
-        "trainer.max_epochs=2", "+trainer.limit_val_batches=1", "~callbacks.rich_progress_bar",
-        "+trainer.enable_progress_bar=false", "~logger.csv", "~callbacks.lr_monitor"]
+#: the shared tiny configuration, every sample of its training scan in each of 2 epochs
+TINY = ["debug=tiny", "data.train_samples_per_epoch=null", "data.train_options.robust_training=false",
+        "trainer.max_epochs=2", "+trainer.limit_val_batches=1", "~logger.csv", "~callbacks.lr_monitor"]
 
 
 def broken_data(compose_config, *overrides):
-    """Generate the tiny set, then give view 0 a NaN depth map, truncate view 7's image and empty view 9's (light
-    3)."""
+    """Generate the tiny set, then give view 0 a NaN depth map, truncate view 7's image and empty view 9's."""
     datamodule, model, trainer = build(compose_config("train", [*TINY, *overrides]))
     datamodule.prepare_data()
-    paths = dtu_paths(datamodule.root, "scan1", 0, 3)
+    paths = dtu_paths(datamodule.root, "scan1", 0, 0)
     depth = read_pfm(paths["depth"])
     depth[5, 7] = np.nan
     write_pfm(paths["depth"], depth)
-    image = dtu_paths(datamodule.root, "scan1", 7, 3)["image"]
+    image = dtu_paths(datamodule.root, "scan1", 7, 0)["image"]
     image.write_bytes(image.read_bytes()[:100])
-    dtu_paths(datamodule.root, "scan1", 9, 3)["image"].write_bytes(b"")
+    dtu_paths(datamodule.root, "scan1", 9, 0)["image"].write_bytes(b"")
     return datamodule, model, trainer, paths["depth"], image
 
 
@@ -43,7 +40,7 @@ def test_a_broken_sample_stops_training_naming_the_file(compose_config):
             errors.append(str(error))
     assert any(str(depth_path) in e and "NaN/inf (first at row 5, column 7)" in e for e in errors)
     assert any(str(image_path) in e for e in errors)
-    empty = dtu_paths(datamodule.root, "scan1", 9, 3)["image"]
+    empty = dtu_paths(datamodule.root, "scan1", 9, 0)["image"]
     assert any(e == f"{empty}: empty image file (0 bytes)" for e in errors)
     with pytest.raises(MVSDataError):
         trainer.fit(model, datamodule=datamodule)

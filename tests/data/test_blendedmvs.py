@@ -5,12 +5,19 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from helpers.warping import warp_source
 
 from mvsmamba.data.blendedmvs import BlendedMVSDataset
-from mvsmamba.data.io import Camera, MVSDataError, read_cam_file, read_pair_file, read_pfm, write_cam_file, write_pfm
+from mvsmamba.data.io import (
+    Camera,
+    MVSDataError,
+    read_cam_file,
+    read_pair_file,
+    read_pfm,
+    write_cam_file,
+    write_pfm,
+)
 from mvsmamba.testing.blendedmvs_layout import scene_unit, write_blendedmvs_layout
-
-from warping import warp_source
 
 SIZE = (128, 192)
 SCANS = ["5a0271884e62597cdee0d0eb", "5a3ca9cb270f0e3f14d0eddb"]
@@ -168,10 +175,10 @@ def test_errors(root, tmp_path):
 
 
 def test_standard_lists():
-    from mvsmamba.data.datamodule import read_scan_list
     from pathlib import Path
 
     import mvsmamba.data
+    from mvsmamba.data.datamodule import read_scan_list
 
     lists = Path(mvsmamba.data.__file__).parent / "lists" / "blendedmvs"
     train, val = read_scan_list(str(lists / "train.txt")), read_scan_list(str(lists / "val.txt"))

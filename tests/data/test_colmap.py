@@ -18,7 +18,13 @@ from mvsmamba.data.colmap import (
     view_selection_scores,
     write_model,
 )
-from mvsmamba.data.io import Camera, MVSDataError, read_image, write_cam_file, write_image
+from mvsmamba.data.io import (
+    Camera,
+    MVSDataError,
+    read_image,
+    write_cam_file,
+    write_image,
+)
 from mvsmamba.testing.colmap_layout import write_colmap_model
 
 SIZE = (128, 192)

@@ -2,8 +2,8 @@
 import pytest
 
 from mvsmamba.data import DTUTrainDataset, MVSDataError
-from mvsmamba.data.synthetic import SyntheticDTU
 from mvsmamba.data.datamodule import MVSDataModule, read_scan_list
+from mvsmamba.data.synthetic import SyntheticDTU
 from mvsmamba.models import MVSMambaNet
 
 

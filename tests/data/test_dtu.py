@@ -6,13 +6,18 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from helpers.warping import warp_source
 from torch.utils.data import DataLoader
 
-from mvsmamba.data import DTUTrainDataset, MVSDataError, read_cam_file, read_pair_file, write_pair_file
+from mvsmamba.data import (
+    DTUTrainDataset,
+    MVSDataError,
+    read_cam_file,
+    read_pair_file,
+    write_pair_file,
+)
 from mvsmamba.data.dtu import raw_to_image
 from mvsmamba.data.synthetic import generate_dtu_like, make_scene
-
-from warping import warp_source
 
 SIZE = (128, 192)
 SCANS = ["scan1", "scan2"]

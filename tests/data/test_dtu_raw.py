@@ -3,12 +3,11 @@ standard image, K doubled; written by the generator, read back consistently."""
 import numpy as np
 import pytest
 import torch
+from helpers.warping import warp_source
 
 from mvsmamba.data import DTUTrainDataset, MVSDataError, generate_dtu_like, read_image
 from mvsmamba.data.dtu import centre_crop, dtu_paths
 from mvsmamba.data.synthetic.generator import raw_geometry
-
-from warping import warp_source
 
 SIZE = (64, 64)
 

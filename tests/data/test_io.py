@@ -18,7 +18,12 @@ from mvsmamba.data.io import (
     write_pair_file,
     write_pfm,
 )
-from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale, stage_intrinsics
+from mvsmamba.data.sample import (
+    build_proj_matrices,
+    check_image_size,
+    multiscale,
+    stage_intrinsics,
+)
 
 
 def _one_line_naming(err: pytest.ExceptionInfo, name: str) -> None:

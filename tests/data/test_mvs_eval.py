@@ -8,12 +8,18 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from helpers.warping import warp_source
 
 from mvsmamba.data import MVSDataError, read_cam_file, read_image, read_pfm
-from mvsmamba.data.mvs_eval import EVAL_DEFAULTS, DTUTestDataset, ETH3DDataset, TanksDataset, prepare_view, resized_size
+from mvsmamba.data.mvs_eval import (
+    EVAL_DEFAULTS,
+    DTUTestDataset,
+    ETH3DDataset,
+    TanksDataset,
+    prepare_view,
+    resized_size,
+)
 from mvsmamba.testing.eval_layouts import LONG_RANGE, write_eval_layout
-
-from warping import warp_source
 
 N_VIEWS = 6
 DTU_SIZE, DTU_MAX = (120, 200), (96, 192)      # -> scale 0.8 -> 96x160 -> floored to 64x128

@@ -11,8 +11,16 @@ import torch
 from mvsmamba.data import MVSDataError
 from mvsmamba.data.colmap import ColmapDataset, known_pose_scene
 from mvsmamba.data.dtu import DTUTrainDataset, dtu_paths
-from mvsmamba.data.io import (Camera, read_image, read_mask, read_pfm, write_cam_file, write_image, write_pair_file,
-                              write_pfm)
+from mvsmamba.data.io import (
+    Camera,
+    read_image,
+    read_mask,
+    read_pfm,
+    write_cam_file,
+    write_image,
+    write_pair_file,
+    write_pfm,
+)
 from mvsmamba.data.mvs_eval import TanksDataset, prepare_view
 from mvsmamba.data.sample import resized_intrinsics
 from mvsmamba.data.synthetic import generate_dtu_like

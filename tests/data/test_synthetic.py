@@ -5,9 +5,25 @@ import json
 import numpy as np
 import pytest
 
-from mvsmamba.data import MVSDataError, read_cam_file, read_image, read_mask, read_pair_file, read_pfm
-from mvsmamba.data.synthetic import DEPTH_RANGE, generate_dtu_like, make_cameras, make_scene
-from mvsmamba.data.synthetic.generator import GENERATOR_VERSION, _photographs, raw_geometry
+from mvsmamba.data import (
+    MVSDataError,
+    read_cam_file,
+    read_image,
+    read_mask,
+    read_pair_file,
+    read_pfm,
+)
+from mvsmamba.data.synthetic import (
+    DEPTH_RANGE,
+    generate_dtu_like,
+    make_cameras,
+    make_scene,
+)
+from mvsmamba.data.synthetic.generator import (
+    GENERATOR_VERSION,
+    _photographs,
+    raw_geometry,
+)
 
 SMALL = {"scans": ("scan1", "scan2"), "image_size": (64, 128), "n_views": 8, "lights": 2, "seed": 0}
 

@@ -8,10 +8,16 @@ import scipy.io
 from scipy.spatial import cKDTree
 
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.testing.dtu_eval_gt import write_dtu_eval_ground_truth
-from mvsmamba.evaluation.dtu import evaluate_scan, evaluate_scans, load_ground_truth, main, scan_number
+from mvsmamba.evaluation.dtu import (
+    evaluate_scan,
+    evaluate_scans,
+    load_ground_truth,
+    main,
+    scan_number,
+)
 from mvsmamba.evaluation.pointcloud import greedy_downsample
 from mvsmamba.fusion.ply import write_ply, write_sidecar
+from mvsmamba.testing.dtu_eval_gt import write_dtu_eval_ground_truth
 
 
 def grid(step=0.5, size=20.0, z=0.0):

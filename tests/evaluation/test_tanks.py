@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.evaluation.tanks import TAU, evaluate_scene, main, read_alignment, read_crop
+from mvsmamba.evaluation.tanks import (
+    TAU,
+    evaluate_scene,
+    main,
+    read_alignment,
+    read_crop,
+)
 from mvsmamba.fusion.ply import write_ply
 
 TAU_BARN = TAU["Barn"]  # 0.01

@@ -9,7 +9,13 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from mvsmamba.fusion import DynamicFusion, FusionView, Reprojection, StandardFusion, tanks_dynamic_fusion
+from mvsmamba.fusion import (
+    DynamicFusion,
+    FusionView,
+    Reprojection,
+    StandardFusion,
+    tanks_dynamic_fusion,
+)
 
 CONF = Path(__file__).resolve().parents[2] / "conf" / "fusion"
 

@@ -4,7 +4,14 @@ import pytest
 import torch
 
 from mvsmamba.data.io import read_cam_file, read_pfm, write_pfm
-from mvsmamba.fusion import DynamicFusion, StandardFusion, fuse_scan, load_view, read_ply, read_sidecar
+from mvsmamba.fusion import (
+    DynamicFusion,
+    StandardFusion,
+    fuse_scan,
+    load_view,
+    read_ply,
+    read_sidecar,
+)
 from mvsmamba.fusion.dynamic import tanks_dynamic_fusion
 from mvsmamba.fusion.scan import main
 

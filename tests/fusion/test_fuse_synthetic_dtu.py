@@ -3,9 +3,9 @@ against the synthetic DTU evaluation ground truth of the same scene and cameras.
 import numpy as np
 import pytest
 
-from mvsmamba.testing.dtu_eval_gt import write_dtu_eval_ground_truth
 from mvsmamba.evaluation.dtu import evaluate_scan
 from mvsmamba.fusion import DynamicFusion, fuse_scan
+from mvsmamba.testing.dtu_eval_gt import write_dtu_eval_ground_truth
 
 from .conftest import IMAGE_SIZE, N_VIEWS
 

@@ -3,7 +3,13 @@ import numpy as np
 import pytest
 
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.fusion.ply import read_ply, read_sidecar, sidecar_path, write_ply, write_sidecar
+from mvsmamba.fusion.ply import (
+    read_ply,
+    read_sidecar,
+    sidecar_path,
+    write_ply,
+    write_sidecar,
+)
 
 
 def test_binary_round_trip(tmp_path):

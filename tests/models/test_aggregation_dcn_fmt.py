@@ -3,15 +3,19 @@ from pathlib import Path
 
 import pytest
 import torch
+import torch.nn.functional as F
+from helpers.network import make_inputs
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
-import torch.nn.functional as F
 from torch import nn
 
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.aggregation.dcn import DeformableAggregation, ModulatedDeformConv
-from mvsmamba.models.aggregation.fmt import FMTAggregation, linear_attention, sine_position_encoding
-from test_network import make_inputs
+from mvsmamba.models.aggregation.fmt import (
+    FMTAggregation,
+    linear_attention,
+    sine_position_encoding,
+)
 
 STAGES = ("stage1", "stage2", "stage3", "stage4")
 CONF = Path(__file__).resolve().parents[2] / "conf" / "aggregation"

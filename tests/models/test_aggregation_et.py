@@ -3,12 +3,11 @@ import math
 
 import pytest
 import torch
+from helpers.network import make_inputs
 
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.aggregation.et import EpipolarAggregation, epipolar_line_pairs
 from mvsmamba.models.cost_volume import projection
-
-from test_network import make_inputs
 
 
 def count(module):

@@ -2,16 +2,17 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import pytest
 import torch
+from helpers.warping import warp_source  # the independent float64 warp
 
-from mvsmamba.models.cost_volume import fused_cost_volume, group_correlation, projection, warp
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
-from warping import warp_source  # noqa: E402  (the independent float64 warp of the data tests)
+from mvsmamba.models.cost_volume import (
+    fused_cost_volume,
+    group_correlation,
+    projection,
+    warp,
+)
 
 
 def cameras(height=48, width=64):

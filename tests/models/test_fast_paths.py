@@ -15,7 +15,6 @@ from mvsmamba.models.aggregation.mamba import DMModule
 from mvsmamba.models.cost_volume import group_correlation_fast, group_correlation_plain
 from mvsmamba.models.regularizer import CostRegularizer
 
-
 # ----------------------------------------------------------------------------------------------- the regularizer
 
 def run(module, volume, monkeypatch, slices: bool):

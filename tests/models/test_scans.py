@@ -4,8 +4,14 @@ import itertools
 import pytest
 import torch
 
-from mvsmamba.models.aggregation.scans import (DYNAMIC_SUBGRIDS, SINGLE_DIRECTIONS, merge, pair_directions, scan,
-                                               scan_indices)
+from mvsmamba.models.aggregation.scans import (
+    DYNAMIC_SUBGRIDS,
+    SINGLE_DIRECTIONS,
+    merge,
+    pair_directions,
+    scan,
+    scan_indices,
+)
 
 
 def slicing_pair_scan(ref, src, subgrids, reference_first=True):

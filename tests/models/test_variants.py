@@ -4,11 +4,10 @@ from pathlib import Path
 import hydra
 import pytest
 import torch
+from helpers.network import make_inputs
 
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.aggregation.scans import PEER_PAIR_SCANS, merge, scan, scan_indices
-
-from test_network import make_inputs
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
 

@@ -11,11 +11,10 @@ import os
 
 import pytest
 import torch
+from helpers.scans import assert_matches, compare_backends, make_inputs
 
 from mvsmamba.ssm import cpu_kernel, selective_scan_reference
 from mvsmamba.ssm.selective_scan import selective_scan_cpu
-
-from test_selective_scan import assert_matches, compare_backends, make_inputs
 
 scan_module = importlib.import_module("mvsmamba.ssm.selective_scan")
 pytestmark = pytest.mark.skipif(cpu_kernel.load() is None, reason=f"no cpu kernel: {cpu_kernel.unavailable_reason()}")

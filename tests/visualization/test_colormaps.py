@@ -5,8 +5,15 @@ import numpy as np
 import pytest
 import torch
 
-from mvsmamba.visualization import (INVALID_COLOR, colorize, confidence_to_rgb, depth_to_rgb, error_to_rgb,
-                                    save_confidence_png, save_depth_png)
+from mvsmamba.visualization import (
+    INVALID_COLOR,
+    colorize,
+    confidence_to_rgb,
+    depth_to_rgb,
+    error_to_rgb,
+    save_confidence_png,
+    save_depth_png,
+)
 
 
 def map_colour(cmap, at):

@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from mvsmamba.visualization import (aggregated_features, feature_pca_figure, fit_pca, pca_rgb, pixel_probabilities,
-                                    probability_volume_figure)
+from mvsmamba.visualization import (
+    aggregated_features,
+    feature_pca_figure,
+    fit_pca,
+    pca_rgb,
+    pixel_probabilities,
+    probability_volume_figure,
+)
 
 
 def features_varying_along_columns(views=2, channels=16, h=12, w=20, seed=0):

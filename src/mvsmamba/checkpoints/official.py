@@ -8,6 +8,7 @@ is a switch without weights and must be set to "authors" for their weights to co
 from __future__ import annotations
 
 import functools
+import importlib.metadata
 import logging
 from pathlib import Path
 from typing import Any, Mapping
@@ -163,21 +164,17 @@ def convert_official(src: PathOrDict, dst: str | Path) -> Path:
     It has no optimizer or loop state (and no ``loops`` key, which Lightning would try to restore): fine-tune
     from its weights, do not resume from it.
     """
-    import lightning
-
-    from mvsmamba.training.module import MVSMambaModule  # Lightning only when converting
-
     checkpoint = read_checkpoint(src)
     net = load_official(checkpoint)
-    module = MVSMambaModule(net)
     epoch = checkpoint.get("epoch")
     network = release_network()
     native = {
-        "state_dict": module.state_dict(),
-        "pytorch-lightning_version": lightning.__version__,
+        # the LightningModule's state dict: the network under "net." (the loss has no state)
+        "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()},
+        "pytorch-lightning_version": importlib.metadata.version("lightning"),
         "epoch": int(epoch) if isinstance(epoch, int) else 0,
         "global_step": 0,
-        "hyper_parameters": {**dict(module.hparams), "network": network},
+        "hyper_parameters": {"max_nonfinite_in_a_row": 5, "network": network},
         RECORD_KEY: {
             "format_version": FORMAT_VERSION,
             "network": network,

@@ -1,12 +1,11 @@
 """How the process gets its CPU memory from the OS.
 
 glibc's malloc maps every block above 32 MB afresh and gives it back on free, so each large CPU tensor costs one page
-fault per 4 KB page on its first touch, every time it is allocated. A 5-view 512x640 inference allocates about 2.5 GB
-of such tensors; on the 2-core VM of README's figures those faults were a third of the time of an inference
-(`none`: 2.72 s with the default, 1.83 s with freed memory kept). :func:`retain_freed_memory` keeps freed memory in the
-process for reuse instead, at the price of a higher peak RSS (20-37 % there, from fragmentation, and it varies
-from run to run). eval.py keeps freed memory by default; train.py does not (a step gains 14-19 %, but the peak RSS
-of a training run is what decides whether it fits).
+fault per 4 KB page on its first touch, every time it is allocated; a 5-view 512x640 inference allocates about
+2.5 GB of such tensors. :func:`retain_freed_memory` keeps freed memory in the process for reuse instead, at the
+price of a higher peak RSS (from fragmentation, varying from run to run; docs/benchmarks.md has the figures).
+eval.py keeps freed memory by default; train.py does not: the peak RSS of a training run is what decides whether it
+fits.
 """
 from __future__ import annotations
 

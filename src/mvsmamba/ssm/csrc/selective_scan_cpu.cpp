@@ -31,7 +31,7 @@ using mvsmamba::sigmoid;
 
 constexpr int64_t kMaxState = 256;
 constexpr int64_t kMaxChunk = 256;
-// y of at least this many bytes is written around the caches (forward_lanes); measured crossover 16-21 MB
+// y of at least this many bytes is written around the caches (forward_lanes): about where streaming starts to pay
 constexpr int64_t kStreamingBytes = int64_t(24) << 20;
 
 // log1p(e) for e in [0, 1]: 2 atanh(s) with s = e / (2 + e) <= 1/3, odd series to s^13 (relative error < 1e-8).
@@ -187,12 +187,11 @@ void state_loop<float, 16>(float* h, const float* A, const float* B, const float
 // group share a register: lane l holds channel d0 + l, and state n of all W channels is register h[n]. B_t[n] and
 // C_t[n] are the same for every lane (one group), so they are broadcasts, read straight from the (batch, G, N, L)
 // layout (no transposed copy; copying each chunk's rows into a small buffer, so that rows L apart could not share an L1
-// set, measured 5-12 % slower). The read-out C . h is a vertical FMA chain; exp is a table-based exp2 of eight
+// set, was slower). The read-out C . h is a vertical FMA chain; exp is a table-based exp2 of eight
 // instructions; softplus and the D skip are computed in the same (time, lane) layout. Each chunk's rows of delta and u
 // are brought into it with W x W in-register transposes; y goes back the same way and is gated by silu(z) on z's own
 // rows, so z is never transposed. Per state and step: the exp, h = dA h + (dt u) B, y += C h, 11 vector instructions;
-// the machine's two vector ports bound the call, not memory (at 512x640, of its cycles: the state loop about 70 %,
-// softplus and the scan input 11-14 %, the transposes in 7 %, y's way back with the gate 10-15 %).
+// the machine's vector ports bound the call, not memory (docs/kernels.md).
 #if defined(__AVX512F__) || defined(MVSMAMBA_AVX2)
 constexpr float kLog2e = 1.44269504088896341f;
 
@@ -464,8 +463,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
   const L::Exp2 exp2;
   const L::Log1pUnit log1p_unit;
   // An output larger than the caches goes to memory anyway: written with non-temporal stores it skips the read for
-  // ownership of every line of y, a fifth of the call's traffic (SDM at 512x640: -3 to -4 %, a DM source at batch 4
-  // and up: -6 to -8 %). Below that y stays in cache for its reader, and streaming measured 1-4 % slower (10-16 MB).
+  // ownership of every line of y, a fifth of the call's traffic. Below that y stays in cache for its reader.
   const bool streaming = reinterpret_cast<uintptr_t>(out) % 64 == 0 && length % W == 0 && p.chunk % W == 0 &&
                          p.batch * p.dim * length * static_cast<int64_t>(sizeof(float)) >= kStreamingBytes;
   parallel_for(p.batch * blocks, threads, [&](int64_t task) {
@@ -499,13 +497,13 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
       rows_to_lanes(u + rows, length, steps, u_t[0], W);
       // While this chunk is scanned, the next one's rows of delta, u and z are fetched into L2 and, unless y is
       // streamed, its rows of y are claimed for writing, a few lines a step (without the latter, lanes_to_rows waits
-      // on each line's read for ownership: about 10 % of the call). B and C are reused by all the blocks of a group
+      // on each line's read for ownership). B and C are reused by all the blocks of a group
       // (below).
       const int64_t next = t0 + p.chunk, next_steps = std::min(p.chunk, length - next);
       const int64_t lines = next_steps > 0 ? (next_steps + 15) / 16 : 0;
       // The step sizes and the scan's input come first, for the whole chunk: they do not depend on the state, and
-      // inside the recurrence their long softplus chain sits before each step's exps (about 5 % of the call on one
-      // thread here). The gate is applied as y goes back to rows.
+      // inside the recurrence their long softplus chain would sit before each step's exps. The gate is applied as y
+      // goes back to rows.
       for (int64_t j = 0; j < steps; ++j) {
         const V raw = L::add(L::load(delta_t[j]), bias);
         const V step = p.softplus ? softplus_lanes(raw, exp2, log1p_unit) : raw;
@@ -521,8 +519,7 @@ void forward_lanes(const float* u, const float* delta, const float* A, const flo
             for (int64_t line = 0; line < lines; ++line)
               lines_ahead[planned++] = source + (first + l) * length + next + line * 16;
       // A group's B and C rows come from memory for the blocks that start on it together, about one per thread
-      // (tasks are handed out in order); the later blocks find them in cache, and prefetching for those too measured
-      // 7 % slower. For the first ones: 3 % faster at 2 threads.
+      // (tasks are handed out in order); the later blocks find them in cache, so only the first ones prefetch them.
       if ((d0 % per_group) / W < threads)
         for (const float* source : {B_g, C_g})
           for (int n = 0; n < NS; ++n)

@@ -14,7 +14,7 @@ import pytest
 from mvsmamba.data import MVSDataError
 from mvsmamba.training.tasks import evaluate
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 #: an untrained network (seeded) on the tiny synthetic test scan: 12 views in 6 batches
 EVAL = ["debug=tiny", "ckpt_path=null", "eval.fuse=false", "~callbacks.efficiency"]
 
@@ -29,7 +29,7 @@ def test_a_killed_evaluation_resumes_to_the_uninterrupted_metrics(tmp_path, comp
     stop = random.randrange(5)  # the batch after which the run is killed
     marker, folder = tmp_path / "parked", tmp_path / "killed"
     args = [sys.executable, str(ROOT / "src" / "eval.py"), *EVAL, f"paths.root_dir={tmp_path}",
-            f"eval.output_dir={folder}", "+callbacks.park._target_=signal_gate.ParkAfterTestBatch",
+            f"eval.output_dir={folder}", "+callbacks.park._target_=helpers.signal_gate.ParkAfterTestBatch",
             f"+callbacks.park.batch={stop}", f"+callbacks.park.marker={marker}"]
     env = {"PYTHONPATH": f"{ROOT / 'src'}:{ROOT / 'tests'}"}
     process = subprocess.Popen(args, cwd=ROOT, env={**__import__("os").environ, **env}, stdout=subprocess.PIPE,

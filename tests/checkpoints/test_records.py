@@ -7,7 +7,12 @@ import zipfile
 import pytest
 import torch
 
-from mvsmamba.checkpoints import CheckpointError, load_checkpoint_weights, load_network, read_checkpoint
+from mvsmamba.checkpoints import (
+    CheckpointError,
+    load_checkpoint_weights,
+    load_network,
+    read_checkpoint,
+)
 from mvsmamba.runs import experiment_config, fingerprint
 from mvsmamba.training.module import MVSMambaModule
 from mvsmamba.training.tasks import _load_for_evaluation, evaluate, train

@@ -1,14 +1,19 @@
 """notebooks/ablation_results.ipynb on the report of a tiny fake multirun: it reads report.csv and draws each run."""
 import json
+from pathlib import Path
 
 import matplotlib
 import numpy as np
 
 from mvsmamba.tools import report
-from mvsmamba.visualization.ablation import figure_points, paper_report_rows, read_report_csv
+from mvsmamba.visualization.ablation import (
+    figure_points,
+    paper_report_rows,
+    read_report_csv,
+)
 
-from conftest import ROOT
-from test_notebooks import code_cells
+ROOT = Path(__file__).resolve().parents[2]
+from helpers.notebooks import code_cells
 
 NOTEBOOK = ROOT / "notebooks" / "ablation_results.ipynb"
 

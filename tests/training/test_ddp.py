@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import hydra
 import pytest
@@ -12,14 +13,12 @@ import torch
 from mvsmamba.training.callbacks import DepthMetricsCallback
 from mvsmamba.training.tasks import build
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[2]
 
-# 4 test samples (scan2, 4 views, 1 light) at batch 1: 2 per process, so the distributed sampler pads nothing
-TINY = ["data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
-        "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=2",
-        "data.batch_size=1", "data.eval_batch_size=1", "trainer.max_epochs=1", "data.generator.n_views=4",
-        "data.generator.n_sources=3", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
-        "~callbacks.image_panels"]
+# the shared tiny configuration with 4 test samples (scan2, 4 views) at batch 1: 2 per process, so the distributed
+# sampler pads nothing
+TINY = ["debug=tiny", "data.train_samples_per_epoch=2", "data.batch_size=1", "data.eval_batch_size=1",
+        "data.generator.n_views=4", "data.generator.n_sources=3", "~callbacks.image_panels"]
 
 
 def test_ddp_cpu_config_is_two_gloo_processes(compose_config):

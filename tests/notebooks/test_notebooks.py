@@ -1,18 +1,15 @@
 """Notebooks run top to bottom (their code cells, in order) on tiny data, and are committed without outputs."""
 import json
+from pathlib import Path
 
 import matplotlib
 import pytest
+from helpers.notebooks import code_cells
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[2]
 
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 SMALL = {"TRAIN_STEPS": 3, "IMAGE_SIZE": [64, 64], "N_VIEWS": 3}
-
-
-def code_cells(path):
-    return [("".join(c["source"]), c["metadata"].get("tags", [])) for c in json.loads(path.read_text())["cells"]
-            if c["cell_type"] == "code"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)

@@ -12,8 +12,15 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from mvsmamba.checkpoints import (CheckpointError, build_release_net, checkpoint_kind, convert_official,
-                                  load_checkpoint_weights, load_official, to_official)
+from mvsmamba.checkpoints import (
+    CheckpointError,
+    build_release_net,
+    checkpoint_kind,
+    convert_official,
+    load_checkpoint_weights,
+    load_official,
+    to_official,
+)
 from mvsmamba.checkpoints.__main__ import main
 from mvsmamba.training.module import MVSMambaModule
 from mvsmamba.training.schedulers import warmup_multistep
@@ -66,7 +73,7 @@ def _close(actual: torch.Tensor, expected: torch.Tensor) -> torch.Tensor:
 
 
 def test_fixture_is_the_release_architecture(fixture):
-    """The authors' network as built from their code: the parameter count of DESIGN.md and our key layout."""
+    """The authors' network as built from their code: the paper's parameter count and our key layout."""
     assert fixture["num_parameters"] == 1_310_652
     ours = {k: list(v.shape) for k, v in to_official(build_release_net()).items()}
     assert ours == dict(map(tuple, fixture["state_dict"]))

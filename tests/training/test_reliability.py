@@ -5,10 +5,9 @@ import torch
 
 from mvsmamba.training.tasks import build
 
-TINY = ["data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
-        "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=6",
-        "data.batch_size=2", "trainer.max_epochs=2", "+trainer.limit_val_batches=2", "data.generator.n_views=12",
-        "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false", "~logger.csv", "~callbacks.lr_monitor"]
+#: the shared tiny configuration, 2 epochs of 3 steps
+TINY = ["debug=tiny", "data.train_samples_per_epoch=6", "trainer.max_epochs=2", "+trainer.limit_val_batches=2",
+        "~logger.csv", "~callbacks.lr_monitor"]
 
 
 def fit(compose_config, *extra):

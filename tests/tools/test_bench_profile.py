@@ -1,8 +1,7 @@
 """The speed benchmark and the efficiency profile: quick smoke runs at a tiny size, and the full benchmark (slow)."""
 import pytest
 
-from mvsmamba.tools import bench
-from mvsmamba.tools import profile
+from mvsmamba.tools import bench, profile
 
 # --system-allocator: keeping freed memory is process-wide, and these run inside the test process
 TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0", "--system-allocator",

@@ -13,8 +13,8 @@ from mvsmamba.data.dtu import DTUTrainDataset
 from mvsmamba.data.io import Camera
 from mvsmamba.data.mvs_eval import MVSEvalDataset, depth_range, prepare_view
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "evaluation.md"
-CONF = Path(__file__).resolve().parents[1] / "conf"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "evaluation.md"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
 def rows() -> list[list[str]]:

@@ -7,8 +7,8 @@ import sys
 import pytest
 from omegaconf import OmegaConf
 
-from mvsmamba.utils import host_memory
 from mvsmamba.training import tasks
+from mvsmamba.utils import host_memory
 
 ON_GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 
@@ -67,7 +67,7 @@ def test_the_entry_points_follow_the_config_key(monkeypatch, setting):
 @pytest.mark.parametrize("name, kept", [("train", False), ("eval", True)])
 def test_eval_keeps_freed_memory_by_default_and_training_does_not(name, kept):
     from pathlib import Path
-    config = OmegaConf.load(Path(__file__).resolve().parents[1] / "conf" / f"{name}.yaml")
+    config = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / f"{name}.yaml")
     assert config.retain_freed_memory is kept
 
 

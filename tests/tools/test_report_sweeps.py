@@ -2,21 +2,21 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
-from mvsmamba.tools import report
 from mvsmamba.evaluation.paper_tables import TABLES
+from mvsmamba.tools import report
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[2]
 
 ABLATIONS = sorted(p.stem for p in (ROOT / "conf" / "experiment" / "ablation").glob("*.yaml"))
-TINY = ["data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
-        "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=1",
-        "data.batch_size=1", "trainer.max_epochs=1", "+trainer.limit_val_batches=1", "+trainer.limit_test_batches=2",
-        "data.generator.n_views=24", "data.generator.n_sources=20", "+data.options.n_candidates=20",
-        "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false"]
+# the shared tiny configuration, with 20 sources per reference for the views table
+TINY = ["debug=tiny", "data.train_samples_per_epoch=1", "data.batch_size=1", "+trainer.limit_val_batches=1",
+        "+trainer.limit_test_batches=2", "data.generator.n_views=24", "data.generator.n_sources=20",
+        "+data.options.n_candidates=20"]
 
 
 def sweep_rows(name):

@@ -9,10 +9,8 @@ from mvsmamba.training import loggers
 from mvsmamba.training.tasks import build
 
 # aggregation=none: the loggers do not care which network they log, and it is the fastest
-TINY = ["aggregation=none", "data.generator.image_size=[64,64]", "data.train_scans=[scan1]", "data.val_scans=[scan2]",
-        "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]", "data.train_samples_per_epoch=2",
-        "data.batch_size=1", "trainer.max_epochs=1", "+trainer.limit_val_batches=2", "data.generator.n_views=4",
-        "data.generator.n_sources=3", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
+TINY = ["debug=tiny", "aggregation=none", "data.train_samples_per_epoch=2", "data.batch_size=1",
+        "+trainer.limit_val_batches=2", "data.generator.n_views=4", "data.generator.n_sources=3",
         "~callbacks.efficiency", "~callbacks.model_checkpoint", "callbacks.image_panels.n_samples=2",
         "trainer.log_every_n_steps=1"]
 

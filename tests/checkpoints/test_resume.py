@@ -12,13 +12,11 @@ from pathlib import Path
 import pytest
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # 2 epochs of 4 steps; the full network on 64x64, 3 views
-RUN = ["data.generator.image_size=[64,64]", "data.generator.n_views=12", "data.train_scans=[scan1]",
-       "data.val_scans=[scan2]", "data.test_scans=[scan2]", "data.n_views=3", "data.options.lights=[3]",
-       "data.train_samples_per_epoch=8", "data.batch_size=2", "trainer.max_epochs=2", "+trainer.limit_val_batches=2",
-       "test=false", "~logger", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
-       "~callbacks.lr_monitor", "data.train_options.color_jitter=true"]
+# the shared tiny configuration, 2 epochs of 4 steps with colour jitter (every random draw must repeat)
+RUN = ["debug=tiny", "data.train_samples_per_epoch=8", "trainer.max_epochs=2", "+trainer.limit_val_batches=2",
+       "test=false", "~logger", "~callbacks.lr_monitor", "data.train_options.color_jitter=true"]
 
 #: the optimizer step after which the killed runs receive their signal: the middle of the second epoch
 STOP_STEP = 6
@@ -74,7 +72,7 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(uninterrupted, how):
     name = f"killed_{how}"
     # the run parks after step 6 (the middle of epoch 2, after epoch 1's last.ckpt): the signal lands there
     marker = tmp / f"{name}.step"
-    process = start(tmp, name, "+callbacks.gate._target_=signal_gate.WaitForSignalAt",
+    process = start(tmp, name, "+callbacks.gate._target_=helpers.signal_gate.WaitForSignalAt",
                     f"+callbacks.gate.step={STOP_STEP}", f"+callbacks.gate.marker={marker}")
     wait_for(marker, process)
     process.send_signal(getattr(signal, how))

@@ -1,0 +1,27 @@
+"""The depth metrics against numpy."""
+import numpy as np
+import pytest
+import torch
+
+from mvsmamba.metrics import DepthMetrics
+
+
+def test_depth_metrics_against_numpy():
+    rng = np.random.default_rng(0)
+    depth_gt = rng.uniform(425, 935, size=(3, 8, 8))
+    depth = depth_gt + rng.normal(0, 3, size=depth_gt.shape)
+    mask = rng.uniform(size=depth_gt.shape) > 0.3
+    metric = DepthMetrics()
+    for b in range(3):  # accumulation over batches equals one pass over all pixels
+        metric.update(torch.tensor(depth[b:b + 1]), torch.tensor(depth_gt[b:b + 1]), torch.tensor(mask[b:b + 1]))
+    result = metric.compute()
+    err = np.abs(depth - depth_gt)[mask]
+    assert result["mae"].item() == pytest.approx(err.mean(), rel=1e-5)
+    assert result["rmse"].item() == pytest.approx(np.sqrt((err ** 2).mean()), rel=1e-5)
+    for t in (1, 2, 4):
+        assert result[f"prec_{t}mm"].item() == pytest.approx(100 * (err < t).mean(), rel=1e-5)
+
+
+def test_depth_metrics_shape_mismatch_is_an_error():
+    with pytest.raises(ValueError, match="one shape"):
+        DepthMetrics().update(torch.zeros(1, 4, 4), torch.zeros(1, 4, 5), torch.ones(1, 4, 4))
