@@ -17,7 +17,18 @@ defaults:
   - debug: null
 
 task_name: eval
+# as in the lightning-hydra-template: silence the warnings that are not the run's business, warn about a sweep
+# without tags, print the resolved config as a tree at the start (kept as config_tree.log in the run's folder)
+extras:
+  ignore_warnings: true
+  enforce_tags: true
+  print_config: true
+# labels for the loggers (wandb tags) and the run's records, e.g. tags=[lr_search]
+tags: []
 seed: 0
+# torch's CPU threads: a number, or auto = OMP_NUM_THREADS where set, else the physical cores shared equally among
+# the jobs a parallel launcher runs at once (rows of one table compute alike). In run_info.json and results.json
+cpu_threads: auto
 # keep the memory of freed tensors in the process (glibc malloc on Linux; elsewhere nothing changes) instead of
 # mapping every tensor above 32 MB afresh: faster CPU inference for a higher peak RSS (docs/benchmarks.md); false
 # gives glibc's default back

@@ -36,3 +36,8 @@ image_panels:
   _target_: mvsmamba.training.callbacks.images.ImagePanelCallback
   n_samples: 4
   every_n_epochs: 1
+# where the output is not a terminal (SLURM, nohup, CI): a log line every 50 steps and at each epoch's end (step,
+# loss, learning rate, validation metrics, time per step, ETA), in train.log too; the Rich bar on a terminal
+progress_log:
+  _target_: mvsmamba.training.callbacks.ProgressLog
+  every_n_steps: 50

@@ -29,6 +29,7 @@ generator:
   image_size: [128, 192]
   n_views: 49
   lights: 7
-  # sources listed per reference in pair.txt (DTU lists 10)
-  n_sources: 10
+  # sources listed per reference in pair.txt: 20, for testing at 21 views (DTU lists 10). Training draws from the
+  # 10 best and testing takes the best, as before; fusion checks every source listed
+  n_sources: 20
   seed: 0

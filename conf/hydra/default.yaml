@@ -9,3 +9,9 @@ callbacks:
   # a log folder that cannot be made is one line, not Hydra's traceback
   output_folder:
     _target_: mvsmamba.training.hydra_callbacks.OutputFolderCheck
+  # a sweep config (experiment=ablation/..., hparams_search=...) without -m is refused
+  sweep_only:
+    _target_: mvsmamba.training.hydra_callbacks.SweepOnly
+  # a failed job is recorded and the sweep goes on; the failures are listed at the end (exit status 1)
+  sweep_summary:
+    _target_: mvsmamba.training.hydra_callbacks.SweepSummary

@@ -1,4 +1,5 @@
 """fuse_scan on a synthetic scan folder: output files, sidecar, confidence kinds, points on the surface."""
+import hydra
 import numpy as np
 import pytest
 import torch
@@ -13,7 +14,7 @@ from mvsmamba.fusion import (
     read_sidecar,
 )
 from mvsmamba.fusion.dynamic import tanks_dynamic_fusion
-from mvsmamba.fusion.scan import main
+from mvsmamba.tools.fuse import build_fusion, fusion_options, main
 
 from .conftest import N_VIEWS
 
@@ -89,6 +90,19 @@ def test_a_small_view_cache_gives_the_same_cloud(scan_copy, tmp_path):
     small = fuse_scan(scan, DynamicFusion(), tmp_path / "b.ply", cached_views=2)
     assert whole["points_per_view"] == small["points_per_view"]
     assert np.array_equal(read_ply(tmp_path / "a.ply").points, read_ply(tmp_path / "b.ply").points)
+
+
+def test_the_cli_offers_every_fusion_option_and_builds_it_as_eval_does(compose_config):
+    options = fusion_options()
+    assert "dynamic_dtu" in options and "eth3d" in options and "dynamic_tanks" in options and "standard" in options
+    for name in options:
+        node = compose_config("eval", [f"fusion={name}"]).fusion
+        scene = "Horse" if node.get("scene") == "auto" else None  # eval.py gives each scan's folder name
+        expected = hydra.utils.instantiate(node, **({"scene": scene} if scene else {}))
+        built = build_fusion(name, scene)
+        assert built.settings() == expected.settings(), name
+    with pytest.raises(ValueError, match="no per-scene settings"):
+        build_fusion("standard", scene="Horse")
 
 
 def test_cli(scan_copy, tmp_path, capsys):

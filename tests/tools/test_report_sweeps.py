@@ -1,4 +1,5 @@
-"""Ablation sweeps: every table's rows are valid configs, and every table's multirun ends in the side-by-side report."""
+"""Ablation sweeps: every table's rows are valid configs, every table's multirun ends in the side-by-side report, a
+failed job is a failed row (the sweep goes on), and the report pools seeds and sweeps into mean ± std."""
 import json
 import subprocess
 import sys
@@ -13,10 +14,9 @@ from mvsmamba.tools import report
 ROOT = Path(__file__).resolve().parents[2]
 
 ABLATIONS = sorted(p.stem for p in (ROOT / "conf" / "experiment" / "ablation").glob("*.yaml"))
-# the shared tiny configuration, with 20 sources per reference for the views table
+# the shared tiny configuration, with 24 views so that the views table can test at 21
 TINY = ["debug=tiny", "data.train_samples_per_epoch=1", "data.batch_size=1", "+trainer.limit_val_batches=1",
-        "+trainer.limit_test_batches=2", "data.generator.n_views=24", "data.generator.n_sources=20",
-        "+data.options.n_candidates=20"]
+        "+trainer.limit_test_batches=2", "data.generator.n_views=24", "+data.options.n_candidates=20"]
 
 
 def sweep_rows(name):
@@ -31,48 +31,95 @@ def test_every_paper_table_has_a_sweep():
 
 @pytest.mark.parametrize("name", ABLATIONS)
 def test_every_row_is_a_config_and_every_paper_row_is_swept(name):
-    params = sweep_rows(name)
-    assert ",".join(params) == TABLES[name]["axis"]
-    if len(params) == 1:
-        ((axis, options),) = params.items()
-        for option in options.split(","):
-            assert (ROOT / "conf" / axis / f"{option}.yaml").exists(), option
-        assert options.split(",") == list(TABLES[name]["point"])
-    else:  # a product of keys: each paper row must be one of its combinations
-        values = [str(v).split(",") for v in params.values()]
-        for row in TABLES[name]["point"]:
-            assert all(v in choices for v, choices in zip(row.split(","), values)), row
+    params, table = sweep_rows(name), TABLES[name]
+    if name == "views":  # trained per training-view count, each model tested at every count of test_views
+        cfg = OmegaConf.load(ROOT / "conf" / "experiment" / "ablation" / "views.yaml")
+        trained, tested = str(params["data.n_views"]).split(","), [str(v) for v in cfg.test_views]
+        assert table.axis == "data.n_views,test_views"
+        assert all(t in trained and v in tested for t, v in (row.split(",") for row in table.rows()))
+        return
+    ((axis, options),) = params.items()
+    assert axis == table.axis
+    for option in options.split(","):
+        assert (ROOT / "conf" / axis / f"{option}.yaml").exists(), option
+    assert options.split(",") == table.rows()
 
 
-def run_sweep(tmp_path, name, *extra):
+def run_sweep(tmp_path, name, *extra, expect=0):
     swept = set(sweep_rows(name))
     tiny = [o for o in TINY if o.split("=")[0] not in swept]  # the sweep's own keys are the rows
     result = subprocess.run([sys.executable, str(ROOT / "src" / "train.py"), "-m", f"experiment=ablation/{name}", *tiny,
                              f"paths.root_dir={tmp_path}", f"hydra.sweep.dir={tmp_path / 'sweep'}", *extra],
                             cwd=tmp_path, capture_output=True, text=True, timeout=900)
-    assert result.returncode == 0, result.stderr[-3000:]
-    return report.main([str(tmp_path / "sweep")])
+    assert result.returncode == expect, result.stderr[-3000:]
+    return result
 
 
 @pytest.mark.parametrize("name", ABLATIONS)
 def test_every_table_runs_end_to_end_into_the_report(tmp_path, name):
-    rows = run_sweep(tmp_path, name)
+    run_sweep(tmp_path, name)
+    result = report.report([tmp_path / "sweep"])
     table = TABLES[name]
-    paper_rows = [r["row"] for r in rows if r["row"] in table["point"]]
-    assert paper_rows == list(table["point"])  # every paper row ran, reported in the paper's order
+    rows = result["rows"]
+    paper_rows = [r.key for r in rows if r.key in table.labels]
+    assert paper_rows == table.rows()  # every paper row ran, reported in the paper's order, with its label
+    assert [r.label for r in rows][:len(paper_rows)] == list(table.labels.values())
     for row in rows:
-        assert row["ours_mae"] is not None and row["ours_mae"] > 0
-        assert row["ours_time_per_sample_s"] > 0 and row["ours_peak_memory_gb"] > 0
-        if row.get("paper_params_m") is not None:
-            assert round(row["ours_params_m"], 2) == row["paper_params_m"], row["row"]
+        assert not row.failed and row.mean("mae") > 0
+        assert row.mean("time_per_sample_s") > 0 and row.mean("peak_memory_gb") > 0
+        paper_params = (table.main.get(row.key) or {}).get("params_m")
+        if paper_params is not None:
+            assert round(row.mean("params_m"), 2) == paper_params, row.key
     markdown = (tmp_path / "sweep" / "report.md").read_text()
-    assert markdown.count("\n| ") == len(rows) + 1
-    assert (tmp_path / "sweep" / "report.csv").read_text().startswith("row,ours_params_m")
+    assert table.caption in markdown and "data=synthetic" in markdown and "trained at 64x64" in markdown
+    assert "not the paper's" in markdown  # synthetic depth metrics beside DTU's: the caveat is printed
+    for label in table.labels.values():
+        assert f"| {label} |" in markdown
+    latex = (tmp_path / "sweep" / "report.tex").read_text()
+    assert r"\toprule" in latex and r"\midrule" in latex and r"\bottomrule" in latex
+    assert (tmp_path / "sweep" / "report.csv").read_text().startswith("row,label,runs,failed")
 
 
-def test_parallel_local_sweep_with_joblib(tmp_path):
-    rows = run_sweep(tmp_path, "sharing", "hydra/launcher=parallel")
-    assert [r["row"] for r in rows] == ["dm_sdm_shared", "dm_sdm"]
+def test_the_views_table_trains_each_count_once_and_tests_it_at_21_and_11(tmp_path):
+    run_sweep(tmp_path, "views")
+    jobs = sorted((tmp_path / "sweep").glob("[0-9]*/results.json"))
+    assert len(jobs) == 3  # 7, 9, 11 training views
+    metrics = [json.loads(p.read_text())["metrics"] for p in jobs]
+    assert all({"test@21", "test@11"} <= set(m) and "test" not in m for m in metrics)
+    rows = report.report([tmp_path / "sweep"])["rows"]
+    assert [r.key for r in rows][:4] == ["7,21", "9,21", "11,21", "11,11"]
+    assert "Tanks-and-Temples F-score" in (tmp_path / "sweep" / "report.md").read_text()
+
+
+def test_a_failing_job_is_a_failed_row_and_the_sweep_finishes_the_others(tmp_path):
+    # the sharing table crossed with a bad value: the two jobs given it fail at once, the other two still train
+    result = run_sweep(tmp_path, "sharing", "data.eval_batch_size=2,0", expect=1)
+    assert "2 of 4 jobs failed" in result.stderr, result.stderr[-2000:]
+    assert "data.eval_batch_size must be an integer >= 1, got 0" in result.stderr
+    records = [json.loads(p.read_text()) for p in sorted((tmp_path / "sweep").glob("[0-9]*/results.json"))]
+    failed = [r for r in records if r.get("failed")]
+    assert failed and all(r["error"] for r in failed) and len(failed) < len(records)
+    result = report.report([tmp_path / "sweep"])
+    assert all(r.runs == 2 and len(r.failed) == 1 and r.mean("mae") > 0 for r in result["rows"])
+    assert "shared (1 of 2 failed)" in result["markdown"] and "Failed runs:" in result["markdown"]
+
+
+def test_an_ablation_without_multirun_is_refused(entry_point, tmp_path):
+    done = entry_point("train", "experiment=ablation/components", *TINY, f"paths.root_dir={tmp_path}", cwd=tmp_path)
+    assert done.returncode == 1
+    assert "experiment=ablation/components is a sweep" in done.stderr and "-m" in done.stderr
+    assert not (tmp_path / "logs").exists() or not list((tmp_path / "logs").rglob("results.json"))
+
+
+def test_parallel_local_sweep_with_joblib_gives_every_job_the_same_threads(tmp_path):
+    run_sweep(tmp_path, "sharing", "hydra/launcher=parallel", "hydra.launcher.n_jobs=2")
+    records = [json.loads(p.read_text()) for p in sorted((tmp_path / "sweep").glob("[0-9]*/results.json"))]
+    assert [r["choices"]["aggregation"] for r in records] == ["dm_sdm_shared", "dm_sdm"]
+    import os
+
+    expected = max(1, len(os.sched_getaffinity(0)) // 2) if not os.environ.get("OMP_NUM_THREADS") else None
+    threads = {r["cpu_threads"] for r in records}
+    assert len(threads) == 1 and (expected is None or threads == {expected})
 
 
 @pytest.mark.parametrize("launcher,target", [("parallel", "JoblibLauncher"), ("slurm", "SlurmLauncher")])
@@ -82,20 +129,51 @@ def test_launcher_configs_compose(compose_config, launcher, target):
     assert cfg.hydra.sweeper.params.aggregation == "dm_sdm,sdm,dm,dm_sdm_nomlp"
 
 
-def test_report_orders_rows_and_shows_point_cloud_metrics_where_present(tmp_path):
-    def run(choice, mae, pointcloud=None):
-        record = {"task": "ablation_components", "overrides": [f"aggregation={choice}"],
-                  "choices": {"aggregation": choice}, "params": 1_310_652, "metrics": {"test": {"mae": mae}},
-                  "efficiency": {"time_per_sample_s": 0.5, "peak_memory_gb": 1.0}}
-        if pointcloud:
-            record["pointcloud"] = pointcloud
-        return record
+def fake_run(folder, choice, mae, seed=0, pointcloud=None, failed=False):
+    record = {"task": "ablation_components", "overrides": [f"aggregation={choice}", f"seed={seed}"],
+              "choices": {"aggregation": choice, "data": "synthetic"}, "seed": seed}
+    if failed:
+        record.update(failed=True, error="MVSDataError: a broken file")
+    else:
+        record.update(params=1_310_652, metrics={"test": {"mae": mae, "rmse": 2 * mae}},
+                      efficiency={"time_per_sample_s": 0.5, "peak_memory_gb": 1.0},
+                      input={"n_views": 5, "height": 128, "width": 192}, cpu_threads=2,
+                      run={"epochs": 3, "eval_n_views": 5, "git_commit": "abc"})
+    if pointcloud:
+        record["pointcloud"] = pointcloud
+    folder.mkdir(parents=True)
+    (folder / "results.json").write_text(json.dumps(record))
 
-    for i, r in enumerate([run("dm", 7.0), run("dm_sdm", 5.0, {"overall": 0.3, "acc": 0.31, "comp": 0.29})]):
-        (tmp_path / str(i)).mkdir()
-        (tmp_path / str(i) / "results.json").write_text(json.dumps(r))
-    rows = report.main([str(tmp_path)])
-    assert [r["row"] for r in rows] == ["dm_sdm", "dm"]  # the paper's order, not the folders'
-    assert rows[0]["ours_overall"] == 0.3 and "ours_overall" not in rows[1]
-    assert rows[1]["paper_mae"] == 5.45 and rows[0]["paper_depth_mae"] == 9.59
-    assert "| dm | 1.311 |" in (tmp_path / "report.md").read_text()
+
+def test_report_pools_seeds_and_sweeps_orders_rows_and_labels_them_as_the_paper(tmp_path):
+    fake_run(tmp_path / "a" / "0", "dm", 7.0, seed=0)
+    fake_run(tmp_path / "a" / "1", "dm_sdm", 5.0, seed=0, pointcloud={"overall": 0.3, "acc": 0.31, "comp": 0.29})
+    fake_run(tmp_path / "b" / "0", "dm", 9.0, seed=1)  # a second sweep: another seed of the same rows
+    fake_run(tmp_path / "b" / "1", "dm_sdm", 5.0, seed=1, failed=True)
+    (tmp_path / "b" / "2" / ".hydra").mkdir(parents=True)  # a job that died before writing anything
+    (tmp_path / "b" / "2" / ".hydra" / "overrides.yaml").write_text("- aggregation=sdm\n- seed=1\n")
+    records = report.main([str(tmp_path / "a"), str(tmp_path / "b")])
+    by_row = {r["row"]: r for r in records}
+    assert [r["row"] for r in records] == ["dm_sdm", "sdm", "dm"]  # the paper's order, not the folders'
+    assert by_row["dm"]["label"] == "w/o SDM" and by_row["dm_sdm"]["label"] == "full"
+    assert by_row["dm"]["ours_mae"] == 8.0 and by_row["dm"]["ours_mae_std"] == pytest.approx(2 ** 0.5)
+    assert by_row["dm"]["paper_mae"] == 10.63 and by_row["dm"]["paper_main_mae"] == 5.45  # each MAE named
+    assert by_row["dm_sdm"]["failed"] == 1 and by_row["sdm"]["failed"] == 1 and "ours_mae" not in by_row["sdm"]
+    markdown = (tmp_path / "a" / "report.md").read_text()
+    assert "| w/o SDM | 1.31 ± 0 (1.15) | 8 ± 1.4 (10.6) |" in markdown
+    assert "| w/o DM | failed (1.15) | failed (11.3) |" in markdown and "full (1 of 2 failed)" in markdown
+    assert "Overall (mm) ↓" in markdown and "0.3 (0.287)" in markdown  # clouds were evaluated for that row
+    assert "seeds 0,1" in markdown and "MAE (mm) ↓" in markdown and "Prec. 1mm (%) ↑" in markdown
+    assert "no results.json" in markdown  # the dead job is listed with why
+
+
+def test_report_of_a_folder_without_runs_is_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        report.main([str(tmp_path)])
+    assert stop.value.code == 1 and "no results.json under" in capsys.readouterr().err
+
+
+def test_report_help_names_the_command():
+    done = subprocess.run([sys.executable, "-m", "mvsmamba.tools.report", "--help"], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.startswith("usage: python -m mvsmamba.tools.report")
+    assert "(default: test)" in done.stdout

@@ -55,15 +55,23 @@ def test_nan_inf_and_masked_pixels_get_the_invalid_colour():
     assert tuple(depth_to_rgb(np.full((4, 4), np.nan), colorbar=False)[0, 0]) == INVALID_COLOR  # nothing valid
 
 
-def test_colour_bar_widens_the_image_and_leaves_its_pixels_alone():
-    depth = ramp(128, 48)
+@pytest.mark.parametrize("height,width,side", [(200, 48, True), (128, 160, False), (64, 64, False), (48, 56, False)])
+def test_colour_bar_sits_beside_tall_maps_and_below_small_ones_and_leaves_the_pixels_alone(height, width, side):
+    depth = ramp(height, width)
     plain = depth_to_rgb(depth, colorbar=False)
     with_bar = depth_to_rgb(depth)
-    assert with_bar.shape[0] == 128 and with_bar.shape[1] > 48 + 5
-    assert (with_bar[:, :48] == plain).all()
-    bar = with_bar[:, 48:].astype(int)
+    if side:
+        assert with_bar.shape[0] == height and with_bar.shape[1] > width + 5
+        bar = with_bar[:, width:]
+    else:  # below: the map keeps its whole width, and the strip is shorter than the map is tall
+        assert with_bar.shape[1] == width and height < with_bar.shape[0] <= height + 30
+        bar = with_bar[height:]
+    assert (with_bar[:height, :width] == plain).all()
     for end in (0.0, 1.0):  # the bar shows both ends of the map (resampled, so nearly)
-        assert (np.abs(bar - map_colour("viridis", end)).max(axis=-1) <= 16).any()
+        assert (np.abs(bar.astype(int) - map_colour("viridis", end)).max(axis=-1) <= 16).any()
+    # nothing drawn touches the strip's outer edges: no tick label or axis label is clipped
+    outer = np.concatenate([bar[-1], bar[:, -1]] + ([bar[:, 0]] if not side else []))
+    assert (outer >= 200).all(), "a label runs off the strip"
 
 
 def test_error_map_runs_from_zero_to_max_error_over_the_mask():
@@ -75,7 +83,7 @@ def test_error_map_runs_from_zero_to_max_error_over_the_mask():
     rgb = error_to_rgb(depth, gt, mask, max_error=10.0, colorbar=False)
     assert (rgb[1:, 0] == map_colour("magma", 0.0)).all() and (rgb[1:, -1] == map_colour("magma", 1.0)).all()
     assert (rgb[0] == np.asarray(INVALID_COLOR)).all()
-    assert error_to_rgb(depth, gt, mask).shape[1] > 48  # default range (a percentile) and colour bar
+    assert error_to_rgb(depth, gt, mask).shape[0] > 48  # default range (a percentile) and colour bar (below)
 
 
 def test_confidence_map_is_on_zero_to_one():
@@ -89,4 +97,4 @@ def test_pngs_with_colour_bars_are_written(tmp_path):
     confidence_png = save_confidence_png(tmp_path / "confidence.png", np.random.default_rng(0).random((64, 80)))
     for path in (depth_png, confidence_png):
         image = matplotlib.image.imread(path)
-        assert image.shape[0] == 64 and image.shape[1] > 80
+        assert image.shape[0] > 64 and image.shape[1] == 80  # a small map: its colour bar below it

@@ -2,6 +2,7 @@
 # Placement of DM and SDM across FPN scales (Tab. 5).
 # `python src/train.py -m experiment=ablation/scales [data=dtu data.root=...]`; then `python -m mvsmamba.tools.report <sweep dir>`.
 task_name: ablation_scales
+tags: [ablation, scales]
 hydra:
   sweeper:
     params:

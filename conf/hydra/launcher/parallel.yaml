@@ -1,5 +1,5 @@
 # Local parallel sweeps with joblib: `python src/train.py -m experiment=ablation/... hydra/launcher=parallel`.
-# Each job takes torch's threads; on a small CPU keep n_jobs x threads within the cores.
+# cpu_threads=auto gives each of the n_jobs jobs an equal share of the physical cores.
 defaults:
   - joblib
 n_jobs: 2

@@ -44,10 +44,10 @@ def main(argv: list[str] | None = None) -> int:
                                      description="Convert the authors' checkpoints, inspect any checkpoint.")
     commands = parser.add_subparsers(dest="command", required=True)
     convert = commands.add_parser("convert", help="official checkpoint -> native Lightning checkpoint")
-    convert.add_argument("official", type=Path)
-    convert.add_argument("native", type=Path)
+    convert.add_argument("official", type=Path, help="the authors' released .ckpt/.pth")
+    convert.add_argument("native", type=Path, help="the Lightning checkpoint to write")
     inspect = commands.add_parser("inspect", help="kind, parameter count and epoch of a checkpoint")
-    inspect.add_argument("checkpoint", type=Path)
+    inspect.add_argument("checkpoint", type=Path, help="any checkpoint file")
     args = parser.parse_args(argv)
     try:
         if args.command == "convert":

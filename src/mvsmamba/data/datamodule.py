@@ -189,6 +189,14 @@ class MVSDataModule(L.LightningDataModule):
             self._resume_state = dict(state)
 
     def train_dataloader(self) -> DataLoader:
+        if self.trainer is not None and getattr(self.trainer, "overfit_batches", 0):
+            # debug=overfit: the same first samples, drawn alike, every epoch (plain integer keys: no epoch draws)
+            if "train" not in self.datasets:
+                self.datasets["train"] = self.build("train")
+            dataset = self.datasets["train"]
+            return DataLoader(dataset, batch_size=self.batch_size, shuffle=False, drop_last=True,
+                              num_workers=self.num_workers,
+                              collate_fn=collate_skipping if isinstance(dataset, SkipBadSamples) else None)
         return self._loader("train", shuffle=True)
 
     def val_dataloader(self) -> DataLoader:

@@ -8,16 +8,14 @@ Layout read (``scan_dir``)::
     images/{ref:08d}.jpg             the network-size input image (resized to the depth map if it differs)
     pair.txt                         MVSNet pair file (all listed sources are checked)
 
-CLI: ``python -m mvsmamba.fusion --scan-dir outputs/scan1 --fusion dynamic_dtu --output scan1.ply``
-(``--fusion tanks --scene Horse`` for MVSMamba's Tanks-and-Temples setting, ``standard`` for MVSNet's filter).
+From the command line: ``python -m mvsmamba.tools.fuse`` (any ``fusion=`` config of conf/fusion/).
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 
 import cv2
@@ -26,11 +24,9 @@ import torch
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file, read_pfm
 from mvsmamba.fusion.consistency import ConsistencyFusion, FusionView
-from mvsmamba.fusion.dynamic import dtu_dynamic_fusion, tanks_dynamic_fusion
 from mvsmamba.fusion.ply import write_ply, write_sidecar
-from mvsmamba.fusion.standard import StandardFusion
 
-__all__ = ["fuse_scan", "load_view", "view_paths", "CONFIDENCE_FILES", "FUSIONS", "main"]
+__all__ = ["fuse_scan", "load_view", "view_paths", "CONFIDENCE_FILES"]
 
 PathLike = str | Path
 
@@ -135,32 +131,3 @@ def fuse_scan(scan_dir: PathLike, fusion: ConsistencyFusion, output_ply: PathLik
               "seconds": round(time.perf_counter() - start, 3)}
     write_sidecar(output_ply, record)
     return record
-
-
-# CLI name -> fusion built from the scene name (only Tanks' settings depend on it)
-FUSIONS = {
-    "dynamic_dtu": lambda scene: dtu_dynamic_fusion(),
-    "tanks": lambda scene: tanks_dynamic_fusion(scene),
-    "standard": lambda scene: StandardFusion(),
-}
-
-
-def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.fusion",
-                                     description="Fuse a scan folder of depth maps into a PLY (+ JSON sidecar)")
-    parser.add_argument("--scan-dir", required=True, help="folder with depth_est/ confidence/ cams/ images/ pair.txt")
-    parser.add_argument("--output", required=True, help="the PLY to write")
-    parser.add_argument("--fusion", choices=sorted(FUSIONS), default="dynamic_dtu")
-    parser.add_argument("--scene", default=None, help="Tanks-and-Temples scene (with --fusion tanks)")
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    args = parser.parse_args(argv)
-    if args.fusion == "tanks" and args.scene is None:
-        parser.error("--fusion tanks needs --scene")
-    record = fuse_scan(args.scan_dir, FUSIONS[args.fusion](args.scene), args.output, device=args.device)
-    print(f"{record['ply']}: {record['points']} points from {record['reference_views']} views "
-          f"({record['fusion']['method']} fusion, {record['seconds']} s)")
-    return record
-
-
-if __name__ == "__main__":
-    main()

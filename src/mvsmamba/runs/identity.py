@@ -17,7 +17,8 @@ NOT_THE_EXPERIMENT: tuple[str, ...] = (
     "ckpt_path", "ckpt_format",                      # where it resumes from
     "paths", "hydra", "task_name",                   # where it writes
     "logger", "callbacks", "extras", "tags",         # what it reports
-    "test", "eval", "retain_freed_memory",           # what it does after training, memory policy
+    "test", "test_views", "eval", "retain_freed_memory",  # what it does after training, memory policy
+    "cpu_threads", "optimized_metric",               # how many threads, what a search optimises
     "data.root", "data.num_workers",                 # where the data lies, how it is read
     "data.eval_n_views", "data.eval_batch_size",     # evaluation only
     "trainer.devices", "trainer.accelerator", "trainer.num_nodes", "trainer.strategy", "trainer.default_root_dir",

@@ -46,12 +46,20 @@ def environment() -> dict[str, Any]:
             "cpu_threads": torch.get_num_threads(), "cpu_count": os.cpu_count()}
 
 
+def launch_mode() -> str:
+    """"MULTIRUN" inside a sweep (``-m``), else "RUN" (also outside Hydra)."""
+    if not HydraConfig.initialized():
+        return "RUN"
+    mode = HydraConfig.get().get("mode")
+    return "RUN" if mode is None else str(mode.name)
+
+
 def job_identity() -> dict[str, Any]:
     """Which job of which launch this is: mode (RUN or MULTIRUN), sweep folder and job number, override string."""
     if not HydraConfig.initialized():
         return {"mode": None}
     hydra = HydraConfig.get()
-    mode = str(hydra.mode.name) if hydra.get("mode") is not None else "RUN"
+    mode = launch_mode()
     job = {"mode": mode, "name": hydra.job.get("name"), "override_dirname": hydra.job.get("override_dirname")}
     if mode == "MULTIRUN":
         job.update(sweep_dir=str(Path(hydra.sweep.dir).resolve()), num=hydra.job.get("num"))

@@ -1,4 +1,4 @@
-"""Speed benchmark of the aggregation variants against ``aggregation=none`` (issue #6).
+"""Speed benchmark of the aggregation variants against ``aggregation=none``.
 
 ``python -m mvsmamba.tools.bench`` times inference and a training step (forward + loss + backward + Adam, batch 1) of every
 variant at 512x640 with 5 views, float32 (``--precision bf16|fp16``: autocast), in one process with the variants
@@ -207,18 +207,19 @@ def _print_table(title: str, figures: dict) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     all_variants = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.bench", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--variants", default="none,dm_sdm",
                         help=f"comma-separated conf/aggregation names or 'all' ({', '.join(all_variants)})")
-    parser.add_argument("--height", type=int, default=512)
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--views", type=int, default=5)
+    parser.add_argument("--height", type=int, default=512, help="input height (px)")
+    parser.add_argument("--width", type=int, default=640, help="input width (px)")
+    parser.add_argument("--views", type=int, default=5, help="views per sample (reference + sources)")
     parser.add_argument("--repeats", type=int, default=5, help="least rounds of the interleaved variants per mode")
     parser.add_argument("--seconds", type=float, default=60.0,
                         help="least time the rounds of each mode run for (more rounds, a steadier median on a busy "
                              "host)")
-    parser.add_argument("--warmup", type=int, default=1)
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed runs per variant and mode first")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--precision", choices=list(AUTOCAST), default="32",
                         help="autocast the network to bfloat16 or float16 (training: float16 with loss scaling)")
     parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
@@ -227,7 +228,7 @@ def main(argv: list[str] | None = None) -> dict:
                         help="least time each scan backend is sampled for (its median is over all those calls)")
     parser.add_argument("--skip", default="", help="comma-separated parts to leave out: inference,training,memory,scan")
     parser.add_argument("--system-allocator", action="store_true",
-                        help="glibc malloc's default for every part (default: each mode as its entry point has it: "
+                        help="glibc malloc's default for every part (otherwise each mode as its entry point has it: "
                              "inference keeps freed memory as eval.py does, training not, as train.py)")
     args = parser.parse_args(argv)
     # per mode, as its entry point runs it (the scan as inference)

@@ -236,15 +236,17 @@ def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int 
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.profile", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.profile", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--aggregation", default="dm_sdm", help="a conf/aggregation/*.yaml name")
-    parser.add_argument("--views", type=int, default=5)
-    parser.add_argument("--height", type=int, default=832)
-    parser.add_argument("--width", type=int, default=1152)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--warmup", type=int, default=1)
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--mode", choices=sorted(MODES), default="inference")
+    parser.add_argument("--views", type=int, default=5, help="views per sample (reference + sources)")
+    parser.add_argument("--height", type=int, default=832, help="input height (px)")
+    parser.add_argument("--width", type=int, default=1152, help="input width (px)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs; the median is reported")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed runs first")
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu", help="cpu or cuda")
+    parser.add_argument("--mode", choices=sorted(MODES), default="inference",
+                        help="inference, or a training step (forward, loss, backward, Adam)")
     parser.add_argument("--precision", choices=list(AUTOCAST), default="32",
                         help="autocast to bfloat16 or float16 (float16 training with loss scaling)")
     parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
@@ -252,8 +254,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--batch-size", type=int, default=1, help=argparse.SUPPRESS)
     parser.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--system-allocator", action="store_true",
-                        help="glibc malloc's default (default: the mode's entry point's, i.e. freed memory kept "
-                             "for inference as eval.py does, not for training, as train.py)")
+                        help="glibc malloc's default (otherwise the mode's entry point's: freed memory kept for "
+                             "inference as eval.py does, not for training, as train.py)")
     parser.add_argument("--keep-freed-memory", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     retain = args.keep_freed_memory or (not args.system_allocator and retains_freed_memory(args.mode))

@@ -1,93 +1,362 @@
-"""Ablation report: read a multirun's ``results.json`` files and print the paper's table beside our measurements.
+"""Ablation report: the paper's table beside our measurements, ready to paste.
 
-``python -m mvsmamba.tools.report logs/ablation_components/multiruns/<date>_<time> [--split test]`` prints one row per run
-in the paper's row order and writes ``report.md`` and ``report.csv`` into that folder. Our columns: parameters (M),
-depth metrics on the chosen split, time per sample and peak memory; the paper's: its columns for the same row.
+``python -m mvsmamba.tools.report <sweep dir> [<sweep dir> ...] [--split test]`` reads every job's
+``results.json`` (a job without one, or one that failed, is a failed row) and writes, per table, into the first
+folder: ``report.md`` (markdown), ``report.tex`` (LaTeX, booktabs) and ``report.csv`` (one line per row, means,
+spreads and the paper's values). Runs of the same row (seeds, or further sweeps given as more folders) are one row:
+mean ± standard deviation over its runs. Each cell is ``ours (paper)`` where both measured the same quantity, the
+row labels are the paper's, and a caption line says what we ran (data, resolution, views, epochs, seeds, commit)
+and what the paper ran.
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import json
+import math
+import statistics
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Iterable, Sequence
 
-from mvsmamba.evaluation.paper_tables import DEPTH_COLUMNS, TABLES
+from mvsmamba.evaluation.paper_tables import COLUMNS, DEPTH_COLUMNS, MAIN_COLUMNS, TABLES, PaperTable
 
-OURS = ("params_m", *DEPTH_COLUMNS, "time_per_sample_s", "peak_memory_gb")
+#: our efficiency columns: not the paper's GPU figures at 832x1152, so never beside them
+EFFICIENCY = {"time_per_sample_s": ("time / sample", "s"), "peak_memory_gb": ("peak memory", "GB")}
 POINT_CLOUD_COLUMNS = ("overall", "acc", "comp")
+#: the data sets on which our depth metrics are the paper's kind of measurement (DTU's evaluation set)
+PAPER_DATA = {"dtu_test", "dtu_test_highres"}
 
 
-def load_runs(sweep_dir: Path) -> list[dict]:
-    runs = [json.loads(p.read_text()) for p in sorted(Path(sweep_dir).rglob("results.json"))]
+# ------------------------------------------------------------------------------------------------ reading runs
+
+def _job_overrides(job: Path) -> list[str]:
+    path = job / ".hydra" / "overrides.yaml"
+    if not path.exists():
+        return []
+    from omegaconf import OmegaConf
+
+    return [str(o) for o in OmegaConf.load(path)]
+
+
+def _run_info(folder: Path) -> dict:
+    try:
+        return json.loads((folder / "run_info.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def load_runs(folders: Iterable[Path]) -> list[dict]:
+    """Every run under ``folders`` (sweep folders with numbered jobs, or single run folders): its results.json
+    with ``folder`` and ``info`` (run_info.json) added; a job folder without results.json is a failed run."""
+    runs = []
+    for folder in map(Path, folders):
+        if not folder.is_dir():
+            raise FileNotFoundError(f"{folder} is not a folder (give a multirun folder of src/train.py)")
+        jobs = sorted({p.parent for p in folder.rglob("results.json")} |
+                      {p.parent.parent for p in folder.rglob(".hydra/overrides.yaml")})
+        for job in jobs:
+            try:
+                record = json.loads((job / "results.json").read_text())
+            except (OSError, ValueError):
+                record = {"failed": True, "error": "no results.json (the job died or is still running)",
+                          "overrides": _job_overrides(job), "choices": {}}
+            runs.append({**record, "folder": str(job), "info": _run_info(job)})
     if not runs:
-        raise FileNotFoundError(f"no results.json under {sweep_dir} (is it a multirun folder of src/train.py?)")
+        raise FileNotFoundError(f"no results.json under {', '.join(map(str, folders))} "
+                                "(is it a multirun folder of src/train.py?)")
     return runs
 
 
-def row_key(run: dict, axis: str) -> str:
-    """The run's value of the table's axis: a group choice, or the values of dotted override keys joined by ','."""
-    if axis in run.get("choices", {}):
-        return str(run["choices"][axis])
-    overrides = dict(o.lstrip("+~").split("=", 1) for o in run.get("overrides", []) if "=" in o)
-    return ",".join(overrides.get(key, "?") for key in axis.split(","))
+def _overrides(run: dict) -> dict[str, str]:
+    return dict(o.lstrip("+~").split("=", 1) for o in run.get("overrides", []) if "=" in o)
 
 
-def report_rows(runs: list[dict], split: str = "test") -> tuple[str | None, list[dict]]:
-    """(table name or None, one dict per run with ``row``, ``ours_*`` and ``paper_*`` entries, in the paper's order)."""
-    task = (runs[0].get("task") or "").removeprefix("ablation_")
-    table_name = task if task in TABLES else None
-    table = TABLES.get(table_name, {"axis": "aggregation", "point": {}, "depth": {}})
-    point_columns = list(dict.fromkeys(c for row in table["point"].values() for c in row))
-    depth_columns = list(dict.fromkeys(c for row in table["depth"].values() for c in row))
-    rows = []
+def _axis_value(run: dict, key: str) -> str | None:
+    if key in run.get("choices", {}):
+        return str(run["choices"][key])
+    if key in _overrides(run):
+        return _overrides(run)[key]
+    experiment = (run.get("info") or {}).get("experiment") or {}
+    node: Any = experiment
+    for part in key.split("."):
+        node = node.get(part) if isinstance(node, dict) else None
+    return None if node is None else str(node)
+
+
+def measurements(run: dict, table: PaperTable, split: str) -> list[tuple[str, dict]]:
+    """(row key, {column: value}) for what one run measured: one entry, or one per test-view count for the
+    views table (its axis ends in ``test_views``)."""
+    keys = table.axis.split(",")
+    metrics = run.get("metrics") or {}
+    if keys[-1] == "test_views":
+        trained = _axis_value(run, keys[0]) or "?"
+        per_count = sorted(((k.split("@", 1)[1], v) for k, v in metrics.items() if k.startswith(f"{split}@")),
+                           key=lambda kv: -int(kv[0]))
+        if not per_count:  # failed, or tested once with eval.n_views
+            return [(f"{trained},{_axis_value(run, 'eval.n_views') or '?'}", metrics.get(split) or {})]
+        return [(f"{trained},{count}", values) for count, values in per_count]
+    key = ",".join(_axis_value(run, k) or "?" for k in keys)
+    return [(key, metrics.get(split) or {})]
+
+
+# ------------------------------------------------------------------------------------------------ rows
+
+@dataclass
+class Row:
+    """One table row: the runs that measured it, and per column the values over those runs."""
+
+    key: str
+    label: str
+    values: dict[str, list[float]] = field(default_factory=dict)
+    runs: int = 0
+    failed: list[str] = field(default_factory=list)
+    seeds: list[Any] = field(default_factory=list)
+
+    def add(self, column: str, value: Any) -> None:
+        if value is not None and isinstance(value, (int, float)) and math.isfinite(value):
+            self.values.setdefault(column, []).append(float(value))
+
+    def mean(self, column: str) -> float | None:
+        values = self.values.get(column)
+        return statistics.fmean(values) if values else None
+
+    def std(self, column: str) -> float | None:
+        values = self.values.get(column)
+        return statistics.stdev(values) if values and len(values) > 1 else None
+
+
+def table_of(runs: Sequence[dict]) -> tuple[str | None, PaperTable]:
+    """The paper table the runs belong to (by task name ablation_<table>), or a plain one by aggregation."""
+    names = {(r.get("task") or "").removeprefix("ablation_") for r in runs}
+    known = sorted(n for n in names if n in TABLES)
+    if len(known) > 1:
+        raise ValueError(f"these runs belong to several tables ({', '.join(known)}): report one table at a time")
+    if known:
+        return known[0], TABLES[known[0]]
+    return None, PaperTable("", "aggregation", "Config", {}, {})
+
+
+def report_rows(runs: Sequence[dict], split: str = "test") -> tuple[str | None, list[Row]]:
+    """(table name or None, its rows in the paper's order, then rows the paper does not have)."""
+    name, table = table_of(runs)
+    rows: dict[str, Row] = {}
     for run in runs:
-        key = row_key(run, table["axis"])
-        metrics = run["metrics"].get(split) or run["metrics"].get("val") or {}
-        row = {"row": key, "ours_params_m": run["params"] / 1e6, **{f"ours_{c}": metrics.get(c) for c in DEPTH_COLUMNS}}
-        row.update({f"ours_{c}": run.get("efficiency", {}).get(c) for c in ("time_per_sample_s", "peak_memory_gb")})
-        # point-cloud metrics (mm) where a run evaluated fused point clouds
-        row.update({f"ours_{c}": v for c, v in run.get("pointcloud", {}).items() if c in POINT_CLOUD_COLUMNS})
-        row.update({f"paper_{c}": table["point"].get(key, {}).get(c) for c in point_columns})
-        row.update({f"paper_depth_{c}": table["depth"].get(key, {}).get(c) for c in depth_columns})
-        rows.append(row)
-    order = {key: i for i, key in enumerate(table["point"])}
-    rows.sort(key=lambda r: order.get(r["row"], len(order)))
-    return table_name, rows
+        for key, metrics in measurements(run, table, split):
+            row = rows.setdefault(key, Row(key, table.labels.get(key, key)))
+            row.runs += 1
+            row.seeds.append(run.get("seed"))
+            if run.get("failed"):
+                row.failed.append(str(run.get("error") or "failed"))
+                continue
+            row.add("params_m", (run.get("params") or 0) / 1e6 or None)
+            for column in DEPTH_COLUMNS:
+                row.add(column, metrics.get(column))
+            for column in EFFICIENCY:
+                row.add(column, (run.get("efficiency") or {}).get(column))
+            cloud = run.get("pointcloud") or {}
+            for column in POINT_CLOUD_COLUMNS:
+                row.add(column, cloud.get(column))
+    order = {key: i for i, key in enumerate(table.rows())}
+    return name, sorted(rows.values(), key=lambda r: (order.get(r.key, len(order)), r.key))
 
 
-def _fmt(value) -> str:
+# ------------------------------------------------------------------------------------------------ cells
+
+def _number(value: float | None, digits: int = 3) -> str:
     if value is None:
-        return "-"
-    return f"{value:.3f}" if abs(value) < 10 else f"{value:.2f}"
+        return "–"
+    return f"{value:.{digits}g}" if abs(value) >= 1 else f"{value:.{digits}f}".rstrip("0").rstrip(".") or "0"
 
 
-def to_markdown(table_name: str | None, rows: list[dict], split: str) -> str:
-    columns = list(dict.fromkeys(c for row in rows for c in row if c != "row"))
-    lines = [f"### ablation: {table_name or 'unknown table'} (ours on {split}; paper_* from the paper)", "",
-             "| config | " + " | ".join(columns) + " |", "|---|" + "---:|" * len(columns)]
-    lines += ["| " + row["row"] + " | " + " | ".join(_fmt(row.get(c)) for c in columns) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
+def _ours(row: Row, column: str) -> str:
+    if row.failed and not row.values:
+        return "failed"
+    mean, std = row.mean(column), row.std(column)
+    if mean is None:
+        return "–"
+    return _number(mean) + (f" ± {_number(std, 2)}" if std is not None else "")
 
 
-def write_csv(rows: list[dict], path: Path) -> Path:
+def _paper(table: PaperTable, row: Row, column: str) -> float | None:
+    return (table.depth.get(row.key) or {}).get(column) if column in DEPTH_COLUMNS else \
+        (table.main.get(row.key) or {}).get(column)
+
+
+def _cell(table: PaperTable, row: Row, column: str, ours: bool = True) -> str:
+    """``ours (paper)``; ours alone where the paper has no value; the paper's alone when ``ours`` is False."""
+    theirs = _paper(table, row, column)
+    if not ours:
+        return _number(theirs)
+    mine = _ours(row, column)
+    return mine if theirs is None else f"{mine} ({_number(theirs)})"
+
+
+@dataclass
+class Block:
+    """A table to print: a title, headings and cells."""
+
+    title: str
+    headings: list[str]
+    cells: list[list[str]]
+    notes: list[str]
+
+
+def blocks(name: str | None, table: PaperTable, rows: Sequence[Row], split: str) -> list[Block]:
+    """The depth block (ours beside the paper's depth table) and the main-table block (the paper's point-cloud
+    and efficiency columns, ours where we measured the same: parameters, and point clouds when evaluated), and
+    our own efficiency."""
+    labels = [r.label + (f" ({len(r.failed)} of {r.runs} failed)" if r.failed and r.values else "") for r in rows]
+    has_depth = any(r.values.get(c) for r in rows for c in DEPTH_COLUMNS)
+    out = []
+    depth_columns = ["params_m", *DEPTH_COLUMNS]
+    if has_depth or table.depth:
+        out.append(Block("depth metrics: ours (paper)", [table.row_header] + [COLUMNS[c].title() for c in depth_columns]
+                         + [f"{h} ({u}, ours)" for h, u in EFFICIENCY.values()],
+                         [[label] + [_cell(table, r, c) for c in depth_columns] + [_ours(r, c) for c in EFFICIENCY]
+                          for label, r in zip(labels, rows)], []))
+    main_columns = [c for c in (*MAIN_COLUMNS, "tanks_intermediate", "tanks_advanced")
+                    if any(c in values for values in table.main.values())]
+    if main_columns:  # ours beside the paper's only where we measured the same: parameters, evaluated clouds
+        ours = {c for c in main_columns if c == "params_m" or
+                (c in POINT_CLOUD_COLUMNS and any(r.values.get(c) for r in rows))}
+        out.append(Block("the paper's main table" + (": ours (paper) where measured alike" if ours else ""),
+                         [table.row_header] + [COLUMNS[c].title() for c in main_columns],
+                         [[label] + [_cell(table, r, c, ours=c in ours) for c in main_columns]
+                          for label, r in zip(labels, rows)], []))
+    return out
+
+
+def caption(name: str | None, table: PaperTable, runs: Sequence[dict], split: str) -> tuple[str, list[str]]:
+    """(the caption line, caveats) of a table: what we ran, and where it is not what the paper measured."""
+    done = [r for r in runs if not r.get("failed")]
+    info = [(r.get("info") or {}) for r in done]
+    data = sorted({str((r.get("choices") or {}).get("data", "?")) for r in done}) or ["?"]
+    sizes = sorted({f"{i['height']}x{i['width']}" for i in (r.get("input") for r in done) if i})
+    train_views = sorted({int(i["n_views"]) for i in (r.get("input") for r in done) if i})
+    test_views = sorted({int(v) for r in done for v in ((r.get("run") or {}).get("test_views") or
+                                                        [(r.get("run") or {}).get("eval_n_views")]) if v})
+    epochs = sorted({int((r.get("run") or {}).get("epochs")) for r in done if (r.get("run") or {}).get("epochs")})
+    seeds = sorted({r.get("seed") for r in runs if r.get("seed") is not None})
+    commits = sorted({str(i.get("git_commit") or "?")[:10] + ("+dirty" if i.get("git_dirty") else "") for i in info})
+    threads = sorted({int(r["cpu_threads"]) for r in done if r.get("cpu_threads")})
+    devices = sorted({str(i.get("devices")) for i in info if i.get("devices")})
+    def joined(values: Iterable[Any]) -> str:
+        return ",".join(map(str, values)) or "?"
+
+    ours = (f"Ours: data={joined(data)}, trained at {joined(sizes)} with {joined(train_views)} views for "
+            f"{joined(epochs)} epochs, tested ({split}) with {joined(test_views)} views; seeds {joined(seeds)} "
+            f"(mean ± std over seeds); commit {joined(commits)}; {'; '.join(devices) or '?'}"
+            + (f", {joined(threads)} CPU threads" if threads else ""))
+    caveats = []
+    if name is not None and not set(data) <= PAPER_DATA:
+        caveats.append(f"Our depth metrics are on data={','.join(data)}, not the paper's "
+                       f"{table.setting}: compare the order of the rows, not the values.")
+    if name == "views":
+        caveats.append("The paper's column is the Tanks-and-Temples F-score after BlendedMVS fine-tuning; ours are "
+                       "depth metrics of the same models: a different kind of measurement.")
+    text = f"{table.caption} " if table.caption else ""
+    return f"{text}{ours}. Paper: {table.setting}.", caveats
+
+
+# ------------------------------------------------------------------------------------------------ writers
+
+def to_markdown(name: str | None, title: str, caveats: list[str], parts: list[Block]) -> str:
+    lines = [f"### {name or 'runs'}", "", title, ""] + [f"> {c}" for c in caveats] + ([""] if caveats else [])
+    for block in parts:
+        lines += [f"**{block.title}**", "", "| " + " | ".join(block.headings) + " |",
+                  "|" + "---|" + "---:|" * (len(block.headings) - 1)]
+        lines += ["| " + " | ".join(cells) + " |" for cells in block.cells]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _latex(text: str) -> str:
+    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
+                 ("±", r"$\pm$"), ("↓", r"$\downarrow$"), ("↑", r"$\uparrow$"), ("–", "--")):
+        text = text.replace(a, b)
+    return text
+
+
+def to_latex(name: str | None, title: str, caveats: list[str], parts: list[Block]) -> str:
+    out = []
+    for block in parts:
+        out += [r"\begin{table}[t]", r"\centering", r"\small",
+                r"\caption{" + _latex(f"{title} {' '.join(caveats)} ({block.title}.)") + "}",
+                r"\begin{tabular}{l" + "c" * (len(block.headings) - 1) + "}", r"\toprule",
+                " & ".join(_latex(h) for h in block.headings) + r" \\", r"\midrule"]
+        out += [" & ".join(_latex(c) for c in cells) + r" \\" for cells in block.cells]
+        out += [r"\bottomrule", r"\end{tabular}", rf"\label{{tab:ours_{name or 'runs'}_{len(out)}}}",
+                r"\end{table}", ""]
+    return "\n".join(out)
+
+
+def csv_records(table: PaperTable, rows: Sequence[Row]) -> list[dict]:
+    """One record per row: ``row``, ``label``, ``runs``, ``failed``, ``ours_<col>`` (mean), ``ours_<col>_std``,
+    ``paper_<col>`` (the depth table's for the depth columns, the main table's otherwise)."""
+    records = []
+    for row in rows:
+        record: dict[str, Any] = {"row": row.key, "label": row.label, "runs": row.runs, "failed": len(row.failed)}
+        for column in ("params_m", *DEPTH_COLUMNS, *POINT_CLOUD_COLUMNS, *EFFICIENCY):
+            if row.values.get(column):
+                record[f"ours_{column}"] = row.mean(column)
+                record[f"ours_{column}_std"] = row.std(column)
+        for column in (*MAIN_COLUMNS, "tanks_intermediate", "tanks_advanced"):
+            value = (table.main.get(row.key) or {}).get(column)
+            if value is not None:
+                record[f"paper_{column}"] = value
+        for column in DEPTH_COLUMNS:
+            value = (table.depth.get(row.key) or {}).get(column)
+            if value is not None:
+                record[f"paper_{column}"] = value
+        records.append(record)
+    return records
+
+
+def write_csv(records: list[dict], path: Path) -> Path:
     with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(dict.fromkeys(c for row in rows for c in row)))
+        writer = csv.DictWriter(handle, fieldnames=list(dict.fromkeys(c for r in records for c in r)))
         writer.writeheader()
-        writer.writerows(rows)
+        writer.writerows(records)
     return path
 
 
+def report(folders: Sequence[Path], split: str = "test", output: Path | None = None) -> dict[str, Any]:
+    """Read the runs under ``folders`` and write report.md, report.tex and report.csv into ``output`` (default
+    the first folder); returns the table name, rows, markdown and the CSV records."""
+    runs = load_runs(folders)
+    name, rows = report_rows(runs, split)
+    table = TABLES.get(name) if name else table_of(runs)[1]
+    title, caveats = caption(name, table, runs, split)
+    parts = blocks(name, table, rows, split)
+    markdown = to_markdown(name, title, caveats, parts)
+    failed = [(r["folder"], r.get("error")) for r in runs if r.get("failed")]
+    if failed:
+        markdown += "\nFailed runs:\n" + "\n".join(f"- {folder}: {error}" for folder, error in failed) + "\n"
+    output = Path(output or folders[0])
+    (output / "report.md").write_text(markdown)
+    (output / "report.tex").write_text(to_latex(name, title, caveats, parts))
+    records = csv_records(table, rows)
+    write_csv(records, output / "report.csv")
+    return {"table": name, "rows": rows, "markdown": markdown, "records": records, "output": output}
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("sweep_dir", type=Path, help="a multirun folder of src/train.py")
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.report", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("folders", type=Path, nargs="+", metavar="SWEEP_DIR",
+                        help="multirun folders of src/train.py (or single run folders); runs of one row are pooled")
     parser.add_argument("--split", default="test", choices=("test", "val"), help="whose depth metrics to report")
+    parser.add_argument("--output", type=Path, default=None, help="where to write the reports (default: the first "
+                                                                   "folder)")
     args = parser.parse_args(argv)
-    table_name, rows = report_rows(load_runs(args.sweep_dir), args.split)
-    markdown = to_markdown(table_name, rows, args.split)
-    print(markdown)
-    (args.sweep_dir / "report.md").write_text(markdown)
-    print(f"written {write_csv(rows, args.sweep_dir / 'report.csv')} and report.md")
-    return rows
+    try:
+        result = report(args.folders, args.split, args.output)
+    except (FileNotFoundError, ValueError) as error:
+        parser.exit(1, f"error: {error}\n")
+    print(result["markdown"])
+    print(f"written report.md, report.tex and report.csv to {result['output']}")
+    return result["records"]
 
 
 if __name__ == "__main__":

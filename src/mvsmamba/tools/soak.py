@@ -1,9 +1,9 @@
 """Soak: a long CPU training run on synthetic data with the process memory sampled over time.
 
-    python -m mvsmamba.tools.soak --steps 2000 [--every 50] [--csv soak.csv] [override ...]
+    python -m mvsmamba.tools.soak --steps 2000 [--every 50] [--csv soak.csv] [--override KEY=VALUE ...]
 
-Trains through the same config, data module, LightningModule and callbacks as ``src/train.py`` (the trailing
-arguments are Hydra overrides of conf/train.yaml), samples the resident set size every ``--every`` steps and
+Trains through the same config, data module, LightningModule and callbacks as ``src/train.py`` (``--override``
+gives Hydra overrides of conf/train.yaml), samples the resident set size every ``--every`` steps and
 reports its growth after warm-up: a leak through logged tensors, caches or data-loader state shows as a slope.
 """
 from __future__ import annotations
@@ -101,13 +101,15 @@ def soak(steps: int = 2000, every: int = 50, overrides: Sequence[str] = (), work
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.soak", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=2000)
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.soak", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--steps", type=int, default=2000, help="training steps to run")
     parser.add_argument("--every", type=int, default=50, help="sample the memory every N steps")
     parser.add_argument("--csv", type=Path, default=None, help="write the samples (step, seconds, rss_mb) here")
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides of conf/train.yaml")
+    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                        help="a Hydra override of conf/train.yaml, repeatable (aggregation=none)")
     args = parser.parse_args(argv)
-    result = soak(args.steps, args.every, args.overrides)
+    result = soak(args.steps, args.every, args.override)
     if args.csv:
         with args.csv.open("w", newline="") as f:
             writer = csv.writer(f)

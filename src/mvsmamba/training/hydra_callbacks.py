@@ -26,3 +26,59 @@ class OutputFolderCheck(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         _make(config.hydra.sweep.dir)
+
+
+class SweepOnly(Callback):
+    """A config that defines a sweep (``hydra.sweeper.params``: ``experiment=ablation/<table>``,
+    ``hparams_search=...``) run without ``-m`` would silently train one default job: refuse, saying how to run it."""
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        params = (config.hydra.get("sweeper") or {}).get("params") or {}
+        if not params:
+            return
+        choices = config.hydra.runtime.get("choices") or {}
+        named = next((f"{group}={choices[group]}" for group in ("experiment", "hparams_search") if choices.get(group)),
+                     "this config")
+        rows = "; ".join(f"{key}: {value}" for key, value in params.items())
+        raise SystemExit(f"error: {named} is a sweep ({rows}): run it with -m, e.g. python src/"
+                         f"{config.hydra.job.name}.py -m {named}")
+
+
+def job_results(sweep_dir: Path) -> list[tuple[Path, dict | None]]:
+    """(job folder, its results.json or None when it wrote none) for every numbered job folder of a sweep."""
+    import json
+
+    jobs = sorted((p for p in Path(sweep_dir).iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    found = []
+    for job in jobs:
+        path = job / "results.json"
+        try:
+            found.append((job, json.loads(path.read_text())))
+        except (OSError, ValueError):
+            found.append((job, None))
+    return found
+
+
+class SweepSummary(Callback):
+    """At the end of a multirun, one line per failed job (each job's failure is recorded in its results.json and
+    the sweep goes on to its other jobs), and exit status 1 when any failed."""
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        import logging
+        import sys
+
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        if not sweep_dir.is_dir():
+            return
+        jobs = job_results(sweep_dir)
+        failed = [(job, results) for job, results in jobs if results is None or results.get("failed")]
+        log = logging.getLogger(__name__)
+        if not failed:
+            log.info("sweep %s: all %d jobs finished", sweep_dir, len(jobs))
+            return
+        lines = [f"sweep {sweep_dir}: {len(failed)} of {len(jobs)} jobs failed"]
+        for job, results in failed:
+            what = " ".join((results or {}).get("overrides", [])) or "(no results.json)"
+            lines.append(f"  job {job.name} [{what}]: {(results or {}).get('error', 'it wrote no results.json')}")
+        print("\n".join(lines), file=sys.stderr, flush=True)
+        raise SystemExit(1)

@@ -157,6 +157,45 @@ def wandb_mode(requested: str | None = None) -> str:
     return "online" if wandb_has_credentials() and wandb_server_reachable() else "offline"
 
 
+#: override keys that say where or how a run goes, not what it is: left out of wandb run names
+_NOT_IN_NAMES = ("hydra", "hydra/launcher", "hydra/sweeper", "logger", "tags", "extras", "cpu_threads", "seed")
+
+
+def experiment_overrides(overrides: Sequence[str]) -> list[str]:
+    """The overrides that define the experiment (paths, launcher, loggers, devices, resume... left out), as given."""
+    from mvsmamba.runs.identity import NOT_THE_EXPERIMENT
+
+    kept = []
+    for override in overrides:
+        key = override.lstrip("+~").split("=", 1)[0]
+        if key in _NOT_IN_NAMES or any(key == skip or key.startswith(skip + ".") for skip in NOT_THE_EXPERIMENT):
+            continue
+        kept.append(override)
+    return kept
+
+
+def run_labels(task: str) -> dict[str, Any]:
+    """wandb's name, group and tags for the current Hydra run of ``task`` (task_name): named by the overrides that
+    define the experiment (``default`` for none) and the seed where given; grouped by sweep (the task and the
+    sweep's folder, its date and time), a single run by its task; tagged with the task and the aggregation."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from mvsmamba.runs import launch_mode
+
+    if not HydraConfig.initialized():
+        return {"name": None, "group": task, "tags": [task]}
+    hydra_cfg = HydraConfig.get()
+    overrides = list(hydra_cfg.overrides.task)
+    seed = [o for o in overrides if o.split("=", 1)[0] == "seed"]
+    name = " ".join(experiment_overrides(overrides) + seed) or "default"
+    group = task
+    if launch_mode() == "MULTIRUN":
+        group = f"{task}/{Path(str(hydra_cfg.sweep.dir)).name}"
+    choices = hydra_cfg.runtime.choices or {}
+    tags = [task] + ([f"aggregation={choices['aggregation']}"] if choices.get("aggregation") else [])
+    return {"name": name[:128], "group": group, "tags": tags}
+
+
 def hydra_run_config() -> dict[str, Any]:
     """The current Hydra run's composed config (resolved where it can be), with its overrides and group choices;
     {} outside a Hydra run."""
@@ -183,7 +222,8 @@ def hydra_run_config() -> dict[str, Any]:
 def wandb_logger(project: str = "mvsmamba", save_dir: str = ".", group: str | None = None, name: str | None = None,
                  job_type: str | None = None, tags: Sequence[str] = (), mode: str | None = None,
                  init_timeout_s: float = 30.0, log_model: bool = False, **init_kwargs: Any) -> GuardedLogger:
-    """A guarded :class:`WandbLogger`: the run's config, group (a multirun's task) and name (its overrides).
+    """A guarded :class:`WandbLogger` with the run's config; ``name``, ``group`` and the tags added to ``tags``
+    default to :func:`run_labels` of the task ``job_type``.
 
     mode: "online", "offline" or "disabled"; None chooses (see :func:`wandb_mode`). Offline runs are written under
     ``save_dir/wandb`` for a later ``wandb sync``.
@@ -194,14 +234,19 @@ def wandb_logger(project: str = "mvsmamba", save_dir: str = ".", group: str | No
         # the previous job of a sequential multirun in this process: without this its run would be reused
         wandb.finish()
     Path(save_dir).mkdir(parents=True, exist_ok=True)
+    chosen = mode or os.environ.get("WANDB_MODE")
     mode = wandb_mode(mode)
+    labels = run_labels(job_type or "run")
     settings = wandb.Settings(init_timeout=init_timeout_s, silent=True)
-    logger = WandbLogger(project=project, save_dir=save_dir, group=group or None, name=name or None,
-                         job_type=job_type, tags=list(tags), mode=mode, config=hydra_run_config(), settings=settings,
-                         log_model=log_model, **init_kwargs)
+    logger = WandbLogger(project=project, save_dir=save_dir, group=group or labels["group"],
+                         name=name or labels["name"], job_type=job_type,
+                         tags=list(dict.fromkeys([*tags, *labels["tags"]])), mode=mode, config=hydra_run_config(),
+                         settings=settings, log_model=log_model, **init_kwargs)
+    # Lightning passes wandb's deprecated "anonymous" setting (None), which makes wandb warn on every run
+    logger._wandb_init.pop("anonymous", None)
     if mode == "offline":
-        log.info("wandb runs offline (no credentials or no server); later: wandb sync %s/wandb/offline-run-*",
-                 save_dir)
+        why = "WANDB_MODE=offline" if chosen else "no credentials or no server"
+        log.info("wandb runs offline (%s); later: wandb sync %s/wandb/offline-run-*", why, save_dir)
     return GuardedLogger(logger)
 
 

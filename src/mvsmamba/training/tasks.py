@@ -27,7 +27,8 @@ from mvsmamba.checkpoints import CheckpointError, find_resume_checkpoint
 from mvsmamba.checkpoints.records import (RECORD_KEY, apply_to_config, describe_network, make_record, network_config,
                                           network_of)
 from mvsmamba.data import MVSDataError
-from mvsmamba.runs import run_record
+from mvsmamba.runs import launch_mode, run_record
+from mvsmamba.training import extras
 from mvsmamba.training.callbacks import DepthMetricsCallback, EfficiencyCallback
 from mvsmamba.training.callbacks import preemption
 from mvsmamba.utils import host_memory
@@ -92,12 +93,54 @@ def _users_error(error: BaseException) -> BaseException | None:
     return error if isinstance(error, (*INPUT_ERRORS, OSError)) else None
 
 
+def _in_sweep() -> bool:
+    return launch_mode() == "MULTIRUN"
+
+
+def record_failure(cfg: DictConfig, error: str) -> None:
+    """A failed sweep job's ``results.json`` (``failed``, ``error``), so the report shows its row as failed."""
+    overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    record = {"task": cfg.get("task_name"), "overrides": overrides, "choices": _choices(), "seed": cfg.get("seed"),
+              "failed": True, "error": error}
+    try:
+        path = Path(cfg.paths.output_dir) / "results.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(record, indent=2, default=str))
+    except OSError as problem:  # the summary at the sweep's end still lists the job (it has no results.json)
+        log.error("could not record the failure: %s", describe_os_error(problem))
+
+
 def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
     """Run an entry point's task; bad input ends the process with a one-line message and exit status 1, a stop
     signal (checkpoint saved by :class:`~mvsmamba.training.callbacks.PreemptionCheckpoint`) with 143 (130 for
-    Ctrl-C)."""
+    Ctrl-C). In a sweep, a job that fails records why in its ``results.json`` and returns None, so the sweep goes
+    on to its other jobs (:class:`~mvsmamba.training.hydra_callbacks.SweepSummary` lists the failures at the end)."""
+    if not _in_sweep():
+        return _run(task, cfg)
+    try:
+        return _run(task, cfg)
+    except SystemExit as stop:
+        if stop.code in (None, 0, PREEMPTED_EXIT_STATUS, INTERRUPTED_EXIT_STATUS):
+            raise
+        message = str(stop.code).removeprefix("error: ")
+    except Exception as error:  # noqa: BLE001 - a bug in one job must not stop the sweep's other jobs
+        log.exception("job failed")
+        message = f"{type(error).__name__}: {error}"
+    log.error("job failed: %s", message)
+    record_failure(cfg, message)
+    return None
+
+
+def _run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
+    from mvsmamba.utils.threads import configure_threads
+
     try:
         check_mandatory(cfg)
+        extras.apply(cfg)
+        try:
+            configure_threads(cfg, HydraConfig.get().launcher if _in_sweep() else None)
+        except ValueError as error:
+            raise MVSDataError(str(error)) from None
         host_memory.configure(cfg)
         return task(cfg)
     except (*INPUT_ERRORS, OSError, InstantiationException) as error:
@@ -164,9 +207,11 @@ def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dic
     """``results.json`` in the run's output folder: the overrides that define the run, its size and its metrics
     (what :mod:`mvsmamba.tools.report` reads back from a multirun)."""
     overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    import torch
+
     record = {"task": cfg.get("task_name"), "overrides": overrides, "choices": _choices(),
               "seed": cfg.get("seed"), "params": n_params, "metrics": results, "efficiency": efficiency or {},
-              **extra}
+              "cpu_threads": torch.get_num_threads(), **extra}
     path = Path(cfg.paths.output_dir) / "results.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2, default=str))
@@ -207,6 +252,11 @@ def starting_point(cfg: DictConfig, model: L.LightningModule, ckpt_path: str | N
         log.info("starting from the weights of %s (fresh optimizer and schedule)", cfg.init_from)
 
 
+def _check_views(n_views: Any) -> None:
+    if isinstance(n_views, bool) or not isinstance(n_views, int) or n_views < 2:
+        raise MVSDataError(f"test_views must list view counts >= 2 (a reference and a source), got {n_views!r}")
+
+
 def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Fit (validating every epoch), then evaluate the final weights on the test scans when cfg.test."""
     run = _start_run(cfg)
@@ -216,14 +266,43 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     log.info("network: %s parameters", f"{n_params:,}")
     starting_point(cfg, model, ckpt_path)
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
-    if cfg.get("test"):
-        trainer.test(model, datamodule=datamodule)
-    results = _depth_metrics(trainer)
-    print_metrics(results, f"depth metrics ({n_params:,} parameters)")
-    if trainer.is_global_zero:  # under DDP every rank gets here; one writes
+    per_view_count = {}
+    if cfg.get("test") and cfg.get("test_views"):  # the views table: one trained model, several test-view counts
+        for n_views in cfg.test_views:
+            _check_views(n_views)
+            datamodule.eval_n_views = int(n_views)
+            datamodule.datasets.pop("test", None)
+            trainer.test(model, datamodule=datamodule, verbose=False)
+            per_view_count[f"test@{int(n_views)}"] = dict(_depth_metrics(trainer)["test"])
+    elif cfg.get("test"):
+        trainer.test(model, datamodule=datamodule, verbose=False)
+    results = dict(_depth_metrics(trainer))
+    if per_view_count:
+        results.pop("test", None)
+        results.update(per_view_count)
+    if trainer.is_global_zero:  # under DDP every rank gets here; one prints and writes
+        print_metrics(results, f"depth metrics ({n_params:,} parameters)")
         write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
-                      skipped_steps=model.skipped_steps, bad_samples=model.bad_samples)
+                      skipped_steps=model.skipped_steps, bad_samples=model.bad_samples,
+                      input=(model.record or {}).get("input"),
+                      run={"git_commit": run.get("git_commit"), "git_dirty": run.get("git_dirty"),
+                           "devices": run.get("devices"), "epochs": trainer.current_epoch,
+                           "steps": trainer.global_step, "test_views": cfg.get("test_views"),
+                           "eval_n_views": datamodule.eval_n_views})
     return results
+
+
+def optimized_value(results: dict[str, dict[str, float]] | None, name: str | None) -> float | None:
+    """The metric a hyper-parameter search optimises (``optimized_metric``, e.g. ``val/mae``) from a run's
+    results; None without a name or for a failed run. A name the run did not measure is an error listing those
+    it did."""
+    if not name or results is None:
+        return None
+    split, _, metric = str(name).partition("/")
+    if metric not in results.get(split, {}):
+        measured = ", ".join(f"{s}/{m}" for s, values in results.items() for m in values) or "none"
+        raise MVSDataError(f"optimized_metric={name} was not measured by this run (measured: {measured})")
+    return float(results[split][metric])
 
 
 # ------------------------------------------------------------------------------------------------- evaluation
@@ -353,7 +432,7 @@ def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions:
                  len(keys) - len(keep), len(keys), predictions)
         datamodule.datasets["test"] = Subset(dataset, keep)
     if keep:
-        trainer.test(model, datamodule=datamodule)
+        trainer.test(model, datamodule=datamodule, verbose=False)
     results = dict(_depth_metrics(trainer))
     records, missing = views_records(predictions, keys, producer)
     if missing:  # trainer.limit_test_batches, or views that failed
@@ -391,7 +470,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native")}
     thresholds = next((c.thresholds for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), (1, 2, 4))
     if not cfg.eval.get("outputs", True):
-        trainer.test(model, datamodule=datamodule)
+        trainer.test(model, datamodule=datamodule, verbose=False)
         results = dict(_depth_metrics(trainer))
         print_metrics(results, "depth metrics")
     else:

@@ -14,7 +14,7 @@ from mvsmamba.evaluation.paper_tables import TABLES
 #: quantity -> (our report column, the paper's report column, axis label)
 COLUMNS = {
     "overall": ("ours_overall", "paper_overall", "overall (mm)"),
-    "mae": ("ours_mae", "paper_mae", "depth MAE (mm)"),
+    "mae": ("ours_mae", "paper_mae", "depth MAE (mm)"),  # the paper's appendix depth table
     "time": ("ours_time_per_sample_s", "paper_time_s", "time per sample (s)"),
     "params": ("ours_params_m", "paper_params_m", "parameters (M)"),
     "memory": ("ours_peak_memory_gb", "paper_gpu_gb", "memory (GB)"),
@@ -42,8 +42,10 @@ def read_report_csv(path: str | Path) -> list[dict]:
 def paper_report_rows(table: str = "aggregation") -> list[dict]:
     """The paper's numbers of one ablation table as report rows (``paper_*`` columns only), for a figure without a
     sweep of our own."""
-    return [{"row": row, **{f"paper_{k}": v for k, v in values.items()}}
-            for row, values in TABLES[table]["point"].items()]
+    paper = TABLES[table]
+    return [{"row": row, "label": label, **{f"paper_{k}": v for k, v in (paper.main.get(row) or {}).items()},
+             **{f"paper_{k}": v for k, v in (paper.depth.get(row) or {}).items()}}
+            for row, label in paper.labels.items()]
 
 
 def default_metric(rows: Sequence[dict], source: str = "ours") -> str:

@@ -64,6 +64,17 @@ def render(figure: Figure) -> np.ndarray:
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
+def figure_png(figure: Figure) -> bytes:
+    """A matplotlib figure as PNG bytes at its own size and dpi (for ``IPython.display.Image``: a Figure made
+    without pyplot shows as text in Jupyter otherwise)."""
+    import io
+
+    buffer = io.BytesIO()
+    canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else FigureCanvasAgg(figure)
+    canvas.print_png(buffer)
+    return buffer.getvalue()
+
+
 def colorbar_strip(height: int, value_range: Sequence[float], cmap: str, label: str | None = None) -> np.ndarray:
     """(height, w, 3) uint8: a vertical colour bar with tick labels, to sit right of an image of that height."""
     font_px = float(np.clip(height / 18, 7, 18))
@@ -86,9 +97,43 @@ def colorbar_strip(height: int, value_range: Sequence[float], cmap: str, label: 
     return render(figure)
 
 
+#: maps shorter than this get their colour bar below them (a bar at their side would take a third of their width)
+SIDE_BAR_MIN_HEIGHT = 160
+
+
+def colorbar_below(width: int, value_range: Sequence[float], cmap: str, label: str | None = None) -> np.ndarray:
+    """(h, width, 3) uint8: a horizontal colour bar with two or three tick labels and the label under them, to sit
+    below an image of that width (for small maps)."""
+    from matplotlib.ticker import MaxNLocator
+
+    font_px = 7.0
+    dpi = 100
+    if label and width < 64 and "(" in label:  # too narrow for the words: the unit only
+        label = label[label.index("(") + 1:label.rindex(")")]
+    bar_px, ticks_px = 5, int(font_px * 1.5)
+    height = bar_px + ticks_px + (int(font_px * 1.5) if label else 0) + 3
+    figure = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="white")
+    side = min(0.3, 2.2 * font_px / width)  # room for half a tick label at each end
+    axis = figure.add_axes((side, 1 - (bar_px + 1) / height, 1 - 2 * side, bar_px / height))
+    low, high = (float(v) for v in value_range)
+    axis.imshow(np.linspace(0.0, 1.0, 256)[None, :], aspect="auto", cmap=cmap,
+                extent=(low, high if high > low else low + 1, 0, 1))
+    axis.set_yticks([])
+    for spine in axis.spines.values():  # a frame would hide the end colours of so short a bar
+        spine.set_visible(False)
+    axis.xaxis.set_major_locator(MaxNLocator(nbins=1 if width < 64 else 2 if width < 120 else 3, min_n_ticks=1))
+    axis.tick_params(labelsize=font_px * 72 / dpi, length=2, pad=1)
+    if label:
+        figure.text(0.5, 1 / height, label, ha="center", va="bottom", fontsize=font_px * 72 / dpi)
+    return render(figure)
+
+
 def with_colorbar(rgb: np.ndarray, value_range: Sequence[float], cmap: str, label: str | None = None) -> np.ndarray:
-    """(H, W, 3) uint8 -> (H, W + w, 3) uint8 with the colour bar on the right (the image's pixels unchanged)."""
-    return np.concatenate([rgb, colorbar_strip(rgb.shape[0], value_range, cmap, label)], axis=1)
+    """(H, W, 3) uint8 -> the image with its colour bar: on the right, (H, W + w, 3), for maps at least
+    SIDE_BAR_MIN_HEIGHT tall; below, (H + h, W, 3), for smaller ones. The image's pixels are unchanged."""
+    if rgb.shape[0] >= SIDE_BAR_MIN_HEIGHT:
+        return np.concatenate([rgb, colorbar_strip(rgb.shape[0], value_range, cmap, label)], axis=1)
+    return np.concatenate([rgb, colorbar_below(rgb.shape[1], value_range, cmap, label)], axis=0)
 
 
 def depth_to_rgb(depth, depth_range: Sequence[float] | None = None, mask=None, cmap: str = DEPTH_CMAP,

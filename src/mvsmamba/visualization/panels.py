@@ -7,8 +7,8 @@ from typing import Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from mvsmamba.visualization.colormaps import (confidence_to_rgb, depth_to_rgb, error_to_rgb, image_to_rgb, render,
-                                              to_numpy, value_range)
+from mvsmamba.visualization.colormaps import (confidence_to_rgb, depth_to_rgb, error_range, error_to_rgb,
+                                              image_to_rgb, render, to_numpy, value_range)
 
 GAP_PX = 4
 
@@ -52,8 +52,10 @@ def depth_panel(image, depth, depth_gt=None, mask=None, confidence=None, depth_r
         depth_range = value_range(depth_gt, mask) if has_gt else value_range(depth)
     tiles = [("reference image", image_to_rgb(image)), ("prediction", depth_to_rgb(depth, depth_range))]
     if has_gt:
+        if max_error is None:  # from the data: the ERROR_PERCENTILE-th percentile, named in the tile's title
+            max_error = error_range(np.abs(to_numpy(depth) - to_numpy(depth_gt)), mask)[1]
         tiles += [("ground truth", depth_to_rgb(depth_gt, depth_range, mask)),
-                  ("|error|", error_to_rgb(depth, depth_gt, mask, max_error))]
+                  (f"|error| 0-{max_error:.3g} mm", error_to_rgb(depth, depth_gt, mask, max_error))]
     if confidence is not None:
         tiles.append(("confidence", confidence_to_rgb(confidence)))
     return hstack_tiles(tiles)

@@ -12,7 +12,9 @@ WIDTHS = {16: "AVX-512 (16 channels per vector)", 8: "AVX2 + FMA (8 channels per
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.ssm.cpu_kernel", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.ssm.cpu_kernel",
+                                     description="Build the C++ CPU kernel into its cache ahead of time and say "
+                                                 "which instruction set its vector path uses.",
                                      epilog="Environment: MVSMAMBA_KERNEL_CACHE (cache folder), "
                                             "MVSMAMBA_KERNEL_FLAGS (extra compiler flags), CXX (compiler).")
     parser.add_argument("--rebuild", action="store_true", help="compile again even if a verified build is cached")

@@ -37,7 +37,9 @@ class DepthMetricsCallback(L.Callback):
             return
         values = metric.compute()
         metric.reset()
-        pl_module.log_dict({f"{split}/{k}": v for k, v in values.items()}, sync_dist=False, rank_zero_only=False)
+        # the values are already over every process (DepthMetrics sums its states); averaging equal values
+        # changes nothing (up to rounding) and tells Lightning that they are synchronised
+        pl_module.log_dict({f"{split}/{k}": v for k, v in values.items()}, sync_dist=True)
         self.results[split] = {k: float(v) for k, v in values.items()}
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):

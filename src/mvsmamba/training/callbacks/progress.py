@@ -25,6 +25,11 @@ def _number(value) -> str:
     return f"{value:.3g}" if abs(value) < 1e-2 or abs(value) >= 1e4 else f"{value:.4g}"
 
 
+def _unit(name: str) -> str:
+    metric = name.rsplit("/", 1)[-1]
+    return " mm" if metric in ("mae", "rmse") else " %" if metric.startswith("prec_") else ""
+
+
 class ProgressLog(Callback):
     """``epoch 2/15 step 1200/9000 loss 1.234 lr 1e-03 0.81 s/step ETA 1h45m`` every ``every_n_steps`` steps, and
     at each epoch's end the epoch's time and its validation metrics. Quiet on a terminal (the progress bar shows it)
@@ -35,7 +40,7 @@ class ProgressLog(Callback):
             raise ValueError(f"every_n_steps must be >= 1, got {every_n_steps}")
         self.every_n_steps, self.always = int(every_n_steps), bool(always)
         self._start = self._epoch_start = self._last = 0.0
-        self._last_step = 0
+        self._last_step = self._first_step = 0
 
     def active(self, trainer: L.Trainer) -> bool:
         return trainer.is_global_zero and (self.always or not sys.stdout.isatty())
@@ -79,7 +84,7 @@ class ProgressLog(Callback):
         if not self.active(trainer):
             return
         metrics = trainer.callback_metrics
-        shown = [f"{k} {_number(v)}" for k, v in sorted(metrics.items())
+        shown = [f"{k} {_number(v)}{_unit(k)}" for k, v in sorted(metrics.items())
                  if k.startswith("val/") and "loss_stage" not in k] or ["no validation"]
         per_step, left = self._eta(trainer)
         log.info("%s: epoch done in %s; %s; ETA %s", self._where(trainer),

@@ -1,0 +1,72 @@
+"""Fuse one scan folder of depth maps (the layout eval.py writes) into a coloured PLY with a JSON sidecar, with any
+``fusion=`` config of conf/fusion/: ``python -m mvsmamba.tools.fuse --scan-dir <predictions>/scan1 --fusion
+dynamic_dtu --output scan1.ply``."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any, Sequence
+
+#: the repository's config folder (the checkout this package is installed from)
+CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
+
+
+def fusion_options(conf_dir: Path = CONF_DIR) -> list[str]:
+    """The ``fusion=`` options: the names of conf/fusion/*.yaml."""
+    return sorted(p.stem for p in (Path(conf_dir) / "fusion").glob("*.yaml"))
+
+
+def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = None, conf_dir: Path = CONF_DIR) -> Any:
+    """The fusion ``fusion=<name>`` builds (by its ``_target_``), exactly as eval.py builds it; a per-scene config
+    takes ``scene`` (``scene: auto``: the scan folder's name)."""
+    import hydra
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(Path(conf_dir).resolve()), version_base="1.3"):
+        node = compose(config_name=f"fusion/{name}").fusion
+    GlobalHydra.instance().clear()
+    if "scene" not in node:
+        if scene is not None:
+            raise ValueError(f"fusion={name} has no per-scene settings; --scene is for dynamic_tanks and tanks")
+        return hydra.utils.instantiate(node)
+    if scene is None and node.scene == "auto" and scan_dir is not None:
+        scene = Path(scan_dir).name
+    return hydra.utils.instantiate(node, scene=scene) if scene is not None else hydra.utils.instantiate(node)
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    import torch
+
+    from mvsmamba.fusion import fuse_scan
+
+    options = fusion_options()
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.fuse", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--scan-dir", required=True, type=Path,
+                        help="folder with depth_est/ confidence/ cams/ images/ pair.txt (eval.py's predictions/<scan>)")
+    parser.add_argument("--output", required=True, type=Path, help="the PLY to write (its .json sidecar beside it)")
+    parser.add_argument("--fusion", choices=options, default="dynamic_dtu", metavar="NAME",
+                        help=f"a fusion= option: {', '.join(options)}")
+    parser.add_argument("--scene", default=None,
+                        help="Tanks-and-Temples scene for --fusion dynamic_tanks (tanks: the scan folder's name)")
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
+                        help="where the geometric checks run")
+    args = parser.parse_args(argv)
+    if not options:
+        parser.error(f"no fusion configs under {CONF_DIR / 'fusion'}: run from a checkout of the repository")
+    from hydra.errors import InstantiationException
+
+    try:
+        fusion = build_fusion(args.fusion, args.scene, args.scan_dir)
+    except (ValueError, InstantiationException) as error:
+        parser.error(str(error.__cause__ or error))
+    record = fuse_scan(args.scan_dir, fusion, args.output, device=args.device)
+    print(f"{record['ply']}: {record['points']} points from {record['reference_views']} views "
+          f"({record['fusion']['method']} fusion, {record['seconds']} s)")
+    return record
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,80 @@
+"""Every command-line tool: its help names the command users type, documents every option with its default, takes
+Hydra overrides the same way (--override KEY=VALUE), and --help never does the tool's work."""
+import argparse
+import re
+
+import pytest
+
+from mvsmamba.checkpoints import __main__ as checkpoints_cli
+from mvsmamba.ssm import cpu_kernel
+from mvsmamba.ssm.cpu_kernel import __main__ as kernel_cli
+from mvsmamba.tools import bench, fuse, profile, report, soak
+
+TOOLS = {"python -m mvsmamba.tools.bench": bench.main, "python -m mvsmamba.tools.profile": profile.main,
+         "python -m mvsmamba.tools.soak": soak.main, "python -m mvsmamba.tools.report": report.main,
+         "python -m mvsmamba.tools.fuse": fuse.main, "python -m mvsmamba.ssm.cpu_kernel": kernel_cli.main,
+         "python -m mvsmamba.checkpoints": checkpoints_cli.main}
+
+
+def help_text(main, capsys) -> str:
+    with pytest.raises(SystemExit) as stop:
+        main(["--help"])
+    assert stop.value.code == 0
+    return capsys.readouterr().out
+
+
+def parser_of(main, monkeypatch) -> argparse.ArgumentParser:
+    """The parser a tool's main builds (caught when it parses --help)."""
+    caught = []
+    parse = argparse.ArgumentParser.parse_args
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args",
+                        lambda self, *a, **k: caught.append(self) or parse(self, *a, **k))
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    return caught[0]
+
+
+def actions(parser: argparse.ArgumentParser):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                yield from actions(sub)
+        elif not isinstance(action, argparse._HelpAction) and action.help != argparse.SUPPRESS:
+            yield parser, action
+
+
+@pytest.mark.parametrize("command", sorted(TOOLS))
+def test_help_names_the_command_and_explains_every_option(command, capsys, monkeypatch):
+    monkeypatch.setattr(cpu_kernel, "build", lambda **_: pytest.fail("--help built the kernel"))
+    text = help_text(TOOLS[command], capsys)
+    assert text.startswith(f"usage: {command}")
+    assert not re.search(r"#\d", text), "issue numbers in the help"
+    for parser, action in actions(parser_of(TOOLS[command], monkeypatch)):
+        name = "/".join(action.option_strings) or action.dest
+        assert action.help, f"{command} {name} has no help text"
+        shows_default = parser.formatter_class is argparse.ArgumentDefaultsHelpFormatter or "default" in action.help
+        if action.option_strings and action.default not in (None, False, argparse.SUPPRESS):
+            assert shows_default, f"{command} {name} does not show its default {action.default!r}"
+
+
+@pytest.mark.parametrize("command", ["python -m mvsmamba.tools.bench", "python -m mvsmamba.tools.profile",
+                                     "python -m mvsmamba.tools.soak"])
+def test_every_tool_that_composes_a_config_takes_override(command, capsys):
+    text = help_text(TOOLS[command], capsys)
+    assert "--override KEY=VALUE" in text and "repeatable" in text
+
+
+def test_defaults_are_shown(capsys):
+    text = help_text(bench.main, capsys)
+    assert "(default: 512)" in text and "(default: none,dm_sdm)" in text
+    assert "(default: 2000)" in help_text(soak.main, capsys)
+
+
+def test_soak_takes_overrides_as_options(monkeypatch):
+    seen = {}
+    monkeypatch.setattr(soak, "soak", lambda steps, every, overrides: seen.update(
+        steps=steps, overrides=overrides) or {"samples": []})
+    soak.main(["--steps", "3", "--override", "aggregation=none", "--override", "data.batch_size=1"])
+    assert seen == {"steps": 3, "overrides": ["aggregation=none", "data.batch_size=1"]}
+    with pytest.raises(SystemExit):
+        soak.main(["aggregation=none"])  # positionals are not overrides any more
