@@ -39,6 +39,8 @@ def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, mo
                              f"paths.root_dir={tmp_path}", f"hydra.run.dir={run_dir}"],
                             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
+    # quiet: Lightning's advice to sync epoch-level metrics (ours are synchronised) and one table, not one per rank
+    assert "sync_dist" not in result.stderr and result.stdout.count("depth metrics (") == 1
     distributed = json.loads((run_dir / "results.json").read_text())["metrics"]["test"]
 
     # the processes' thread count, for the same float summation order inside the kernels; given back afterwards (it

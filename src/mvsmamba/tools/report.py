@@ -143,7 +143,7 @@ def report_rows(runs: Sequence[dict], split: str = "test") -> tuple[str | None, 
     rows: dict[str, Row] = {}
     for run in runs:
         for key, metrics in measurements(run, table, split):
-            row = rows.setdefault(key, Row(key, table.labels.get(key, key)))
+            row = rows.setdefault(key, Row(key, table.labels.get(key, key.replace(",", ", "))))
             row.runs += 1
             row.seeds.append(run.get("seed"))
             if run.get("failed"):

@@ -287,7 +287,7 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
                       input=(model.record or {}).get("input"),
                       run={"git_commit": run.get("git_commit"), "git_dirty": run.get("git_dirty"),
                            "devices": run.get("devices"), "epochs": trainer.current_epoch,
-                           "steps": trainer.global_step, "test_views": cfg.get("test_views"),
+                           "steps": trainer.global_step, "test_views": [int(v) for v in cfg.get("test_views") or []] or None,
                            "eval_n_views": datamodule.eval_n_views})
     return results
 
