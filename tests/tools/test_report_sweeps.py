@@ -71,7 +71,7 @@ def test_every_table_runs_end_to_end_into_the_report(tmp_path, name):
         if paper_params is not None:
             assert round(row.mean("params_m"), 2) == paper_params, row.key
     markdown = (tmp_path / "sweep" / "report.md").read_text()
-    assert table.caption in markdown and "data=synthetic" in markdown and "trained at 64x64" in markdown
+    assert table.caption in markdown and "data=tiny" in markdown and "trained at 64x64" in markdown
     assert "not the paper's" in markdown  # synthetic depth metrics beside DTU's: the caveat is printed
     for label in table.labels.values():
         assert f"| {label} |" in markdown

@@ -10,11 +10,8 @@ import yaml
 from mvsmamba.training import extras
 from mvsmamba.utils.threads import cpu_processes, parallel_jobs, threads_for
 
-# debug=tiny's data, for the debug configs that cannot be combined with it (one debug option at a time)
-TINY_DATA = ["data.train_scans=[scan1]", "data.val_scans=[scan2]", "data.test_scans=[scan2]", "data.n_views=3",
-             "data.batch_size=2", "data.eval_batch_size=2", "data.train_samples_per_epoch=4",
-             "data.options.lights=[0]", "data.eval_options.lights=[0]", "data.generator.image_size=[64,64]",
-             "data.generator.n_views=12", "data.generator.lights=1", "~callbacks.image_panels"]
+# the tests' tiny data, for the debug configs other than debug=tiny (one debug option at a time)
+TINY_DATA = ["data=tiny"]
 
 
 def test_a_run_without_a_terminal_logs_progress_prints_one_table_and_no_library_noise(entry_point, tmp_path):

@@ -1,0 +1,4 @@
+# data=tiny: the synthetic data's fusion
+defaults:
+  - synthetic
+  - _self_
