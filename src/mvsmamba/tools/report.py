@@ -199,10 +199,9 @@ class Block:
     title: str
     headings: list[str]
     cells: list[list[str]]
-    notes: list[str]
 
 
-def blocks(name: str | None, table: PaperTable, rows: Sequence[Row], split: str) -> list[Block]:
+def blocks(table: PaperTable, rows: Sequence[Row]) -> list[Block]:
     """The depth block (ours beside the paper's depth table) and the main-table block (the paper's point-cloud
     and efficiency columns, ours where we measured the same: parameters, and point clouds when evaluated), and
     our own efficiency."""
@@ -214,7 +213,7 @@ def blocks(name: str | None, table: PaperTable, rows: Sequence[Row], split: str)
         out.append(Block("depth metrics: ours (paper)", [table.row_header] + [COLUMNS[c].title() for c in depth_columns]
                          + [f"{h} ({u}, ours)" for h, u in EFFICIENCY.values()],
                          [[label] + [_cell(table, r, c) for c in depth_columns] + [_ours(r, c) for c in EFFICIENCY]
-                          for label, r in zip(labels, rows)], []))
+                          for label, r in zip(labels, rows)]))
     main_columns = [c for c in (*MAIN_COLUMNS, "tanks_intermediate", "tanks_advanced")
                     if any(c in values for values in table.main.values())]
     if main_columns:  # ours beside the paper's only where we measured the same: parameters, evaluated clouds
@@ -223,7 +222,7 @@ def blocks(name: str | None, table: PaperTable, rows: Sequence[Row], split: str)
         out.append(Block("the paper's main table" + (": ours (paper) where measured alike" if ours else ""),
                          [table.row_header] + [COLUMNS[c].title() for c in main_columns],
                          [[label] + [_cell(table, r, c, ours=c in ours) for c in main_columns]
-                          for label, r in zip(labels, rows)], []))
+                          for label, r in zip(labels, rows)]))
     return out
 
 
@@ -328,7 +327,7 @@ def report(folders: Sequence[Path], split: str = "test", output: Path | None = N
     name, rows = report_rows(runs, split)
     table = TABLES.get(name) if name else table_of(runs)[1]
     title, caveats = caption(name, table, runs, split)
-    parts = blocks(name, table, rows, split)
+    parts = blocks(table, rows)
     markdown = to_markdown(name, title, caveats, parts)
     failed = [(r["folder"], r.get("error")) for r in runs if r.get("failed")]
     if failed:

@@ -44,21 +44,6 @@ class SweepOnly(Callback):
                          f"{config.hydra.job.name}.py -m {named}")
 
 
-def job_results(sweep_dir: Path) -> list[tuple[Path, dict | None]]:
-    """(job folder, its results.json or None when it wrote none) for every numbered job folder of a sweep."""
-    import json
-
-    jobs = sorted((p for p in Path(sweep_dir).iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
-    found = []
-    for job in jobs:
-        path = job / "results.json"
-        try:
-            found.append((job, json.loads(path.read_text())))
-        except (OSError, ValueError):
-            found.append((job, None))
-    return found
-
-
 class SweepSummary(Callback):
     """At the end of a multirun, one line per failed job (each job's failure is recorded in its results.json and
     the sweep goes on to its other jobs), and exit status 1 when any failed."""
@@ -70,15 +55,20 @@ class SweepSummary(Callback):
         sweep_dir = Path(str(config.hydra.sweep.dir))
         if not sweep_dir.is_dir():
             return
-        jobs = job_results(sweep_dir)
-        failed = [(job, results) for job, results in jobs if results is None or results.get("failed")]
+        from mvsmamba.tools.report import load_runs  # the report's reader: a job without results.json failed
+
+        try:
+            runs = load_runs([sweep_dir])
+        except FileNotFoundError:  # no job wrote anything
+            return
+        failed = [r for r in runs if r.get("failed")]
         log = logging.getLogger(__name__)
         if not failed:
-            log.info("sweep %s: all %d jobs finished", sweep_dir, len(jobs))
+            log.info("sweep %s: all %d jobs finished", sweep_dir, len(runs))
             return
-        lines = [f"sweep {sweep_dir}: {len(failed)} of {len(jobs)} jobs failed"]
-        for job, results in failed:
-            what = " ".join((results or {}).get("overrides", [])) or "(no results.json)"
-            lines.append(f"  job {job.name} [{what}]: {(results or {}).get('error', 'it wrote no results.json')}")
+        lines = [f"sweep {sweep_dir}: {len(failed)} of {len(runs)} jobs failed"]
+        for run in failed:
+            what = " ".join(run.get("overrides", [])) or "(no overrides)"
+            lines.append(f"  job {Path(run['folder']).name} [{what}]: {run.get('error')}")
         print("\n".join(lines), file=sys.stderr, flush=True)
         raise SystemExit(1)
