@@ -50,4 +50,5 @@ eval:
   tanks_gt_dir: null
 # a checkpoint of this project (native), or the authors' release (official; see mvsmamba.checkpoints)
 ckpt_format: native
+# the checkpoint file; `pretrained`: the network pretrained on synthetic transfer scenes that the package ships
 ckpt_path: ???

@@ -41,7 +41,8 @@ eval:
 # resume this checkpoint (its network, optimizer, schedule and data position); "last": the newest last.ckpt of a run
 # of this same experiment
 ckpt_path: null
-# start from this checkpoint's weights with a fresh optimizer and schedule (fine-tuning, e.g. DTU -> BlendedMVS)
+# start from this checkpoint's weights with a fresh optimizer and schedule (fine-tuning, e.g. DTU -> BlendedMVS);
+# `pretrained`: the package's network pretrained on synthetic transfer scenes
 init_from: null
 # the metric a hyper-parameter search optimises (e.g. val/mae): train.py returns it to the sweeper
 optimized_metric: null

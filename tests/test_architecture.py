@@ -19,6 +19,7 @@ ALLOWED = {
     "visualization": {"data", "evaluation", "fusion"},
     "checkpoints": {"models", "runs", "<hydra>", "<omegaconf>"},
     "testing": {"data", "evaluation", "fusion"},
+    "pretrained": {"checkpoints", "data"},
     "training": {"*"},
     "tools": {"*"},
 }

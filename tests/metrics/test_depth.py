@@ -25,3 +25,22 @@ def test_depth_metrics_against_numpy():
 def test_depth_metrics_shape_mismatch_is_an_error():
     with pytest.raises(ValueError, match="one shape"):
         DepthMetrics().update(torch.zeros(1, 4, 4), torch.zeros(1, 4, 5), torch.ones(1, 4, 4))
+
+
+def test_relative_metrics_against_numpy_and_free_of_scale():
+    rng = np.random.default_rng(1)
+    depth_gt = rng.uniform(100, 900, size=(2, 8, 8))
+    depth = depth_gt * (1 + rng.normal(0, 0.015, size=depth_gt.shape))
+    mask = rng.uniform(size=depth_gt.shape) > 0.2
+    results = []
+    for scale in (1.0, 37.0):  # the same scene in other units
+        metric = DepthMetrics()
+        metric.update(torch.tensor(depth * scale), torch.tensor(depth_gt * scale), torch.tensor(mask))
+        results.append({k: v.item() for k, v in metric.compute().items()})
+    relative = (np.abs(depth - depth_gt) / depth_gt)[mask]
+    assert results[0]["rel_mae"] == pytest.approx(100 * relative.mean(), rel=1e-5)
+    assert results[0]["prec_1pct"] == pytest.approx(100 * (relative < 0.01).mean(), rel=1e-5)
+    assert results[0]["prec_2pct"] == pytest.approx(100 * (relative < 0.02).mean(), rel=1e-5)
+    for key in ("rel_mae", "prec_1pct", "prec_2pct"):
+        assert results[1][key] == pytest.approx(results[0][key], rel=1e-5)
+    assert results[1]["mae"] == pytest.approx(37.0 * results[0]["mae"], rel=1e-5)

@@ -22,11 +22,17 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
+from mvsmamba.data.io import (
+    MVSDataError,
+    read_cam_file,
+    read_depth_map,
+    read_image,
+    read_pair_file,
+)
 from mvsmamba.data.sample import check_image_size, make_sample
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours
 
-__all__ = ["BlendedMVSDataset", "blendedmvs_paths", "NORMALISED_DEPTH_MIN"]
+__all__ = ["NORMALISED_DEPTH_MIN", "BlendedMVSDataset", "blendedmvs_paths"]
 
 SPLITS = ("train", "val", "test")
 NORMALISED_DEPTH_MIN = 100.0
@@ -48,7 +54,10 @@ class BlendedMVSDataset(Dataset):
     Robust training (``split="train"`` only): the ``n_views - 1`` sources are drawn at random from the
     ``n_candidates`` best-scored ones and, if ``depth_scale_range`` is given, a scale s ~ U(range) multiplies the
     translations, depths and depth range on top of the normalisation. ``color_jitter`` (train only): brightness and
-    contrast jitter (0.5, 0.5) per view. ``image_size`` (H, W): if given, the files must have it. Randomness is seeded exactly as in :class:`DTUTrainDataset`.
+    contrast jitter (0.5, 0.5) per view. ``image_size`` (H, W): if given, the files must have it; null: every scene
+    has the first scene's size; ``per_scene``: each scene has its own (e.g. portrait and landscape), so a batch holds
+    one sample (``sizes_vary`` is true; the data module refuses a larger batch). Randomness is seeded exactly as in
+    :class:`DTUTrainDataset`.
     """
 
     #: the folder ``root`` must be, for messages
@@ -99,8 +108,11 @@ class BlendedMVSDataset(Dataset):
         self._ranked: dict[tuple[str, int], list[int]] = {}
         self.samples: list[tuple[str, int, list[int]]] = []
         self.pairs: dict[str, list] = {}
-        self.image_size: tuple[int, int] | None = None if image_size is None else (int(image_size[0]),
-                                                                                    int(image_size[1]))
+        #: whether scenes may differ in size (``image_size="per_scene"``)
+        self.sizes_vary = image_size == "per_scene"
+        self.image_size: tuple[int, int] | None = None if image_size is None or self.sizes_vary else (
+            int(image_size[0]), int(image_size[1]))
+        self.scan_sizes: dict[str, tuple[int, int]] = {}
         for scan in self.scans:
             self._index_scan(scan, needed)
 
@@ -135,6 +147,9 @@ class BlendedMVSDataset(Dataset):
         first = blendedmvs_paths(self.root, scan, pairs[0][0])["image"]
         height, width = read_image(first).shape[:2]
         check_image_size(height, width, str(first))
+        self.scan_sizes[scan] = (height, width)
+        if self.sizes_vary:
+            return
         if self.image_size is None:
             self.image_size = (height, width)
         elif self.image_size != (height, width):
@@ -164,7 +179,7 @@ class BlendedMVSDataset(Dataset):
                                           scale_range=self.depth_scale_range)
         scale = self.factors[scan] * extra
         view_ids = [ref, *src_views]
-        height, width = self.image_size
+        height, width = self.scan_sizes[scan]
 
         imgs, extrinsics, intrinsics = [], [], []
         for vid in view_ids:

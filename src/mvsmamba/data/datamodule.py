@@ -2,14 +2,20 @@
 set on first use."""
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import lightning as L
 from torch.utils.data import DataLoader, Dataset, default_collate
 
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.data.sampling import DatasetWrapper, EpochKeyed, EpochSampler, ResumableDataLoader
+from mvsmamba.data.sampling import (
+    DatasetWrapper,
+    EpochKeyed,
+    EpochSampler,
+    ResumableDataLoader,
+)
 from mvsmamba.utils.locks import acquire, folder_lock
 
 SPLITS = ("train", "val", "test")
@@ -134,6 +140,11 @@ class MVSDataModule(L.LightningDataModule):
         n_views = self.n_views if split == "train" else self.eval_n_views
         dataset = self.dataset(root=self.root, scans=self.scans[split], split=split, n_views=n_views,
                                seed=self.seed, **options)
+        batch = self.batch_size if split == "train" else self.eval_batch_size
+        if getattr(dataset, "sizes_vary", False) and batch > 1:
+            raise MVSDataError(f"the {split} scenes under {self.root} differ in image size, so a batch holds one "
+                               f"sample: set data.{'batch_size' if split == 'train' else 'eval_batch_size'}=1 "
+                               "(trainer.accumulate_grad_batches for a larger effective batch)")
         if split != "train":
             return dataset
         dataset = EpochKeyed(dataset)

@@ -309,15 +309,17 @@ def read_mask(path: PathLike, threshold: float = 10) -> np.ndarray:
     return _imread(path, cv2.IMREAD_GRAYSCALE, "mask image") > threshold
 
 
-def write_image(path: PathLike, img: np.ndarray) -> None:
-    """Write RGB (H, W, 3) or grey (H, W) ``img`` as 8-bit: floats in [0, 1] are scaled by 255 and rounded."""
+def write_image(path: PathLike, img: np.ndarray, jpeg_quality: int | None = None) -> None:
+    """Write RGB (H, W, 3) or grey (H, W) ``img`` as 8-bit: floats in [0, 1] are scaled by 255 and rounded.
+    ``jpeg_quality`` (0-100): for .jpg files, instead of OpenCV's 95."""
     img = np.asarray(img)
     if img.dtype != np.uint8:
         img = np.clip(np.rint(img.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
     if img.ndim == 3:
         img = np.ascontiguousarray(img[..., ::-1])
     path = Path(path)
-    ok, buf = cv2.imencode(path.suffix or ".png", img)
+    flags = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if jpeg_quality is not None else []
+    ok, buf = cv2.imencode(path.suffix or ".png", img, flags)
     if not ok:
         raise MVSDataError(f"{path}: cannot encode image of shape {img.shape}")
     with atomic_path(path) as tmp:

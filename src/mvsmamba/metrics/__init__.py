@@ -1,4 +1,4 @@
 """Depth metrics (torchmetrics, correct under DDP)."""
-from mvsmamba.metrics.depth import DepthMetrics, metrics_from_sums
+from mvsmamba.metrics.depth import RELATIVE_THRESHOLDS, DepthMetrics, metrics_from_sums
 
-__all__ = ["DepthMetrics", "metrics_from_sums"]
+__all__ = ["RELATIVE_THRESHOLDS", "DepthMetrics", "metrics_from_sums"]

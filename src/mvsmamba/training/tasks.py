@@ -11,8 +11,10 @@ import contextlib
 import errno
 import json
 import logging
+import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import hydra
 import lightning as L
@@ -24,13 +26,22 @@ from rich.console import Console
 from rich.table import Table
 
 from mvsmamba.checkpoints import CheckpointError, find_resume_checkpoint
-from mvsmamba.checkpoints.records import (RECORD_KEY, apply_to_config, describe_network, make_record, network_config,
-                                          network_of)
+from mvsmamba.checkpoints.records import (
+    RECORD_KEY,
+    apply_to_config,
+    describe_network,
+    make_record,
+    network_config,
+    network_of,
+)
 from mvsmamba.data import MVSDataError
 from mvsmamba.runs import launch_mode, run_record
 from mvsmamba.training import extras
-from mvsmamba.training.callbacks import DepthMetricsCallback, EfficiencyCallback
-from mvsmamba.training.callbacks import preemption
+from mvsmamba.training.callbacks import (
+    DepthMetricsCallback,
+    EfficiencyCallback,
+    preemption,
+)
 from mvsmamba.utils import host_memory
 
 log = logging.getLogger(__name__)
@@ -123,7 +134,7 @@ def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
         if stop.code in (None, 0, PREEMPTED_EXIT_STATUS, INTERRUPTED_EXIT_STATUS):
             raise
         message = str(stop.code).removeprefix("error: ")
-    except Exception as error:  # noqa: BLE001 - a bug in one job must not stop the sweep's other jobs
+    except Exception as error:
         log.exception("job failed")
         message = f"{type(error).__name__}: {error}"
     log.error("job failed: %s", message)
@@ -198,7 +209,7 @@ def print_metrics(results: dict[str, dict[str, float]], title: str) -> None:
     for name in names:
         table.add_column(name.replace("_", " "), justify="right")
     for split, values in results.items():
-        table.add_row(split, *(f"{values[n]:.3f}" for n in names))
+        table.add_row(split, *(f"{values.get(n, float('nan')):.3f}" for n in names))
     Console().print(table)
 
 
@@ -236,6 +247,15 @@ def resolve_checkpoint(cfg: DictConfig, run: dict | None = None) -> str | None:
     return str(find_resume_checkpoint(cfg.paths.log_dir, cfg.task_name, run or run_record(cfg)))
 
 
+def shipped_checkpoint(path: Any) -> Any:
+    """``pretrained`` names the checkpoint shipped in the package (:mod:`mvsmamba.pretrained`); other paths pass."""
+    if str(path) != "pretrained":
+        return path
+    from mvsmamba.pretrained import checkpoint_path
+
+    return str(checkpoint_path())
+
+
 def starting_point(cfg: DictConfig, model: L.LightningModule, ckpt_path: str | None) -> None:
     """Check the checkpoint a run resumes (``ckpt_path``), or load the weights it starts from (``init_from``),
     against the run's own network, and record which in the module's record."""
@@ -246,10 +266,11 @@ def starting_point(cfg: DictConfig, model: L.LightningModule, ckpt_path: str | N
         model.record["run"]["resumed_from"] = str(ckpt_path)
         log.info("resuming %s (written by %s)", ckpt_path, (theirs.get("run") or {}).get("output_dir", "an older run"))
     elif cfg.get("init_from"):
-        check_resumable(cfg.init_from, model.net, network_config(cfg), needs_training_state=False)
-        load_checkpoint_weights(model, cfg.init_from)
-        model.record["run"]["initialised_from"] = str(cfg.init_from)
-        log.info("starting from the weights of %s (fresh optimizer and schedule)", cfg.init_from)
+        init_from = shipped_checkpoint(cfg.init_from)
+        check_resumable(init_from, model.net, network_config(cfg), needs_training_state=False)
+        load_checkpoint_weights(model, init_from)
+        model.record["run"]["initialised_from"] = str(init_from)
+        log.info("starting from the weights of %s (fresh optimizer and schedule)", init_from)
 
 
 def _check_views(n_views: Any) -> None:
@@ -265,7 +286,9 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     n_params = sum(p.numel() for p in model.net.parameters())
     log.info("network: %s parameters", f"{n_params:,}")
     starting_point(cfg, model, ckpt_path)
+    fit_started = time.perf_counter()
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+    fit_time_s = time.perf_counter() - fit_started
     per_view_count = {}
     if cfg.get("test") and cfg.get("test_views"):  # the views table: one trained model, several test-view counts
         for n_views in cfg.test_views:
@@ -287,7 +310,8 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
                       input=(model.record or {}).get("input"),
                       run={"git_commit": run.get("git_commit"), "git_dirty": run.get("git_dirty"),
                            "devices": run.get("devices"), "epochs": trainer.current_epoch,
-                           "steps": trainer.global_step, "test_views": [int(v) for v in cfg.get("test_views") or []] or None,
+                           "steps": trainer.global_step, "fit_time_s": round(fit_time_s, 1),
+                           "resumed_from": str(ckpt_path) if ckpt_path else None, "test_views": [int(v) for v in cfg.get("test_views") or []] or None,
                            "eval_n_views": datamodule.eval_n_views})
     return results
 
@@ -380,6 +404,7 @@ def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None]:
                               "checkpoint file to evaluate (e.g. logs/train/runs/<run>/checkpoints/last.ckpt)")
     if ckpt_path is None or cfg.get("ckpt_format", "native") != "native":
         return ckpt_path, None
+    ckpt_path = shipped_checkpoint(ckpt_path)
     checkpoint = read_checkpoint(ckpt_path, allow_pickle=True)
     network = network_of(checkpoint)
     if network is None:
@@ -416,8 +441,14 @@ def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions:
     """Test into ``predictions`` (views of the same producer reused); metrics over every view's record."""
     from torch.utils.data import Subset
 
-    from mvsmamba.training.callbacks.predictions import (PredictionWriter, claim_output_dir, is_written,
-                                                         metrics_from_views, views_records, write_scan_pairs)
+    from mvsmamba.training.callbacks.predictions import (
+        PredictionWriter,
+        claim_output_dir,
+        is_written,
+        metrics_from_views,
+        views_records,
+        write_scan_pairs,
+    )
 
     overwrite = bool(cfg.eval.get("overwrite", False))
     producer = claim_output_dir(predictions, _producer(cfg, model), overwrite)

@@ -16,5 +16,12 @@ def package_path(relative: str) -> str:
     return str(path)
 
 
+def scene_names(setting: str, count: int, start: int = 0) -> list[str]:
+    """Names of generated scenes: ``${scene_names:train,400}`` -> train_0000 ... train_0399 (``start`` first)."""
+    return [f"{setting}_{i:04d}" for i in range(int(start), int(start) + int(count))]
+
+
+if not OmegaConf.has_resolver("scene_names"):
+    OmegaConf.register_new_resolver("scene_names", scene_names)
 if not OmegaConf.has_resolver("pkg_path"):
     OmegaConf.register_new_resolver("pkg_path", package_path)

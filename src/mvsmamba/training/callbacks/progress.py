@@ -27,7 +27,7 @@ def _number(value) -> str:
 
 def _unit(name: str) -> str:
     metric = name.rsplit("/", 1)[-1]
-    return " mm" if metric in ("mae", "rmse") else " %" if metric.startswith("prec_") else ""
+    return " mm" if metric in ("mae", "rmse") else " %" if metric.startswith("prec_") or metric == "rel_mae" else ""
 
 
 class ProgressLog(Callback):

@@ -1,0 +1,188 @@
+"""The transfer generator (data=synthetic_transfer): geometry through the BlendedMVS reader, view consistency,
+what each setting draws from, determinism and caching, and its data set's one-sample batches."""
+import json
+
+import numpy as np
+import pytest
+import torch
+from helpers.warping import warp_source
+
+from mvsmamba.data.blendedmvs import BlendedMVSDataset
+from mvsmamba.data.io import MVSDataError, read_cam_file, read_pfm
+from mvsmamba.data.synthetic.transfer import (
+    HELDOUT_PHOTOS,
+    SETTINGS,
+    TRAIN_PHOTOS,
+    SyntheticTransfer,
+    generate_transfer,
+    make_transfer_scene,
+    photo_files,
+    scene_names,
+)
+
+SIZES = ((128, 192), (192, 128))
+SCENES = scene_names("train", 3) + scene_names("heldout", 1)
+
+
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory):
+    """View-consistent images: no highlights, no sensor effects."""
+    return generate_transfer(tmp_path_factory.mktemp("plain"), SCENES, SIZES, specular=False, sensor=False, workers=2)
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    return generate_transfer(tmp_path_factory.mktemp("full"), SCENES, SIZES, workers=2)
+
+
+def _standard(values):
+    return (values - values.mean()) / values.std().clamp(min=1e-6)
+
+
+def _warp_errors(sample, gain_free=False):
+    """Median over the valid pixels of |warped source - reference| (occluded pixels are outliers that a median
+    ignores), per source view, through the true depth, the depth 5 % too far and a constant depth; ``gain_free``:
+    of the two images standardised over those pixels (what a matching cost that ignores exposure compares)."""
+    proj, depth, mask = sample["proj_matrices"]["stage4"], sample["depth"]["stage4"], sample["mask"]["stage4"] > 0
+    depths = {"true": depth, "x1.05": depth * 1.05, "constant": torch.full_like(depth, float(depth[mask].median()))}
+    errors = {name: [] for name in depths}
+    for j in range(1, sample["imgs"].shape[0]):
+        for name, d in depths.items():
+            warped, inside = warp_source(sample["imgs"][j], proj[0], proj[j], d)
+            selected = mask & inside
+            a, b = warped[:, selected], sample["imgs"][0][:, selected]
+            if gain_free:
+                a, b = _standard(a), _standard(b)
+            errors[name].append(float((a - b).abs().mean(0).median()))
+    return {name: np.array(v) for name, v in errors.items()}
+
+
+def test_geometry_reprojects_exactly(plain):
+    """A reference pixel's 3D point, seen by a source view, has the source depth map's depth where it is visible."""
+    scene = SCENES[0]
+    cams = [read_cam_file(plain / scene / "cams" / f"{v:08d}_cam.txt") for v in range(8)]
+    depths = [read_pfm(plain / scene / "rendered_depth_maps" / f"{v:08d}.pfm") for v in range(8)]
+    H, W = depths[0].shape
+    ys, xs = np.mgrid[0:H, 0:W]
+    d = depths[0].astype(np.float64)
+    valid = d > 0
+    K0, E0 = cams[0].intrinsic, cams[0].extrinsic
+    X_cam = np.linalg.solve(K0, np.stack([xs[valid], ys[valid], np.ones(valid.sum())])) * d[valid]
+    X = np.linalg.solve(E0, np.vstack([X_cam, np.ones(valid.sum())]))
+    agree = []
+    for cam, depth in zip(cams[1:], depths[1:]):
+        Xs = (cam.extrinsic @ X)[:3]
+        p = cam.intrinsic @ Xs
+        u, v = np.rint(p[0] / p[2]).astype(int), np.rint(p[1] / p[2]).astype(int)
+        inside = (Xs[2] > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        seen = depth[v[inside], u[inside]]
+        z = Xs[2][inside]
+        # occluded points see something nearer; a visible point matches up to pixel rounding on slanted surfaces
+        agree.append(np.mean(np.abs(seen - z) < 0.02 * z))
+    assert np.median(agree) > 0.6, agree
+
+
+def test_warping_through_true_depth_reproduces_the_reference(plain):
+    dataset = BlendedMVSDataset(plain, SCENES, split="val", n_views=4, image_size="per_scene")
+    wrong_scale = []
+    for index in (0, 9, 17, 26):
+        errors = _warp_errors(dataset[index])
+        assert errors["true"].max() < 0.025, errors  # about 6 of 255 grey levels: JPEG's chroma, pixel rounding
+        assert errors["true"].max() < 0.6 * errors["constant"].min(), errors
+        wrong_scale.append(errors["x1.05"].mean() / errors["true"].mean())
+    # 5 % off in depth is a fraction of a pixel at a stereo-like baseline, pixels at a wide one
+    assert np.median(wrong_scale) > 1.5 and min(wrong_scale) > 1.0, wrong_scale
+
+
+def test_with_highlights_and_sensor_effects_true_depth_still_explains_the_images(full, plain):
+    dataset = BlendedMVSDataset(full, SCENES, split="val", n_views=4, image_size="per_scene")
+    consistent = BlendedMVSDataset(plain, SCENES, split="val", n_views=4, image_size="per_scene")
+    ratios = []
+    for index in (0, 9, 17, 26):
+        errors, clean = _warp_errors(dataset[index], gain_free=True), _warp_errors(consistent[index], gain_free=True)
+        assert errors["true"].mean() < errors["constant"].mean(), errors
+        assert errors["true"].mean() > clean["true"].mean()  # the effects are there
+        ratios.append(errors["true"].mean() / errors["constant"].mean())
+    # a constant depth is nearly right at a stereo-like baseline, far off at a wide one
+    assert np.median(ratios) < 0.7, ratios
+    # JPEG at the drawn quality, not lossless
+    assert (full / SCENES[0] / "blended_images" / "00000000.jpg").stat().st_size < \
+        (plain / SCENES[0] / "blended_images" / "00000000.jpg").stat().st_size
+
+
+def test_reader_normalises_and_scenes_keep_their_own_sizes(full):
+    dataset = BlendedMVSDataset(full, SCENES, split="train", n_views=5, robust_training=True, n_candidates=7,
+                                depth_scale_range=(0.5, 2.0), image_size="per_scene")
+    sizes = {tuple(dataset[8 * k]["imgs"].shape[-2:]) for k in range(len(SCENES))}
+    assert sizes <= set(SIZES) and len(sizes) == 2  # both drawn for these scenes
+    for scene in SCENES:
+        assert dataset.factors[scene] * min(c.depth_min for c in dataset.cameras[scene].values()) == \
+            pytest.approx(100.0)
+    with pytest.raises(MVSDataError, match="differs from the expected"):
+        BlendedMVSDataset(full, SCENES, split="val", n_views=5)
+
+
+def test_settings_draw_from_disjoint_families():
+    train, heldout = SETTINGS["train"], SETTINGS["heldout"]
+    assert not set(train.photos) & set(heldout.photos)
+    assert not set(train.procedural) - {"flat"} & set(heldout.procedural)
+    assert train.layout != heldout.layout
+    for low, high in heldout.baselines:  # in the gaps of the training ranges
+        assert all(high <= a or low >= b for a, b in train.baselines)
+    # never a calibrated stereo image (skimage's motorcycle pair is held out for judging transfer)
+    assert not [p for p in TRAIN_PHOTOS + HELDOUT_PHOTOS if any(w in p for w in ("motorcycle", "stereo", "disp"))]
+    assert all(path.is_file() for path in photo_files(TRAIN_PHOTOS + HELDOUT_PHOTOS))
+
+
+def test_cameras_follow_the_setting():
+    for name in scene_names("heldout", 6):
+        world = make_transfer_scene(name, 0, SIZES, 8)
+        centres = np.stack([c.centre for c in world.cameras])
+        depth = world.shadow.depth  # exists: the light sees the scene
+        assert np.isfinite(depth).mean() > 0.2
+        spread = np.linalg.norm(centres[1:] - centres[0], axis=1).max()
+        assert spread > 0
+    ratios = []
+    for name in scene_names("train", 12):
+        world = make_transfer_scene(name, 0, SIZES, 8)
+        K = world.cameras[0].K
+        assert 0.7 * world.image_size[1] <= K[0, 0] <= 2.2 * world.image_size[1]
+        ratios.append(len(world.scene.primitives))
+    assert min(ratios) >= 8 and max(ratios) > 20  # many objects, their number varies
+
+
+def test_deterministic_and_keyed_by_parameters(tmp_path, full):
+    again = generate_transfer(tmp_path / "again", SCENES[:1], SIZES, workers=1)
+    for sub in ("blended_images/00000003.jpg", "rendered_depth_maps/00000003.pfm", "cams/00000003_cam.txt",
+                "cams/pair.txt"):
+        assert (again / SCENES[0] / sub).read_bytes() == (full / SCENES[0] / sub).read_bytes()
+    other_seed = generate_transfer(tmp_path / "seed1", SCENES[:1], SIZES, seed=1, workers=1)
+    assert (other_seed / SCENES[0] / "cams/00000000_cam.txt").read_bytes() != \
+        (full / SCENES[0] / "cams/00000000_cam.txt").read_bytes()
+    generator = SyntheticTransfer(SIZES)
+    assert generator.folder(tmp_path, SCENES) != SyntheticTransfer(SIZES, sensor=False).folder(tmp_path, SCENES)
+    assert generator.folder(tmp_path, SCENES) != generator.folder(tmp_path, SCENES[:2])
+    manifest = json.loads((full / "synthetic_transfer.json").read_text())
+    assert manifest["photos"]["train"] == list(TRAIN_PHOTOS) and manifest["scenes"] == SCENES
+    with pytest.raises(MVSDataError, match="other parameters"):
+        generate_transfer(full, SCENES, SIZES, seed=3)
+
+
+def test_bad_names_and_sizes_are_errors(tmp_path):
+    with pytest.raises(MVSDataError, match="<setting>_<index>"):
+        generate_transfer(tmp_path, ["scan1"], SIZES)
+    with pytest.raises(ValueError, match="multiple of 64"):
+        generate_transfer(tmp_path, SCENES, [(100, 192)])
+
+
+def test_data_module_refuses_batches_of_mixed_sizes(compose_config):
+    from hydra.utils import instantiate
+
+    cfg = compose_config("train", ["data=synthetic_transfer", "data.batch_size=2",
+                                   "data.train_scans=${scene_names:train,2}", "data.val_scans=${scene_names:heldout,1}",
+                                   "data.test_scans=${scene_names:heldout,1,1}",
+                                   "data.generator.image_sizes=[[128,128]]"])
+    datamodule = instantiate(cfg.data)
+    datamodule.prepare_data()
+    with pytest.raises(MVSDataError, match="data.batch_size=1"):
+        datamodule.setup("fit")

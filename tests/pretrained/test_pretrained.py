@@ -1,0 +1,35 @@
+"""The pretrained network the package ships: small, recorded, and equal to its record."""
+import pytest
+
+from mvsmamba import pretrained
+
+shipped = pytest.mark.skipif(not (pretrained.FOLDER / f"{pretrained.NAME}.ckpt").is_file(),
+                             reason="no pretrained checkpoint is shipped in this checkout")
+
+
+@shipped
+def test_shipped_checkpoint_is_small_and_its_record_complete():
+    record = pretrained.sidecar()
+    path = pretrained.checkpoint_path()
+    assert path.stat().st_size == record["bytes"] <= 6 * 1024 * 1024
+    assert record["command"].startswith("python src/train.py experiment=pretrain_synthetic")
+    assert record["commit"] and not record["git_dirty"] and record["training"]["fit_time_s"] <= 3 * 3600
+    for model in ("pretrained", "quickstart"):
+        assert {"rel_mae", "prec_1pct", "prec_2pct"} <= set(record["transfer"][model])
+    # it transfers better than the quickstart model on the held-out synthetic scenes
+    assert record["transfer"]["pretrained"]["rel_mae"] < record["transfer"]["quickstart"]["rel_mae"]
+
+
+@shipped
+def test_load_returns_the_recorded_network_in_eval_mode():
+    net = pretrained.load()  # raises unless the fixed sample's figures match the sidecar's
+    assert not net.training
+
+
+@shipped
+def test_eval_takes_the_shipped_checkpoint(entry_point, tmp_path):
+    done = entry_point("eval", "ckpt_path=pretrained", "data=synthetic_transfer", "eval.outputs=false",
+                       "data.test_scans=${scene_names:heldout,1,12}", f"paths.root_dir={tmp_path}",
+                       f"paths.data_dir={tmp_path}/data", f"hydra.run.dir={tmp_path}/eval")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "synthetic_transfer.ckpt" in (tmp_path / "eval" / "results.json").read_text()

@@ -1,0 +1,90 @@
+"""The pretraining recipe on tiny sizes, its resume, and its export as a pretrained checkpoint that load() checks."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from mvsmamba.checkpoints import CheckpointError
+from mvsmamba.pretrained import load, sample_figures, sidecar
+from mvsmamba.tools.export_pretrained import MAX_BYTES
+from mvsmamba.tools.export_pretrained import main as export_main
+
+TINY = ["experiment=pretrain_synthetic", "data.train_scans=${scene_names:train,2}",
+        "data.val_scans=${scene_names:heldout,1}", "data.test_scans=${scene_names:heldout,1,1}",
+        "data.generator.image_sizes=[[64,64],[64,128]]", "data.generator.n_views=5", "data.generator.n_sources=4",
+        "data.n_views=3", "data.train_options.n_candidates=4", "data.train_samples_per_epoch=3",
+        "trainer.check_val_every_n_epoch=1", "+trainer.enable_progress_bar=false", "callbacks.rich_progress_bar=null"]
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def pretrained_run(tmp_path_factory, entry_point):
+    """Two epochs of the recipe, stopped by SIGTERM after step 4 (mid-epoch 2) and resumed with ckpt_path=last."""
+    root = tmp_path_factory.mktemp("pretrain")
+    common = [*TINY, "trainer.max_epochs=2", f"paths.root_dir={root}", f"paths.data_dir={root}/data"]
+    marker = root / "parked"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests")])}
+    first = subprocess.Popen([sys.executable, "src/train.py", *common, f"hydra.run.dir={root}/logs/pretrain_synthetic/runs/first",
+                              "+callbacks.gate._target_=helpers.signal_gate.WaitForSignalAt", "+callbacks.gate.step=4",
+                              f"+callbacks.gate.marker={marker}"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 300
+    while not marker.exists():
+        assert first.poll() is None and time.monotonic() < deadline, first.communicate()[0][-3000:]
+        time.sleep(0.05)
+    first.send_signal(signal.SIGTERM)
+    output = first.communicate(timeout=120)[0]
+    assert first.returncode == 143 and "resume with ckpt_path=last" in output, output[-3000:]
+    resumed = entry_point("train", *common, f"hydra.run.dir={root}/logs/pretrain_synthetic/runs/resumed", "ckpt_path=last")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    return root, root / "logs" / "pretrain_synthetic" / "runs" / "resumed"
+
+
+def test_recipe_runs_resumes_and_measures_transfer(pretrained_run):
+    _, run = pretrained_run
+    results = json.loads((run / "results.json").read_text())
+    assert results["choices"]["data"] == "synthetic_transfer"
+    assert results["run"]["epochs"] == 2 and results["run"]["steps"] == 6  # 3 samples of one per epoch, resumed
+    assert results["run"]["resumed_from"].endswith("last.ckpt") and results["run"]["fit_time_s"] > 0
+    test = results["metrics"]["test"]
+    assert {"rel_mae", "prec_1pct", "prec_2pct"} <= set(test) and 0 <= test["prec_1pct"] <= test["prec_2pct"] <= 100
+    assert (run / "checkpoints" / "epoch_001.ckpt").is_file()  # the kept best, chosen by val/rel_mae
+
+
+def test_export_round_trip_and_load_checks_the_sidecar(pretrained_run, tmp_path, entry_point):
+    root, run = pretrained_run
+    baseline = entry_point("eval", "experiment=pretrain_synthetic", *TINY[1:], "ckpt_path=null", "eval.outputs=false",
+                           f"paths.root_dir={root}", f"paths.data_dir={root}/data", f"hydra.run.dir={tmp_path}/untrained")
+    assert baseline.returncode == 0, baseline.stderr[-3000:]
+    out = tmp_path / "package"
+    record = export_main([str(run), "--output", str(out), "--baseline", f"untrained={tmp_path}/untrained/results.json"])
+    assert (out / "synthetic_transfer.ckpt").stat().st_size == record["bytes"] <= MAX_BYTES
+    assert record["command"].startswith("python src/train.py experiment=pretrain_synthetic")
+    assert record["commit"] and record["training"]["fit_time_s"] > 0 and record["config"]["model"]
+    assert set(record["transfer"]) == {"data", "pretrained", "untrained"}
+    results = json.loads((run / "results.json").read_text())
+    assert record["transfer"]["pretrained"]["rel_mae"] == pytest.approx(results["metrics"]["test"]["rel_mae"], rel=1e-3)
+    slim = torch.load(out / "synthetic_transfer.ckpt", weights_only=False)
+    assert "optimizer_states" not in slim and "mvsmamba" in slim
+
+    net = load(folder=out)  # rebuilds the recorded network and checks the fixed sample's figures
+    assert not net.training
+    assert sample_figures(net) == pytest.approx(sidecar(out)["fixed_sample"]["figures"], rel=1e-3)
+    tampered = sidecar(out)
+    tampered["fixed_sample"]["figures"]["rel_mae"] *= 1.1
+    (out / "synthetic_transfer.json").write_text(json.dumps(tampered))
+    with pytest.raises(CheckpointError, match="differ from its sidecar"):
+        load(folder=out)
+
+
+def test_a_missing_checkpoint_says_how_to_make_one(tmp_path):
+    with pytest.raises(FileNotFoundError, match="experiment=pretrain_synthetic"):
+        load(folder=tmp_path)
