@@ -49,8 +49,13 @@ def pretrained_run(tmp_path_factory, entry_point):
 
 
 def test_recipe_runs_resumes_and_measures_transfer(pretrained_run):
-    _, run = pretrained_run
+    root, run = pretrained_run
     results = json.loads((run / "results.json").read_text())
+    # the training time counts the stopped run's part too (the clock travels in the checkpoint)
+    stopped = torch.load(root / "logs" / "pretrain_synthetic" / "runs" / "first" / "checkpoints" / "last.ckpt",
+                         map_location="cpu", weights_only=False)
+    before = next(v["fit_seconds"] for k, v in stopped["callbacks"].items() if "EfficiencyCallback" in k)
+    assert results["run"]["fit_time_s"] > before > 0
     assert results["choices"]["data"] == "synthetic_transfer"
     assert results["run"]["epochs"] == 2 and results["run"]["steps"] == 6  # 3 samples of one per epoch, resumed
     assert results["run"]["resumed_from"].endswith("last.ckpt") and results["run"]["fit_time_s"] > 0
@@ -88,3 +93,15 @@ def test_export_round_trip_and_load_checks_the_sidecar(pretrained_run, tmp_path,
 def test_a_missing_checkpoint_says_how_to_make_one(tmp_path):
     with pytest.raises(FileNotFoundError, match="experiment=pretrain_synthetic"):
         load(folder=tmp_path)
+
+
+def test_recipe_trains_on_the_training_setting_and_validates_on_the_held_out_one(compose_config):
+    cfg = compose_config("train", ["experiment=pretrain_synthetic"])
+    assert cfg.data.batch_size == 1 and cfg.data.options.image_size == "per_scene"
+    # 8,000 steps of one sample: about 2.3 h at the 0.93-1.11 s per step measured on 2 AVX2 cores
+    assert cfg.trainer.max_epochs * cfg.data.train_samples_per_epoch == 8000
+    assert all(s.startswith("train_") for s in cfg.data.train_scans) and len(cfg.data.train_scans) == 400
+    assert all(s.startswith("heldout_") for s in [*cfg.data.val_scans, *cfg.data.test_scans])
+    assert not set(cfg.data.val_scans) & set(cfg.data.test_scans)
+    assert cfg.callbacks.model_checkpoint.monitor == "val/rel_mae"
+    assert max(cfg.model.scheduler.milestone_epochs) < cfg.trainer.max_epochs

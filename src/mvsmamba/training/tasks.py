@@ -288,7 +288,8 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     starting_point(cfg, model, ckpt_path)
     fit_started = time.perf_counter()
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
-    fit_time_s = time.perf_counter() - fit_started
+    # summed over the runs this one resumes where the efficiency callback keeps the clock
+    fit_time_s = _callback_results(trainer, EfficiencyCallback).get("fit_time_s") or time.perf_counter() - fit_started
     per_view_count = {}
     if cfg.get("test") and cfg.get("test_views"):  # the views table: one trained model, several test-view counts
         for n_views in cfg.test_views:

@@ -19,13 +19,33 @@ def peak_memory_gb(device: torch.device) -> float:
 
 
 class EfficiencyCallback(L.Callback):
-    """Median seconds per sample over the test batches (the first ``warmup`` excluded) and peak memory."""
+    """Median seconds per sample over the test batches (the first ``warmup`` excluded) and peak memory; and the
+    fit's wall time (``fit_time_s``), summed over the runs a resumed run continues (it travels in checkpoints)."""
 
     def __init__(self, warmup: int = 1):
         self.warmup = int(warmup)
         self.times: list[float] = []
         self.results: dict[str, float] = {}
         self._start = 0.0
+        self._fit_before = 0.0                 # seconds of fitting in the runs this one resumes
+        self._fit_started: float | None = None
+
+    def fit_seconds(self) -> float:
+        running = time.perf_counter() - self._fit_started if self._fit_started is not None else 0.0
+        return self._fit_before + running
+
+    def state_dict(self) -> dict[str, float]:
+        return {"fit_seconds": self.fit_seconds()}
+
+    def load_state_dict(self, state_dict: dict[str, float]) -> None:
+        self._fit_before = float(state_dict.get("fit_seconds", 0.0))
+
+    def on_fit_start(self, trainer, pl_module):
+        self._fit_started = time.perf_counter()
+
+    def on_fit_end(self, trainer, pl_module):
+        self._fit_before, self._fit_started = self.fit_seconds(), None
+        self.results["fit_time_s"] = round(self._fit_before, 1)
 
     def _sync(self, pl_module) -> None:
         if pl_module.device.type == "cuda":
@@ -47,5 +67,5 @@ class EfficiencyCallback(L.Callback):
     def on_test_epoch_end(self, trainer, pl_module):
         timed = self.times[self.warmup:] or self.times
         if timed:
-            self.results = {"time_per_sample_s": statistics.median(timed),
-                            "peak_memory_gb": peak_memory_gb(pl_module.device), "device": pl_module.device.type}
+            self.results.update({"time_per_sample_s": statistics.median(timed),
+                                 "peak_memory_gb": peak_memory_gb(pl_module.device), "device": pl_module.device.type})
