@@ -167,6 +167,21 @@ def test_report_pools_seeds_and_sweeps_orders_rows_and_labels_them_as_the_paper(
     assert "no results.json" in markdown  # the dead job is listed with why
 
 
+def test_report_of_one_table_takes_its_rows_from_the_sweeps_of_others(tmp_path):
+    fake_run(tmp_path / "components" / "0", "dm_sdm", 5.0)  # the full model: a row of both tables
+    fake_run(tmp_path / "components" / "1", "sdm", 7.0)     # only a components row
+    fake_run(tmp_path / "aggregation" / "0", "fmt", 9.0)
+    record = json.loads((tmp_path / "aggregation" / "0" / "results.json").read_text())
+    (tmp_path / "aggregation" / "0" / "results.json").write_text(json.dumps({**record, "task": "ablation_aggregation"}))
+    with pytest.raises(SystemExit):  # two tables' sweeps, no table named
+        report.main([str(tmp_path / "components"), str(tmp_path / "aggregation")])
+    records = report.main([str(tmp_path / "components"), str(tmp_path / "aggregation"), "--table", "aggregation",
+                           "--output", str(tmp_path)])
+    assert [(r["row"], r["label"], r["ours_mae"]) for r in records] == [("fmt", "w/ FMT", 9.0),
+                                                                         ("dm_sdm", "MVSMamba", 5.0)]
+    assert "Tab. 4" in (tmp_path / "report.md").read_text()
+
+
 def test_report_of_a_folder_without_runs_is_one_line(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         report.main([str(tmp_path)])

@@ -126,8 +126,13 @@ class Row:
         return statistics.stdev(values) if values and len(values) > 1 else None
 
 
-def table_of(runs: Sequence[dict]) -> tuple[str | None, PaperTable]:
-    """The paper table the runs belong to (by task name ablation_<table>), or a plain one by aggregation."""
+def table_of(runs: Sequence[dict], name: str | None = None) -> tuple[str | None, PaperTable]:
+    """The paper table ``name``, or the one the runs belong to (by task name ablation_<table>), or a plain one by
+    aggregation."""
+    if name is not None:
+        if name not in TABLES:
+            raise ValueError(f"unknown table {name!r}: one of {', '.join(sorted(TABLES))}")
+        return name, TABLES[name]
     names = {(r.get("task") or "").removeprefix("ablation_") for r in runs}
     known = sorted(n for n in names if n in TABLES)
     if len(known) > 1:
@@ -137,12 +142,16 @@ def table_of(runs: Sequence[dict]) -> tuple[str | None, PaperTable]:
     return None, PaperTable("", "aggregation", "Config", {}, {})
 
 
-def report_rows(runs: Sequence[dict], split: str = "test") -> tuple[str | None, list[Row]]:
-    """(table name or None, its rows in the paper's order, then rows the paper does not have)."""
-    name, table = table_of(runs)
+def report_rows(runs: Sequence[dict], split: str = "test", table_name: str | None = None
+                ) -> tuple[str | None, list[Row]]:
+    """(table name or None, its rows in the paper's order, then rows the paper does not have). ``table_name``: that
+    table's rows only, from runs of any sweep (the full model's runs of one table are the full row of another)."""
+    name, table = table_of(runs, table_name)
     rows: dict[str, Row] = {}
     for run in runs:
         for key, metrics in measurements(run, table, split):
+            if table_name is not None and key not in table.labels:
+                continue
             row = rows.setdefault(key, Row(key, table.labels.get(key, key.replace(",", ", "))))
             row.runs += 1
             row.seeds.append(run.get("seed"))
@@ -320,12 +329,16 @@ def write_csv(records: list[dict], path: Path) -> Path:
     return path
 
 
-def report(folders: Sequence[Path], split: str = "test", output: Path | None = None) -> dict[str, Any]:
+def report(folders: Sequence[Path], split: str = "test", output: Path | None = None,
+           table_name: str | None = None) -> dict[str, Any]:
     """Read the runs under ``folders`` and write report.md, report.tex and report.csv into ``output`` (default
-    the first folder); returns the table name, rows, markdown and the CSV records."""
+    the first folder); returns the table name, rows, markdown and the CSV records. ``table_name``: report that
+    paper table from the runs that are its rows (see :func:`report_rows`)."""
     runs = load_runs(folders)
-    name, rows = report_rows(runs, split)
+    name, rows = report_rows(runs, split, table_name)
     table = TABLES.get(name) if name else table_of(runs)[1]
+    if table_name is not None:
+        runs = [r for r in runs if any(key in table.labels for key, _ in measurements(r, table, split))]
     title, caveats = caption(name, table, runs, split)
     parts = blocks(table, rows)
     markdown = to_markdown(name, title, caveats, parts)
@@ -348,9 +361,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--split", default="test", choices=("test", "val"), help="whose depth metrics to report")
     parser.add_argument("--output", type=Path, default=None, help="where to write the reports (default: the first "
                                                                    "folder)")
+    parser.add_argument("--table", default=None, choices=sorted(TABLES),
+                        help="report this paper table from the runs that are its rows, whatever sweep ran them "
+                             "(default: the table the runs' sweep names)")
     args = parser.parse_args(argv)
     try:
-        result = report(args.folders, args.split, args.output)
+        result = report(args.folders, args.split, args.output, args.table)
     except (FileNotFoundError, ValueError) as error:
         parser.exit(1, f"error: {error}\n")
     print(result["markdown"])

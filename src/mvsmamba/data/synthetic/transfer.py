@@ -417,10 +417,9 @@ def make_transfer_scene(name: str, seed: int, image_sizes: Sequence[Sequence[int
     cameras = _cameras(rng, setting, n_views, K, z_median)
     light = np.array([rng.uniform(-1, 1), rng.uniform(-1.0, 0.2), rng.uniform(-0.4, 0.6)]) * z_median
     colour = rng.uniform(0.85, 1.15, 3)
-    scene_light = TransferScene(scene, materials, light, colour / colour.mean(), float(rng.uniform(0.1, 0.5)),
-                                cameras, (height, width), None)  # type: ignore[arg-type]
-    scene_light.shadow = ShadowMap.render(scene, light, np.array([0.0, 0.0, z_median]))
-    return scene_light
+    shadow = ShadowMap.render(scene, light, np.array([0.0, 0.0, z_median]))
+    return TransferScene(scene, materials, light, colour / colour.mean(), float(rng.uniform(0.1, 0.5)), cameras,
+                         (height, width), shadow)
 
 
 # ------------------------------------------------------------------------------------------- shading
