@@ -33,3 +33,14 @@ def test_eval_takes_the_shipped_checkpoint(entry_point, tmp_path):
                        f"paths.data_dir={tmp_path}/data", f"hydra.run.dir={tmp_path}/eval")
     assert done.returncode == 0, done.stderr[-3000:]
     assert "synthetic_transfer.ckpt" in (tmp_path / "eval" / "results.json").read_text()
+
+
+def test_the_name_pretrained_means_the_shipped_file_and_says_so_when_there_is_none():
+    from mvsmamba.training.tasks import shipped_checkpoint
+
+    assert shipped_checkpoint("/runs/x/last.ckpt") == "/runs/x/last.ckpt" and shipped_checkpoint(None) is None
+    if (pretrained.FOLDER / f"{pretrained.NAME}.ckpt").is_file():
+        assert shipped_checkpoint("pretrained") == str(pretrained.checkpoint_path())
+    else:
+        with pytest.raises(FileNotFoundError, match="ships none; train one with .*experiment=pretrain_synthetic"):
+            shipped_checkpoint("pretrained")

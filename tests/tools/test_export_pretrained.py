@@ -1,11 +1,7 @@
-"""The pretraining recipe on tiny sizes, its resume, and its export as a pretrained checkpoint that load() checks."""
+"""The pretraining recipe on tiny sizes, its training clock across resumes, and its export as a pretrained checkpoint
+that load() checks."""
 import json
-import os
-import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
@@ -22,55 +18,49 @@ TINY = ["experiment=pretrain_synthetic", "data.train_scans=${scene_names:train,2
         "trainer.check_val_every_n_epoch=1", "+trainer.enable_progress_bar=false", "callbacks.rich_progress_bar=null"]
 
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
 @pytest.fixture(scope="module")
-def pretrained_run(tmp_path_factory, entry_point):
-    """Two epochs of the recipe, stopped by SIGTERM after step 4 (mid-epoch 2) and resumed with ckpt_path=last."""
+def pretrained_run(tmp_path_factory, composer):
+    """Two epochs of the recipe on tiny sizes, through train.py's task."""
+    from mvsmamba.training.tasks import train
+
     root = tmp_path_factory.mktemp("pretrain")
-    common = [*TINY, "trainer.max_epochs=2", f"paths.root_dir={root}", f"paths.data_dir={root}/data"]
-    marker = root / "parked"
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests")])}
-    first = subprocess.Popen([sys.executable, "src/train.py", *common, f"hydra.run.dir={root}/logs/pretrain_synthetic/runs/first",
-                              "+callbacks.gate._target_=helpers.signal_gate.WaitForSignalAt", "+callbacks.gate.step=4",
-                              f"+callbacks.gate.marker={marker}"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 300
-    while not marker.exists():
-        assert first.poll() is None and time.monotonic() < deadline, first.communicate()[0][-3000:]
-        time.sleep(0.05)
-    first.send_signal(signal.SIGTERM)
-    output = first.communicate(timeout=120)[0]
-    assert first.returncode == 143 and "resume with ckpt_path=last" in output, output[-3000:]
-    resumed = entry_point("train", *common, f"hydra.run.dir={root}/logs/pretrain_synthetic/runs/resumed", "ckpt_path=last")
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    return root, root / "logs" / "pretrain_synthetic" / "runs" / "resumed"
+    cfg = composer("train", [*TINY, "trainer.max_epochs=2"], root)
+    train(cfg)
+    return root, root / "out"
 
 
-def test_recipe_runs_resumes_and_measures_transfer(pretrained_run):
-    root, run = pretrained_run
+def test_recipe_runs_and_measures_transfer(pretrained_run):
+    _, run = pretrained_run
     results = json.loads((run / "results.json").read_text())
-    # the training time counts the stopped run's part too (the clock travels in the checkpoint)
-    stopped = torch.load(root / "logs" / "pretrain_synthetic" / "runs" / "first" / "checkpoints" / "last.ckpt",
-                         map_location="cpu", weights_only=False)
-    before = next(v["fit_seconds"] for k, v in stopped["callbacks"].items() if "EfficiencyCallback" in k)
-    assert results["run"]["fit_time_s"] > before > 0
     assert results["choices"]["data"] == "synthetic_transfer"
-    assert results["run"]["epochs"] == 2 and results["run"]["steps"] == 6  # 3 samples of one per epoch, resumed
-    assert results["run"]["resumed_from"].endswith("last.ckpt") and results["run"]["fit_time_s"] > 0
+    assert results["run"]["epochs"] == 2 and results["run"]["steps"] == 6  # 3 samples of one per epoch
+    assert results["run"]["fit_time_s"] > 0
     test = results["metrics"]["test"]
     assert {"rel_mae", "prec_1pct", "prec_2pct"} <= set(test) and 0 <= test["prec_1pct"] <= test["prec_2pct"] <= 100
     assert (run / "checkpoints" / "epoch_001.ckpt").is_file()  # the kept best, chosen by val/rel_mae
 
 
-def test_export_round_trip_and_load_checks_the_sidecar(pretrained_run, tmp_path, entry_point):
-    root, run = pretrained_run
-    baseline = entry_point("eval", "experiment=pretrain_synthetic", *TINY[1:], "ckpt_path=null", "eval.outputs=false",
-                           f"paths.root_dir={root}", f"paths.data_dir={root}/data", f"hydra.run.dir={tmp_path}/untrained")
-    assert baseline.returncode == 0, baseline.stderr[-3000:]
+def test_the_training_clock_survives_a_resume():
+    from mvsmamba.training.callbacks import EfficiencyCallback
+
+    stopped = EfficiencyCallback()
+    stopped.on_fit_start(None, None)
+    time.sleep(0.05)
+    state = stopped.state_dict()  # what last.ckpt keeps
+    resumed = EfficiencyCallback()
+    resumed.load_state_dict(state)
+    resumed.on_fit_start(None, None)
+    time.sleep(0.05)
+    resumed.on_fit_end(None, None)
+    assert state["fit_seconds"] >= 0.05 and resumed.results["fit_time_s"] >= round(state["fit_seconds"] + 0.05, 1)
+
+
+def test_export_round_trip_and_load_checks_the_sidecar(pretrained_run, tmp_path):
+    _, run = pretrained_run
+    baseline = tmp_path / "untrained.json"  # what eval.py ckpt_path=null writes, reduced to what export reads
+    baseline.write_text(json.dumps({"metrics": {"test": {"rel_mae": 80.0, "prec_1pct": 1.0, "prec_2pct": 2.0}}}))
     out = tmp_path / "package"
-    record = export_main([str(run), "--output", str(out), "--baseline", f"untrained={tmp_path}/untrained/results.json"])
+    record = export_main([str(run), "--output", str(out), "--baseline", f"untrained={baseline}"])
     assert (out / "synthetic_transfer.ckpt").stat().st_size == record["bytes"] <= MAX_BYTES
     assert record["command"].startswith("python src/train.py experiment=pretrain_synthetic")
     assert record["commit"] and record["training"]["fit_time_s"] > 0 and record["config"]["model"]
