@@ -53,8 +53,9 @@ def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, mo
     # our own checkpoint: it holds the Hydra optimizer factories, which a weights-only load refuses
     trainer.test(model, datamodule=datamodule, ckpt_path=str(run_dir / "checkpoints" / "last.ckpt"), weights_only=False)
     single = next(c for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)).results["test"]
-    assert set(distributed) == set(single) == {"mae", "rmse", "prec_1mm", "prec_2mm", "prec_4mm"}
-    for name in ("prec_1mm", "prec_2mm", "prec_4mm"):  # integer counts over the same pixels: exactly equal
+    assert set(distributed) == set(single) == {"mae", "rmse", "prec_1mm", "prec_2mm", "prec_4mm", "rel_mae",
+                                               "prec_1pct", "prec_2pct"}
+    for name in ("prec_1mm", "prec_2mm", "prec_4mm", "prec_1pct", "prec_2pct"):  # integer counts: exactly equal
         assert distributed[name] == single[name], name
-    for name in ("mae", "rmse"):  # float64 sums, added in another order across processes
+    for name in ("mae", "rmse", "rel_mae"):  # float64 sums, added in another order across processes
         assert distributed[name] == pytest.approx(single[name], rel=1e-6), name
