@@ -13,6 +13,9 @@ trainer:
   max_epochs: 20
   check_val_every_n_epoch: 4
 model:
+  net:
+    # scenes up to 14x as deep as near: without it a far estimate's next stage searches up to 6x beyond the range
+    clamp_to_range: true
   scheduler:
     milestone_epochs: [13, 16, 19]
 callbacks:

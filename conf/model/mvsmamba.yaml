@@ -9,6 +9,9 @@ net:
   groups: [4, 4, 4, 4]
   regularizer_channels: 8
   attention_temperature: 2.0
+  # true: every stage searches inside the given depth range only; false (the authors' code): a stage may search
+  # beyond the far end, which matters only for wide ranges (experiment=pretrain_synthetic turns it on)
+  clamp_to_range: false
 loss: ${loss}
 optimizer:
   _target_: torch.optim.Adam

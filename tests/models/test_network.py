@@ -54,6 +54,23 @@ def test_forward_contract_shapes_and_ranges():
     assert bool(((out["depth"] >= 350) & (out["depth"] <= 1100)).all())
 
 
+def test_a_wide_range_is_left_by_the_authors_cascade_and_kept_with_clamp_to_range():
+    imgs, proj, _ = make_inputs(batch=1, height=128, width=128)
+    depth_values = torch.tensor([[100.0, 1400.0]])  # 14x: the widest the transfer scenes give
+    ranges = {}
+    for clamp in (False, True):
+        torch.manual_seed(0)
+        net = MVSMambaNet(aggregation=lambda **ch: MambaAggregation(**ch), clamp_to_range=clamp).eval()
+        with torch.no_grad():
+            out = net(imgs, proj, depth_values)
+        ranges[clamp] = [(float(out[s]["hypo_depth"].min()), float(out[s]["hypo_depth"].max()))
+                         for s in ("stage1", "stage2", "stage3", "stage4")]
+    assert max(high for _, high in ranges[False]) > 3 * 1400  # a far estimate's next stage searches far beyond
+    for low, high in ranges[True]:
+        assert 100 * (1 - 1e-5) <= low and high <= 1400 * (1 + 1e-5)
+    assert ranges[True][0] == ranges[False][0]  # stage 1 is the same
+
+
 def test_backward_reaches_every_parameter():
     net = full_net().train()
     imgs, proj, depth_values = make_inputs()

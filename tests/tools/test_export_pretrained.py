@@ -93,5 +93,5 @@ def test_recipe_trains_on_the_training_setting_and_validates_on_the_held_out_one
     assert all(s.startswith("train_") for s in cfg.data.train_scans) and len(cfg.data.train_scans) == 400
     assert all(s.startswith("heldout_") for s in [*cfg.data.val_scans, *cfg.data.test_scans])
     assert not set(cfg.data.val_scans) & set(cfg.data.test_scans)
-    assert cfg.callbacks.model_checkpoint.monitor == "val/rel_mae"
+    assert cfg.callbacks.model_checkpoint.monitor == "val/rel_mae" and cfg.model.net.clamp_to_range is True
     assert max(cfg.model.scheduler.milestone_epochs) < cfg.trainer.max_epochs

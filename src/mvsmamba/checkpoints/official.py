@@ -25,10 +25,10 @@ from mvsmamba.models.aggregation import MambaAggregation
 log = logging.getLogger(__name__)
 
 #: their release in our network's terms (their scripts/test_dtu.sh: ndepths 32,16,8,4, depth_inter_r 2,1,1,0.5,
-#: group_cor_dim 4,4,4,4, attn_temp 2; fpn_base_channel and reg_channel 8)
+#: group_cor_dim 4,4,4,4, attn_temp 2; fpn_base_channel and reg_channel 8; their cascade never clamps its ranges)
 RELEASE_NETWORK: dict[str, Any] = dict(base_channels=8, num_hypotheses=(32, 16, 8, 4),
                                        interval_ratios=(2.0, 1.0, 1.0, 0.5), groups=(4, 4, 4, 4),
-                                       regularizer_channels=8, attention_temperature=2.0)
+                                       regularizer_channels=8, attention_temperature=2.0, clamp_to_range=False)
 #: their FPN4: one DM on the 1/8 encoder feature, one SDM on the 1/4 decoder feature, MLPs, four blocks each
 RELEASE_AGGREGATION: dict[str, Any] = dict(dm_scales=(0,), sdm_scales=(1,), mlp=True, shared=False, scan="mvsmamba",
                                            reference_first=True, dynamic=True, subgrid_table="released",
@@ -108,6 +108,7 @@ def release_mismatches(net: nn.Module) -> list[str]:
         found.update({name: getattr(dm, name) for dm in aggregation.dm.values()})
     found.update({name: getattr(net, name, None) for name in ("num_hypotheses", "interval_ratios", "groups")})
     found["attention_temperature"] = getattr(net, "attention_temperature", None)
+    found["clamp_to_range"] = getattr(net, "clamp_to_range", False)
     expected = {**RELEASE_AGGREGATION, **RELEASE_NETWORK}
     return [f"{name}={value!r} (release: {expected[name]!r})" for name, value in found.items()
             if value != expected[name]]

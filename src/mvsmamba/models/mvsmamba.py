@@ -23,12 +23,15 @@ class MVSMambaNet(nn.Module):
 
     num_hypotheses: inverse-depth hypotheses per stage (paper 32-16-8-4); interval_ratios: next range = previous depth
     +- ratio x previous inverse interval (2-1-1-0.5); groups: correlation groups per stage (4-4-4-4).
+    clamp_to_range: keep every stage's range inside the given depth range. Off, as in the authors' code, a stage
+    whose estimate is near the far end searches beyond it: harmless at DTU's 2.2x range, up to 6x the far depth at
+    a 14x range (the synthetic transfer scenes, sparse-point ranges of real photographs).
     """
 
     def __init__(self, aggregation: FeatureAggregation | Callable[..., FeatureAggregation] | None = None,
                  base_channels: int = 8, num_hypotheses: Sequence[int] = (32, 16, 8, 4),
                  interval_ratios: Sequence[float] = (2.0, 1.0, 1.0, 0.5), groups: Sequence[int] = (4, 4, 4, 4),
-                 regularizer_channels: int = 8, attention_temperature: float = 2.0):
+                 regularizer_channels: int = 8, attention_temperature: float = 2.0, clamp_to_range: bool = False):
         super().__init__()
         if not (len(num_hypotheses) == len(interval_ratios) == len(groups) == len(STAGES)):
             raise ValueError("num_hypotheses, interval_ratios and groups need one entry per stage (4)")
@@ -40,6 +43,7 @@ class MVSMambaNet(nn.Module):
         self.interval_ratios = tuple(float(r) for r in interval_ratios)
         self.groups = tuple(int(g) for g in groups)
         self.attention_temperature = float(attention_temperature)
+        self.clamp_to_range = bool(clamp_to_range)
         self.reg = nn.ModuleList(CostRegularizer(g, regularizer_channels) for g in self.groups)
 
     @staticmethod
@@ -100,6 +104,9 @@ class MVSMambaNet(nn.Module):
                 confidence = F.interpolate(confidence.detach(), scale_factor=2 ** (len(STAGES) - 1 - index),
                                            mode="bilinear", align_corners=True).squeeze(1)
             inv_near, inv_far = inverse_range_around(depth, hypotheses, self.interval_ratios[index])
+            if self.clamp_to_range:  # the estimate lies inside the range, so the clamped range still holds it
+                inv_near = torch.minimum(inv_near, (1.0 / depth_values[:, 0]).to(inv_near.dtype)[:, None, None])
+                inv_far = torch.maximum(inv_far, (1.0 / depth_values[:, -1]).to(inv_far.dtype)[:, None, None])
             previous = {"depth": depth, "photometric_confidence": confidence, "hypo_depth": hypotheses,
                         "attn_weight": probability, "inverse_min_depth": inv_near, "inverse_max_depth": inv_far}
             outputs[stage] = previous
