@@ -47,6 +47,14 @@ def test_a_log_folder_that_cannot_be_written_is_one_line_naming_it(tmp_path, ent
         assert "choose a folder you can write" in last_line(done)
 
 
+def test_the_default_folders_are_checked_too(tmp_path, entry_point):
+    # no paths overrides: the folders hang off ${hydra:runtime.cwd}, unresolvable before Hydra starts the job
+    (tmp_path / "logs").write_text("a file where the log folder should be")
+    done = entry_point("train", *TINY, cwd=tmp_path)
+    assert last_line(done).startswith(f"error: Not a directory: {tmp_path}/logs/train")
+    assert "InterpolationResolutionError" not in done.stderr + done.stdout
+
+
 def test_a_full_disk_while_saving_a_checkpoint_is_one_line_naming_the_file(tmp_path, monkeypatch):
     from mvsmamba.training.checkpoint_io import AtomicCheckpointIO
     from mvsmamba.training.tasks import describe_os_error

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 
 def _make(folder: Any) -> None:
@@ -18,14 +18,23 @@ def _make(folder: Any) -> None:
         raise SystemExit(f"error: {describe_os_error(error)}") from None
 
 
+def _hydra_key(config: DictConfig, key: str) -> Any:
+    """``config.hydra.<key>`` resolved before Hydra starts the job: the default folders go through
+    ``${hydra:runtime.cwd}``, whose resolver reads the HydraConfig singleton Hydra sets only later."""
+    from hydra.core.hydra_config import HydraConfig
+
+    HydraConfig.instance().set_config(config)
+    return OmegaConf.select(config, f"hydra.{key}")
+
+
 class OutputFolderCheck(Callback):
     """The run's (or the sweep's) output folder can be made: else one line naming it and what to do."""
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
-        _make(config.hydra.run.dir)
+        _make(_hydra_key(config, "run.dir"))
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        _make(config.hydra.sweep.dir)
+        _make(_hydra_key(config, "sweep.dir"))
 
 
 class SweepOnly(Callback):
