@@ -52,7 +52,8 @@ def test_the_training_clock_survives_a_resume():
     resumed.on_fit_start(None, None)
     time.sleep(0.05)
     resumed.on_fit_end(None, None)
-    assert state["fit_seconds"] >= 0.05 and resumed.results["fit_time_s"] >= round(state["fit_seconds"] + 0.05, 1)
+    assert state["fit_seconds"] >= 0.05 and resumed.fit_seconds() >= state["fit_seconds"] + 0.05
+    assert resumed.state_dict()["fit_seconds"] == resumed.fit_seconds()  # the clock stopped with the fit
 
 
 def test_export_round_trip_and_load_checks_the_sidecar(pretrained_run, tmp_path):

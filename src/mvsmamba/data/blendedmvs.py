@@ -22,17 +22,11 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from mvsmamba.data.io import (
-    MVSDataError,
-    read_cam_file,
-    read_depth_map,
-    read_image,
-    read_pair_file,
-)
+from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
 from mvsmamba.data.sample import check_image_size, make_sample
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours
 
-__all__ = ["NORMALISED_DEPTH_MIN", "BlendedMVSDataset", "blendedmvs_paths"]
+__all__ = ["BlendedMVSDataset", "blendedmvs_paths", "NORMALISED_DEPTH_MIN"]
 
 SPLITS = ("train", "val", "test")
 NORMALISED_DEPTH_MIN = 100.0

@@ -2,20 +2,14 @@
 set on first use."""
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import lightning as L
 from torch.utils.data import DataLoader, Dataset, default_collate
 
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.data.sampling import (
-    DatasetWrapper,
-    EpochKeyed,
-    EpochSampler,
-    ResumableDataLoader,
-)
+from mvsmamba.data.sampling import DatasetWrapper, EpochKeyed, EpochSampler, ResumableDataLoader
 from mvsmamba.utils.locks import acquire, folder_lock
 
 SPLITS = ("train", "val", "test")

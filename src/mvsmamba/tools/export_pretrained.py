@@ -47,8 +47,8 @@ def _figures(results: dict, origin: str) -> dict[str, float]:
 
 
 def _test_data(results: dict) -> dict:
-    experiment = (results.get("run") or {})
-    return {"choices_data": (results.get("choices") or {}).get("data"), "eval_n_views": experiment.get("eval_n_views")}
+    return {"choices_data": (results.get("choices") or {}).get("data"),
+            "eval_n_views": (results.get("run") or {}).get("eval_n_views")}
 
 
 def slim_checkpoint(path: Path) -> dict[str, Any]:

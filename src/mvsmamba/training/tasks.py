@@ -11,10 +11,8 @@ import contextlib
 import errno
 import json
 import logging
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import hydra
 import lightning as L
@@ -26,22 +24,13 @@ from rich.console import Console
 from rich.table import Table
 
 from mvsmamba.checkpoints import CheckpointError, find_resume_checkpoint
-from mvsmamba.checkpoints.records import (
-    RECORD_KEY,
-    apply_to_config,
-    describe_network,
-    make_record,
-    network_config,
-    network_of,
-)
+from mvsmamba.checkpoints.records import (RECORD_KEY, apply_to_config, describe_network, make_record, network_config,
+                                          network_of)
 from mvsmamba.data import MVSDataError
 from mvsmamba.runs import launch_mode, run_record
 from mvsmamba.training import extras
-from mvsmamba.training.callbacks import (
-    DepthMetricsCallback,
-    EfficiencyCallback,
-    preemption,
-)
+from mvsmamba.training.callbacks import DepthMetricsCallback, EfficiencyCallback
+from mvsmamba.training.callbacks import preemption
 from mvsmamba.utils import host_memory
 
 log = logging.getLogger(__name__)
@@ -134,7 +123,7 @@ def run(task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
         if stop.code in (None, 0, PREEMPTED_EXIT_STATUS, INTERRUPTED_EXIT_STATUS):
             raise
         message = str(stop.code).removeprefix("error: ")
-    except Exception as error:
+    except Exception as error:  # noqa: BLE001 - a bug in one job must not stop the sweep's other jobs
         log.exception("job failed")
         message = f"{type(error).__name__}: {error}"
     log.error("job failed: %s", message)
@@ -286,10 +275,9 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     n_params = sum(p.numel() for p in model.net.parameters())
     log.info("network: %s parameters", f"{n_params:,}")
     starting_point(cfg, model, ckpt_path)
-    fit_started = time.perf_counter()
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
-    # summed over the runs this one resumes where the efficiency callback keeps the clock
-    fit_time_s = _callback_results(trainer, EfficiencyCallback).get("fit_time_s") or time.perf_counter() - fit_started
+    # the fit's wall time, summed over the runs this one resumes (the efficiency callback keeps the clock)
+    clock = next((c for c in trainer.callbacks if isinstance(c, EfficiencyCallback)), None)
     per_view_count = {}
     if cfg.get("test") and cfg.get("test_views"):  # the views table: one trained model, several test-view counts
         for n_views in cfg.test_views:
@@ -311,8 +299,10 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
                       input=(model.record or {}).get("input"),
                       run={"git_commit": run.get("git_commit"), "git_dirty": run.get("git_dirty"),
                            "devices": run.get("devices"), "epochs": trainer.current_epoch,
-                           "steps": trainer.global_step, "fit_time_s": round(fit_time_s, 1),
-                           "resumed_from": str(ckpt_path) if ckpt_path else None, "test_views": [int(v) for v in cfg.get("test_views") or []] or None,
+                           "steps": trainer.global_step,
+                           "fit_time_s": round(clock.fit_seconds(), 1) if clock is not None else None,
+                           "resumed_from": str(ckpt_path) if ckpt_path else None,
+                           "test_views": [int(v) for v in cfg.get("test_views") or []] or None,
                            "eval_n_views": datamodule.eval_n_views})
     return results
 
@@ -442,14 +432,8 @@ def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions:
     """Test into ``predictions`` (views of the same producer reused); metrics over every view's record."""
     from torch.utils.data import Subset
 
-    from mvsmamba.training.callbacks.predictions import (
-        PredictionWriter,
-        claim_output_dir,
-        is_written,
-        metrics_from_views,
-        views_records,
-        write_scan_pairs,
-    )
+    from mvsmamba.training.callbacks.predictions import (PredictionWriter, claim_output_dir, is_written,
+                                                         metrics_from_views, views_records, write_scan_pairs)
 
     overwrite = bool(cfg.eval.get("overwrite", False))
     producer = claim_output_dir(predictions, _producer(cfg, model), overwrite)

@@ -61,6 +61,7 @@ from mvsmamba.data.synthetic.generator import (
     _dot,
     _fractal_noise,
     _frame,
+    _look_at,
     _pattern,
     view_selection_scores,
 )
@@ -115,12 +116,13 @@ SETTINGS = {
 }
 
 
-def setting_of(scene: str) -> Setting:
+def setting_name(scene: str) -> str:
+    """The setting a scene's name (``<setting>_<index>``) names; MVSDataError for any other name."""
     prefix = scene.rsplit("_", 1)[0]
     if prefix not in SETTINGS:
         raise MVSDataError(f"scene {scene!r}: transfer scenes are named <setting>_<index> with setting one of "
                            f"{', '.join(SETTINGS)}")
-    return SETTINGS[prefix]
+    return prefix
 
 
 # ------------------------------------------------------------------------------------------ textures
@@ -270,20 +272,6 @@ def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
     return float(np.exp(rng.uniform(np.log(low), np.log(high))))
 
 
-def _look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """World->camera (4, 4) of a camera at ``centre`` looking at ``target``, image "up" towards world -y."""
-    up = np.array([0.0, -1.0, 0.0])
-    z = target - centre
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, up)
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    E = np.eye(4)
-    E[:3, :3] = np.stack([x, y, z])
-    E[:3, 3] = -E[:3, :3] @ centre
-    return E
-
-
 def _rotation(rng: np.random.Generator, degrees: float) -> np.ndarray:
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
@@ -292,32 +280,49 @@ def _rotation(rng: np.random.Generator, degrees: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
 
 
+def _stereo_pose(rng, i, n_views, baseline, target):
+    """Parallel to the reference, on a jittered grid in the image plane."""
+    offset = np.array([(i % 4) - 1.5, (i // 4) - 0.5, 0.0]) * baseline + rng.normal(0, 0.15 * baseline, 3)
+    E = np.eye(4)
+    E[:3, :3] = _rotation(rng, 1.0)
+    E[:3, 3] = -E[:3, :3] @ offset
+    return E
+
+
+def _aimed_pose(rng, centre, target, z_median):
+    E = _look_at(centre, target + rng.normal(0, 0.05 * z_median, 3))
+    E[:3, :3] = _rotation(rng, 1.5) @ E[:3, :3]
+    E[:3, 3] = -E[:3, :3] @ centre
+    return E
+
+
+def _orbit_pose(rng, i, n_views, baseline, target):
+    """On a circle around the scene's centre, looking at it."""
+    angle = 2 * np.pi * i / (n_views - 1) + rng.uniform(-0.3, 0.3)
+    radius = baseline * rng.uniform(0.6, 1.4)
+    centre = np.array([radius * np.cos(angle), 0.5 * radius * np.sin(angle), rng.normal(0, 0.1) * baseline])
+    return _aimed_pose(rng, centre, target, target[2])
+
+
+def _free_pose(rng, i, n_views, baseline, target):
+    """Anywhere within about twice the baseline, looking at the scene's centre."""
+    return _aimed_pose(rng, rng.normal(0, baseline, 3) * np.array([1.0, 0.6, 0.5]), target, target[2])
+
+
+#: rigs: (rng, view index, views, baseline, target (3,)) -> world->camera (4, 4) of that view
+RIGS = {"stereo": _stereo_pose, "orbit": _orbit_pose, "free": _free_pose}
+
+
 def _cameras(rng: np.random.Generator, setting: Setting, n_views: int, K: np.ndarray, z_median: float
              ) -> list[ViewCamera]:
     """View 0 at the origin looking down +z (y down); the others by the rig, at the drawn baseline."""
     low, high = setting.baselines[int(rng.integers(len(setting.baselines)))]
     baseline = _log_uniform(rng, low, high) * z_median
-    rig = setting.rigs[int(rng.integers(len(setting.rigs)))]
+    pose = RIGS[setting.rigs[int(rng.integers(len(setting.rigs)))]]
     target = np.array([0.0, 0.0, z_median])
     cams = [ViewCamera(K.copy(), np.eye(4))]
     for i in range(1, n_views):
-        if rig == "stereo":  # parallel cameras on a jittered grid in the image plane
-            offset = np.array([(i % 4) - 1.5, (i // 4) - 0.5, 0.0]) * baseline + rng.normal(0, 0.15 * baseline, 3)
-            R = _rotation(rng, 1.0)
-            E = np.eye(4)
-            E[:3, :3] = R
-            E[:3, 3] = -R @ offset
-        else:
-            if rig == "orbit":  # on a circle around the scene's centre, looking at it
-                angle = 2 * np.pi * i / (n_views - 1) + rng.uniform(-0.3, 0.3)
-                radius = baseline * rng.uniform(0.6, 1.4)
-                centre = np.array([radius * np.cos(angle), 0.5 * radius * np.sin(angle), rng.normal(0, 0.1) * baseline])
-            else:  # free: anywhere within twice the baseline
-                centre = rng.normal(0, baseline, 3) * np.array([1.0, 0.6, 0.5])
-            aim = target + rng.normal(0, 0.05 * z_median, 3)
-            E = _look_at(centre, aim)
-            E[:3, :3] = _rotation(rng, 1.5) @ E[:3, :3]
-            E[:3, 3] = -E[:3, :3] @ centre
+        E = pose(rng, i, n_views, baseline, target)
         Kv = K.copy()
         Kv[:2, :2] *= 1.0 + rng.uniform(-0.01, 0.01)  # slight zoom differences
         cams.append(ViewCamera(Kv, E))
@@ -334,30 +339,39 @@ def _texture_args(rng: np.random.Generator, depth: float, focal: float) -> dict:
             "tint": rng.uniform(0.6, 1.0, 3)}
 
 
-def _random_frame(rng: np.random.Generator) -> np.ndarray:
-    return _frame(rng.normal(size=3), rng.uniform(0, 2 * np.pi))
+def _box(rng, centre, size, frame, tex):
+    return Box(centre, frame, half=size * rng.uniform(0.2, 0.6, 3), **tex)
 
 
-def _object(rng: np.random.Generator, kind: str, centre: np.ndarray, size: float, tex: dict):
-    frame = _random_frame(rng)
-    if kind == "box":
-        return Box(centre, frame, half=size * rng.uniform(0.2, 0.6, 3), **tex)
-    if kind == "sphere":
-        return Sphere(centre, frame, radius=size * rng.uniform(0.25, 0.55), **tex)
-    if kind == "cylinder":
-        height = size * rng.uniform(0.5, 1.5)
-        return Cylinder(centre - frame[:, 2] * height / 2, frame, radius=size * rng.uniform(0.15, 0.45),
-                        height=height, **tex)
-    if kind == "panel":  # thin plate
-        return Quad(centre, frame, half=size * rng.uniform(0.3, 0.8, 2), **tex)
-    # rod: a thin structure, 0.5-2 % of its depth across
+def _sphere(rng, centre, size, frame, tex):
+    return Sphere(centre, frame, radius=size * rng.uniform(0.25, 0.55), **tex)
+
+
+def _cylinder(rng, centre, size, frame, tex):
+    height = size * rng.uniform(0.5, 1.5)
+    return Cylinder(centre - frame[:, 2] * height / 2, frame, radius=size * rng.uniform(0.15, 0.45), height=height,
+                    **tex)
+
+
+def _panel(rng, centre, size, frame, tex):  # a thin plate
+    return Quad(centre, frame, half=size * rng.uniform(0.3, 0.8, 2), **tex)
+
+
+def _rod(rng, centre, size, frame, tex):  # a thin structure, 0.5-2 % of its depth across
     length = size * rng.uniform(2.0, 6.0)
     return Cylinder(centre - frame[:, 2] * length / 2, frame, radius=centre[2] * rng.uniform(0.0025, 0.01),
                     height=length, **tex)
 
 
+#: object kinds: (rng, centre (3,), size, frame (3, 3), texture arguments) -> primitive
+OBJECTS = {"box": _box, "sphere": _sphere, "cylinder": _cylinder, "panel": _panel, "rod": _rod}
+#: the kinds each layout draws from, uniformly (a kind listed twice is drawn twice as often)
 OBJECT_KINDS = {"clutter": ("box", "sphere", "cylinder", "panel", "rod", "rod"),
                 "room": ("box", "box", "sphere", "cylinder", "rod")}
+
+
+def _object(rng: np.random.Generator, kind: str, centre: np.ndarray, size: float, tex: dict):
+    return OBJECTS[kind](rng, centre, size, _frame(rng.normal(size=3), rng.uniform(0, 2 * np.pi)), tex)
 
 
 def _unproject(K: np.ndarray, u: float, v: float, z: float) -> np.ndarray:
@@ -366,7 +380,7 @@ def _unproject(K: np.ndarray, u: float, v: float, z: float) -> np.ndarray:
 
 def make_transfer_scene(name: str, seed: int, image_sizes: Sequence[Sequence[int]], n_views: int) -> TransferScene:
     """The scene ``name`` (``<setting>_<index>``) of data set ``seed``: geometry, light and cameras."""
-    setting = setting_of(name)
+    setting = SETTINGS[setting_name(name)]
     rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(name.encode()), 0x5CE]))
     height, width = (int(s) for s in image_sizes[int(rng.integers(len(image_sizes)))])
     focal = width * rng.uniform(0.7, 2.2)
@@ -412,8 +426,8 @@ def make_transfer_scene(name: str, seed: int, image_sizes: Sequence[Sequence[int
                                                                           rng.uniform(0, height), z),
                     z * _log_uniform(rng, 0.05, 0.2), _texture_args(rng, z, focal)))
 
-    setting_name = name.rsplit("_", 1)[0]
-    scene = Scene(prims, seed, np.zeros((1, 3)), np.ones(1), np.zeros(1), 1.0, transfer_textures(setting_name, seed))
+    scene = Scene(prims, seed, np.zeros((1, 3)), np.ones(1), np.zeros(1), 1.0,
+                  transfer_textures(setting_name(name), seed))
     cameras = _cameras(rng, setting, n_views, K, z_median)
     light = np.array([rng.uniform(-1, 1), rng.uniform(-1.0, 0.2), rng.uniform(-0.4, 0.6)]) * z_median
     colour = rng.uniform(0.85, 1.15, 3)
@@ -515,7 +529,7 @@ def apply_sensor(radiance: np.ndarray, rng: np.random.Generator) -> tuple[np.nda
 
 
 def _params(scenes, image_sizes, n_views, n_sources, seed, specular, sensor) -> dict:
-    settings = sorted({s.rsplit("_", 1)[0] for s in scenes if setting_of(s)})
+    settings = sorted({setting_name(s) for s in scenes})
     return {"version": TRANSFER_VERSION, "scenes": [str(s) for s in scenes],
             "image_sizes": [[int(h), int(w)] for h, w in image_sizes], "n_views": int(n_views),
             "n_sources": int(n_sources), "seed": int(seed), "specular": bool(specular), "sensor": bool(sensor),

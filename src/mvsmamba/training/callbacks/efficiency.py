@@ -20,7 +20,7 @@ def peak_memory_gb(device: torch.device) -> float:
 
 class EfficiencyCallback(L.Callback):
     """Median seconds per sample over the test batches (the first ``warmup`` excluded) and peak memory; and the
-    fit's wall time (``fit_time_s``), summed over the runs a resumed run continues (it travels in checkpoints)."""
+    fit's wall time (:meth:`fit_seconds`), summed over the runs a resumed run continues (it travels in checkpoints)."""
 
     def __init__(self, warmup: int = 1):
         self.warmup = int(warmup)
@@ -45,7 +45,6 @@ class EfficiencyCallback(L.Callback):
 
     def on_fit_end(self, trainer, pl_module):
         self._fit_before, self._fit_started = self.fit_seconds(), None
-        self.results["fit_time_s"] = round(self._fit_before, 1)
 
     def _sync(self, pl_module) -> None:
         if pl_module.device.type == "cuda":
@@ -67,5 +66,5 @@ class EfficiencyCallback(L.Callback):
     def on_test_epoch_end(self, trainer, pl_module):
         timed = self.times[self.warmup:] or self.times
         if timed:
-            self.results.update({"time_per_sample_s": statistics.median(timed),
-                                 "peak_memory_gb": peak_memory_gb(pl_module.device), "device": pl_module.device.type})
+            self.results = {"time_per_sample_s": statistics.median(timed),
+                            "peak_memory_gb": peak_memory_gb(pl_module.device), "device": pl_module.device.type}
