@@ -211,3 +211,11 @@ def test_known_pose_path(written, tmp_path):
     write_cam_file(dst / "cams" / "view_001_cam.txt", Camera(cam.extrinsic, K, 400.0, 3.0, 192, 950.0))
     with pytest.raises(MVSDataError, match=r"principal point .* outside the 192x128 image"):
         known_pose_scene(dst)
+
+
+def test_too_few_views_error_names_the_fix(written):
+    root, _ = written
+    with pytest.raises(MVSDataError, match=rf"{N_VIEWS} views, fewer than n_views=8; pass eval.n_views={N_VIEWS}") as e:
+        ColmapDataset(root.parent, [root.name], n_views=8)
+    assert "\n" not in str(e.value)
+    assert len(ColmapDataset(root.parent, [root.name], n_views=N_VIEWS)) == N_VIEWS

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from mvsmamba.checkpoints import CheckpointError
-from mvsmamba.pretrained import load, sample_figures, sidecar
+from mvsmamba.pretrained import load, recorded_checkpoint, sample_figures, sidecar
 from mvsmamba.tools.export_pretrained import MAX_BYTES
 from mvsmamba.tools.export_pretrained import main as export_main
 
@@ -78,6 +78,13 @@ def test_export_round_trip_and_load_checks_the_sidecar(pretrained_run, tmp_path)
     tampered["fixed_sample"]["figures"]["rel_mae"] *= 1.1
     (out / "synthetic_transfer.json").write_text(json.dumps(tampered))
     with pytest.raises(CheckpointError, match="differ from its sidecar"):
+        load(folder=out)
+    # a checkpoint file other than the recorded one (another export, a damaged copy) is refused before it is read
+    (out / "synthetic_transfer.json").write_text(json.dumps(record))
+    assert recorded_checkpoint(out) == out / "synthetic_transfer.ckpt"
+    with open(out / "synthetic_transfer.ckpt", "ab") as file:
+        file.write(b"\0")
+    with pytest.raises(CheckpointError, match="is not the file its sidecar synthetic_transfer.json records"):
         load(folder=out)
 
 

@@ -605,12 +605,13 @@ class ColmapDataset(Dataset):
             else:
                 raise MVSDataError(f"{folder}: neither sparse/ (COLMAP model) nor cams/ (known poses) found")
             if len(sc.names) < self.n_views:
-                raise MVSDataError(f"{folder}: {len(sc.names)} views, fewer than n_views={self.n_views}")
+                raise MVSDataError(f"{folder}: {len(sc.names)} views, fewer than n_views={self.n_views}; "
+                                   f"pass eval.n_views={len(sc.names)} (or fewer) to use them all")
             self.scenes[scan] = sc
             for ref, srcs in sc.pairs:
                 if len(srcs) < self.n_views - 1:
                     raise MVSDataError(f"{folder}: view {ref} has {len(srcs)} sources, n_views={self.n_views} "
-                                       f"needs {self.n_views - 1}")
+                                       f"needs {self.n_views - 1}; pass eval.n_views={len(srcs) + 1} (or fewer)")
                 self.samples.append((scan, ref, [s for s, _ in srcs[: self.n_views - 1]]))
 
     def sample_key(self, idx: int) -> tuple[str, int]:

@@ -9,6 +9,7 @@ mvsmamba.tools.export_pretrained`` writes both files from a finished run.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import tempfile
@@ -20,7 +21,8 @@ from torch import nn
 
 from mvsmamba.checkpoints import CheckpointError, load_network
 
-__all__ = ["FIXED_SAMPLE", "checkpoint_path", "load", "sample_figures", "sidecar", "sidecar_path"]
+__all__ = ["FIXED_SAMPLE", "checkpoint_path", "load", "recorded_checkpoint", "sample_figures", "sidecar",
+           "sidecar_path"]
 
 FOLDER = Path(__file__).resolve().parent
 NAME = "synthetic_transfer"
@@ -52,6 +54,17 @@ def sidecar(folder: str | Path = FOLDER) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+def recorded_checkpoint(folder: str | Path = FOLDER) -> Path:
+    """The shipped checkpoint file, after checking that it is the one its sidecar records (size and SHA-256):
+    :class:`CheckpointError` where it is not, FileNotFoundError where either file is missing."""
+    path, record = checkpoint_path(folder), sidecar(folder)
+    data = path.read_bytes()
+    if len(data) != record.get("bytes") or hashlib.sha256(data).hexdigest() != record.get("sha256"):
+        raise CheckpointError(f"{path} is not the file its sidecar {sidecar_path(folder).name} records (size or "
+                              "SHA-256 differ): export the run again with `python -m mvsmamba.tools.export_pretrained`")
+    return path
+
+
 def sample_figures(net: nn.Module) -> dict[str, float]:
     """The network's depth on :data:`FIXED_SAMPLE` (generated into a temporary folder): ``rel_mae`` (% of depth)
     and ``mean_depth`` (the sample's normalised units) over the valid pixels."""
@@ -74,9 +87,10 @@ def sample_figures(net: nn.Module) -> dict[str, float]:
 
 
 def load(scan_backend: str | None = None, check: bool = True, folder: str | Path = FOLDER) -> nn.Module:
-    """The pretrained network in eval mode. ``check``: its figures on the fixed sample must equal the sidecar's
-    (within :data:`TOLERANCE`, relative), else :class:`CheckpointError` (the file is not the one recorded)."""
-    net = load_network(checkpoint_path(folder), scan_backend)
+    """The pretrained network in eval mode, from the file its sidecar records (:func:`recorded_checkpoint`).
+    ``check``: its figures on the fixed sample must also equal the sidecar's (within :data:`TOLERANCE`, relative),
+    else :class:`CheckpointError`."""
+    net = load_network(recorded_checkpoint(folder), scan_backend)
     if check:
         recorded = sidecar(folder)["fixed_sample"]["figures"]
         measured = sample_figures(net)

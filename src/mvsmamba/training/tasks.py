@@ -237,12 +237,13 @@ def resolve_checkpoint(cfg: DictConfig, run: dict | None = None) -> str | None:
 
 
 def shipped_checkpoint(path: Any) -> Any:
-    """``pretrained`` names the checkpoint shipped in the package (:mod:`mvsmamba.pretrained`); other paths pass."""
+    """``pretrained`` names the checkpoint shipped in the package (:mod:`mvsmamba.pretrained`), checked against its
+    sidecar; other paths pass."""
     if str(path) != "pretrained":
         return path
-    from mvsmamba.pretrained import checkpoint_path
+    from mvsmamba.pretrained import recorded_checkpoint
 
-    return str(checkpoint_path())
+    return str(recorded_checkpoint())
 
 
 def starting_point(cfg: DictConfig, model: L.LightningModule, ckpt_path: str | None) -> None:
