@@ -29,7 +29,8 @@ def test_load_returns_the_recorded_network_in_eval_mode():
 @shipped
 def test_eval_takes_the_shipped_checkpoint(entry_point, tmp_path):
     done = entry_point("eval", "ckpt_path=pretrained", "data=synthetic_transfer", "eval.outputs=false",
-                       "data.test_scans=${scene_names:heldout,1,12}", f"paths.root_dir={tmp_path}",
+                       "data.test_scans=${scene_names:heldout,1,12}", "data.train_scans=[]", "data.val_scans=[]",
+                       f"paths.root_dir={tmp_path}",
                        f"paths.data_dir={tmp_path}/data", f"hydra.run.dir={tmp_path}/eval")
     assert done.returncode == 0, done.stderr[-3000:]
     assert "synthetic_transfer.ckpt" in (tmp_path / "eval" / "results.json").read_text()

@@ -59,13 +59,15 @@ def test_the_training_clock_survives_a_resume():
 def test_export_round_trip_and_load_checks_the_sidecar(pretrained_run, tmp_path):
     _, run = pretrained_run
     baseline = tmp_path / "untrained.json"  # what eval.py ckpt_path=null writes, reduced to what export reads
-    baseline.write_text(json.dumps({"metrics": {"test": {"rel_mae": 80.0, "prec_1pct": 1.0, "prec_2pct": 2.0}}}))
+    baseline.write_text(json.dumps({"metrics": {"test": {"rel_mae": 80.0, "prec_1pct": 1.0, "prec_2pct": 2.0}},
+                                    "overrides": ["ckpt_path=null", "data=synthetic_transfer"], "checkpoint": None}))
     out = tmp_path / "package"
     record = export_main([str(run), "--output", str(out), "--baseline", f"untrained={baseline}"])
     assert (out / "synthetic_transfer.ckpt").stat().st_size == record["bytes"] <= MAX_BYTES
     assert record["command"].startswith("python src/train.py experiment=pretrain_synthetic")
     assert record["commit"] and record["training"]["fit_time_s"] > 0 and record["config"]["model"]
     assert set(record["transfer"]) == {"data", "pretrained", "untrained"}
+    assert record["baselines"]["untrained"]["command"] == "python src/eval.py ckpt_path=null data=synthetic_transfer"
     results = json.loads((run / "results.json").read_text())
     assert record["transfer"]["pretrained"]["rel_mae"] == pytest.approx(results["metrics"]["test"]["rel_mae"], rel=1e-3)
     slim = torch.load(out / "synthetic_transfer.ckpt", weights_only=False)

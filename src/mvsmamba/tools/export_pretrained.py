@@ -51,6 +51,13 @@ def _test_data(results: dict) -> dict:
             "eval_n_views": (results.get("run") or {}).get("eval_n_views")}
 
 
+def _origin(results: dict, path: Path) -> dict[str, Any]:
+    """Where a baseline's figures come from: its results file, the eval command and the checkpoint it ran."""
+    overrides = results.get("overrides")
+    return {"results": str(path), "command": None if overrides is None else " ".join(["python src/eval.py", *overrides]),
+            "checkpoint": results.get("checkpoint")}
+
+
 def slim_checkpoint(path: Path) -> dict[str, Any]:
     """The parts of a training checkpoint that rebuild and load the network (no optimizer, loops or callbacks)."""
     checkpoint = read_checkpoint(path, allow_pickle=True)
@@ -102,6 +109,7 @@ def export(run_dir: Path, output: Path = FOLDER, checkpoint: str = "last",
                      "platform": info.get("platform"), "created": info.get("created")},
         "transfer": {"data": _test_data(results), "pretrained": _figures(results, str(run_dir / "results.json")),
                      **{name: _figures(_json(path), str(path)) for name, path in baselines}},
+        "baselines": {name: _origin(_json(path), path) for name, path in baselines},
         "fixed_sample": {**FIXED_SAMPLE, "figures": sample_figures(net)},
     }
     sidecar_path(output).write_text(json.dumps(record, indent=1) + "\n")
