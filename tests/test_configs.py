@@ -99,3 +99,12 @@ def test_high_resolution_recipe(compose_config):
     assert cfg.data.options.raw is True and list(cfg.data.options.raw_crop) == [1024, 1280]
     assert cfg.trainer.max_epochs == 10 and list(cfg.model.scheduler.milestone_epochs) == [6, 8, 9]
     assert cfg.data.train_scans.endswith("train.txt")
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "conf" / "data").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_data_option_tests_with_the_views_eval_n_views_asks_for(compose_config, path):
+    cfg = compose_config("eval", [f"data={path.stem}", "data.root=/x", "ckpt_path=null", "eval.n_views=3"])
+    assert cfg.data.eval_n_views == 3
+    # unset, testing uses the data option's own view count
+    cfg = compose_config("eval", [f"data={path.stem}", "data.root=/x", "ckpt_path=null"])
+    assert cfg.data.eval_n_views in (None, cfg.data.n_views)

@@ -10,7 +10,7 @@ train_scans: null
 val_scans: null
 test_scans: ["."]
 n_views: 5
-eval_n_views: 5
+eval_n_views: ${eval.n_views}
 batch_size: 1
 eval_batch_size: 1
 num_workers: 2

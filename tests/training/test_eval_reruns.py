@@ -82,3 +82,15 @@ def test_a_deleted_picture_is_redone_and_an_empty_fusion_writes_metrics_and_no_c
     picture.unlink()
     assert evaluate(compose_config("eval", overrides)) == first
     assert picture.is_file()
+
+
+def test_an_empty_fusion_names_the_setting_that_emptied_it(tmp_path):
+    from mvsmamba.data.io import write_pair_file
+    from mvsmamba.fusion.standard import StandardFusion
+    from mvsmamba.training.tasks import _empty_fusion_hint
+
+    pair = tmp_path / "pair.txt"
+    write_pair_file(pair, [(0, [(1, 1.0), (2, 0.5)]), (1, [(0, 1.0), (2, 0.5)]), (2, [(0, 1.0), (1, 0.5)])])
+    # three photos: two sources per view can never make five agree
+    assert _empty_fusion_hint(StandardFusion(min_sources=5), pair).endswith("pass fusion.min_sources=2 (or fewer)")
+    assert "confidence_threshold" in _empty_fusion_hint(StandardFusion(min_sources=2), pair)

@@ -338,6 +338,19 @@ def _fusion_for(cfg: DictConfig, scan: str) -> Any:
     return hydra.utils.instantiate(node)
 
 
+def _empty_fusion_hint(fusion: Any, pair_file: Path) -> str:
+    """What to change when a fusion kept no point: ``fusion.min_sources`` where no view has that many sources (a
+    handful of photos), else the confidence threshold."""
+    from mvsmamba.data.io import read_pair_file
+
+    needed = getattr(fusion, "min_sources", None)
+    most = max((len(sources) for _, sources in read_pair_file(pair_file)), default=0) if pair_file.is_file() else None
+    if needed is not None and most is not None and most < needed:
+        return (f"no view has more than {most} sources, fewer than fusion.min_sources={needed}: pass "
+                f"fusion.min_sources={most} (or fewer)")
+    return "lower fusion.confidence_threshold, or check the predictions"
+
+
 def fuse_predictions(cfg: DictConfig, predictions: Path, points: Path, scans: list[str]) -> dict[str, dict]:
     """Fuse every scan's prediction folder into ``points/{scan}.ply`` (+ ``.json`` sidecar with the settings). A
     scan whose fusion keeps no point leaves no PLY: its record says so (``points`` 0, ``ply`` None)."""
@@ -356,8 +369,8 @@ def fuse_predictions(cfg: DictConfig, predictions: Path, points: Path, scans: li
             for path in (ply, ply.with_suffix(".json")):  # an empty cloud must not look like a result
                 path.unlink(missing_ok=True)
             record = {**record, "ply": None}
-            log.warning("fusion of %s kept no point: %s removed everything (lower fusion.confidence_threshold, or "
-                        "check the predictions); no PLY written", scan, fusion.settings())
+            log.warning("fusion of %s kept no point: %s removed everything (%s); no PLY written", scan,
+                        fusion.settings(), _empty_fusion_hint(fusion, predictions / scan / "pair.txt"))
         else:
             log.info("%s: %s points (%s fusion)", scan, f"{record['points']:,}", fusion.method)
         records[scan] = record
