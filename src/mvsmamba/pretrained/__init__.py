@@ -21,7 +21,7 @@ from torch import nn
 
 from mvsmamba.checkpoints import CheckpointError, load_network
 
-__all__ = ["FIXED_SAMPLE", "checkpoint_path", "load", "recorded_checkpoint", "sample_figures", "sidecar",
+__all__ = ["FIXED_SAMPLE", "checkpoint_path", "file_sha256", "load", "recorded_checkpoint", "sample_figures", "sidecar",
            "sidecar_path"]
 
 FOLDER = Path(__file__).resolve().parent
@@ -54,12 +54,16 @@ def sidecar(folder: str | Path = FOLDER) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes (hex), as the sidecar records it."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def recorded_checkpoint(folder: str | Path = FOLDER) -> Path:
     """The shipped checkpoint file, after checking that it is the one its sidecar records (size and SHA-256):
     :class:`CheckpointError` where it is not, FileNotFoundError where either file is missing."""
     path, record = checkpoint_path(folder), sidecar(folder)
-    data = path.read_bytes()
-    if len(data) != record.get("bytes") or hashlib.sha256(data).hexdigest() != record.get("sha256"):
+    if path.stat().st_size != record.get("bytes") or file_sha256(path) != record.get("sha256"):
         raise CheckpointError(f"{path} is not the file its sidecar {sidecar_path(folder).name} records (size or "
                               "SHA-256 differ): export the run again with `python -m mvsmamba.tools.export_pretrained`")
     return path

@@ -9,7 +9,6 @@ each ``--baseline`` (``eval.py`` results on the same test scenes, e.g. the quick
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,7 +23,7 @@ from mvsmamba.checkpoints import (
     read_checkpoint,
 )
 from mvsmamba.checkpoints.files import checkpoint_kind
-from mvsmamba.pretrained import FIXED_SAMPLE, FOLDER, NAME, sample_figures, sidecar_path
+from mvsmamba.pretrained import FIXED_SAMPLE, FOLDER, NAME, file_sha256, sample_figures, sidecar_path
 
 #: the largest checkpoint the package may ship
 MAX_BYTES = 6 * 1024 * 1024
@@ -95,7 +94,7 @@ def export(run_dir: Path, output: Path = FOLDER, checkpoint: str = "last",
         "name": NAME,
         "file": target.name,
         "bytes": size,
-        "sha256": hashlib.sha256(target.read_bytes()).hexdigest(),
+        "sha256": file_sha256(target),
         "command": " ".join(["python src/train.py", *info.get("overrides", [])]),
         "commit": info.get("git_commit"),
         "git_dirty": info.get("git_dirty"),
