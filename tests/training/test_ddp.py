@@ -41,7 +41,8 @@ def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, mo
     assert result.returncode == 0, result.stderr[-3000:]
     # quiet: Lightning's advice to sync epoch-level metrics (ours are synchronised) and one table, not one per rank
     assert "sync_dist" not in result.stderr and result.stdout.count("depth metrics (") == 1
-    distributed = json.loads((run_dir / "results.json").read_text())["metrics"]["test"]
+    record = json.loads((run_dir / "results.json").read_text())
+    distributed = record["metrics"]["test"]
 
     # the processes' thread count, for the same float summation order inside the kernels; given back afterwards (it
     # is process-wide, and later tests would train on one thread)
@@ -52,7 +53,11 @@ def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, mo
     datamodule, model, trainer = build(cfg)
     # our own checkpoint: it holds the Hydra optimizer factories, which a weights-only load refuses
     trainer.test(model, datamodule=datamodule, ckpt_path=str(run_dir / "checkpoints" / "last.ckpt"), weights_only=False)
-    single = next(c for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)).results["test"]
+    callback = next(c for c in trainer.callbacks if isinstance(c, DepthMetricsCallback))
+    single = callback.results["test"]
+    # the per-scene figures are gathered from both processes: all 4 views of the one test scan
+    assert record["scenes"]["test"]["scan2"]["views"] == callback.scenes["scan2"]["views"] == 4
+    assert record["scenes"]["test"]["scan2"] == pytest.approx(callback.scenes["scan2"], rel=1e-6)
     assert set(distributed) == set(single) == {"mae", "rmse", "prec_1mm", "prec_2mm", "prec_4mm", "rel_mae",
                                                "prec_1pct", "prec_2pct"}
     for name in ("prec_1mm", "prec_2mm", "prec_4mm", "prec_1pct", "prec_2pct"):  # integer counts: exactly equal

@@ -94,3 +94,18 @@ def test_an_empty_fusion_names_the_setting_that_emptied_it(tmp_path):
     # three photos: two sources per view can never make five agree
     assert _empty_fusion_hint(StandardFusion(min_sources=5), pair).endswith("pass fusion.min_sources=2 (or fewer)")
     assert "confidence_threshold" in _empty_fusion_hint(StandardFusion(min_sources=2), pair)
+
+
+def test_results_record_each_scene_the_same_whether_maps_are_written_or_not(tmp_path, compose_config):
+    two_scans = [*EVAL, "data.test_scans=[scan1,scan2]"]
+    evaluate(compose_config("eval", [*two_scans, f"eval.output_dir={tmp_path / 'maps'}"]))
+    written = json.loads((tmp_path / "out" / "results.json").read_text())
+    evaluate(compose_config("eval", [*two_scans, "eval.outputs=false"]))  # the same output folder: read first
+    plain = json.loads((tmp_path / "out" / "results.json").read_text())
+    scenes = written["scenes"]["test"]
+    assert list(scenes) == ["scan1", "scan2"] and all(s["views"] == 12 for s in scenes.values())
+    for scan, values in scenes.items():
+        assert values == pytest.approx(plain["scenes"]["test"][scan], rel=1e-5)
+    pooled = sum(s["mae"] * s["pixels"] for s in scenes.values()) / sum(s["pixels"] for s in scenes.values())
+    assert written["metrics"]["test"]["mae"] == pytest.approx(pooled, rel=1e-6)
+    assert scenes["scan1"]["mae"] != pytest.approx(scenes["scan2"]["mae"], rel=1e-3)

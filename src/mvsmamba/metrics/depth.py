@@ -2,13 +2,16 @@
 and the scale-free ones for data of arbitrary units: MAE relative to depth and precision at fractions of depth (%)."""
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 import torch
 from torchmetrics import Metric
 
 #: fractions of the true depth for the relative precisions (1 % and 2 %)
 RELATIVE_THRESHOLDS = (0.01, 0.02)
+#: the per-view depth-error sums kept for a view (the states of :class:`DepthMetrics`)
+SUM_STATES = ("abs_error", "sq_error", "count", "within", "rel_error", "within_rel")
 
 
 class DepthMetrics(Metric):
@@ -75,3 +78,47 @@ def metrics_from_sums(abs_error: torch.Tensor, sq_error: torch.Tensor, count: to
     if count == 0:
         result = {k: torch.tensor(float("nan"), dtype=torch.float64) for k in result}
     return {k: v.float() for k, v in result.items()}
+
+
+def view_sums(depth: torch.Tensor, depth_gt: torch.Tensor, mask: torch.Tensor, thresholds: Sequence[float]) -> dict:
+    """The depth-error sums of one view (H, W), as :class:`DepthMetrics` accumulates them."""
+    metric = DepthMetrics(thresholds)
+    metric.update(depth[None], depth_gt[None], mask[None])
+    return {name: getattr(metric, name).tolist() for name in SUM_STATES}
+
+
+def metrics_from_views(records: Iterable[Mapping[str, Any]], thresholds: Sequence[float]) -> dict[str, float]:
+    """Depth metrics over views from their records' sums (added in the order given), as :class:`DepthMetrics`
+    computes them over those pixels; {} when no view has ground truth."""
+    with_sums = [record["sums"] for record in records if record.get("sums") is not None]
+    if not with_sums:
+        return {}
+    totals = {name: torch.tensor(0.0, dtype=torch.float64) for name in ("abs_error", "sq_error", "rel_error")}
+    count, within = torch.tensor(0, dtype=torch.long), torch.zeros(len(thresholds), dtype=torch.long)
+    within_rel = torch.zeros(len(RELATIVE_THRESHOLDS), dtype=torch.long)
+    # records written before the relative sums existed: those metrics are left out rather than made up
+    relative = all("rel_error" in sums for sums in with_sums)
+    for sums in with_sums:
+        for name in ("abs_error", "sq_error", "rel_error") if relative else ("abs_error", "sq_error"):
+            totals[name] = totals[name] + torch.tensor(sums[name], dtype=torch.float64)
+        count = count + int(sums["count"])
+        within = within + torch.tensor(sums["within"], dtype=torch.long)
+        if relative:
+            within_rel = within_rel + torch.tensor(sums["within_rel"], dtype=torch.long)
+    values = metrics_from_sums(totals["abs_error"], totals["sq_error"], count, within, thresholds,
+                               totals["rel_error"] if relative else None, within_rel, RELATIVE_THRESHOLDS)
+    return {k: float(v) for k, v in values.items()}
+
+
+def scene_metrics(keyed_records: Iterable[tuple[str, Mapping[str, Any]]],
+                  thresholds: Sequence[float]) -> dict[str, dict[str, float]]:
+    """Depth metrics per scene from ``(scene, view record)`` pairs, in the scenes' first-seen order, each with
+    ``views`` and ``pixels`` (the valid pixels its metrics cover: the weights that pool scenes into the split's
+    figures). Scenes without ground truth are left out."""
+    by_scene: dict[str, list[Mapping[str, Any]]] = {}
+    for scene, record in keyed_records:
+        if record.get("sums") is not None:
+            by_scene.setdefault(scene, []).append(record)
+    return {scene: {**metrics_from_views(records, thresholds), "views": len(records),
+                    "pixels": sum(int(r["sums"]["count"]) for r in records)}
+            for scene, records in by_scene.items()}

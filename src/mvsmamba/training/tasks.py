@@ -188,18 +188,33 @@ def _depth_metrics(trainer: L.Trainer) -> dict[str, dict[str, float]]:
     return _callback_results(trainer, DepthMetricsCallback)
 
 
-def print_metrics(results: dict[str, dict[str, float]], title: str) -> None:
-    """A table of depth metrics per split (MAE/RMSE mm, precision %)."""
+def _scene_results(trainer: L.Trainer) -> dict[str, dict[str, float]]:
+    return dict(next((c.scenes for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), {}))
+
+
+#: columns of a metrics table that count things (printed without decimals)
+COUNT_COLUMNS = ("views", "pixels")
+
+
+def print_metrics(results: dict[str, dict[str, float]], title: str, row: str = "split") -> None:
+    """A table of depth metrics per split, or per ``row`` (MAE/RMSE mm, precision %)."""
     if not results:
         return
     names = list(next(iter(results.values())))
     table = Table(title=title)
-    table.add_column("split")
+    table.add_column(row)
     for name in names:
         table.add_column(name.replace("_", " "), justify="right")
     for split, values in results.items():
-        table.add_row(split, *(f"{values.get(n, float('nan')):.3f}" for n in names))
+        table.add_row(split, *(f"{values.get(n, float('nan')):{'.0f' if n in COUNT_COLUMNS else '.3f'}}"
+                               for n in names))
     Console().print(table)
+
+
+def print_scene_metrics(scenes: dict[str, dict[str, float]]) -> None:
+    """The per-scene table, when there are several scenes (one scene's figures are the split's)."""
+    if len(scenes) > 1:
+        print_metrics(scenes, "depth metrics per scene", row="scene")
 
 
 def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dict | None = None,
@@ -279,7 +294,7 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
     # the fit's wall time, summed over the runs this one resumes (the efficiency callback keeps the clock)
     clock = next((c for c in trainer.callbacks if isinstance(c, EfficiencyCallback)), None)
-    per_view_count = {}
+    per_view_count, scenes = {}, {}
     if cfg.get("test") and cfg.get("test_views"):  # the views table: one trained model, several test-view counts
         for n_views in cfg.test_views:
             _check_views(n_views)
@@ -287,8 +302,10 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
             datamodule.datasets.pop("test", None)
             trainer.test(model, datamodule=datamodule, verbose=False)
             per_view_count[f"test@{int(n_views)}"] = dict(_depth_metrics(trainer)["test"])
+            scenes[f"test@{int(n_views)}"] = _scene_results(trainer)
     elif cfg.get("test"):
         trainer.test(model, datamodule=datamodule, verbose=False)
+        scenes["test"] = _scene_results(trainer)
     results = dict(_depth_metrics(trainer))
     if per_view_count:
         results.pop("test", None)
@@ -296,6 +313,7 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     if trainer.is_global_zero:  # under DDP every rank gets here; one prints and writes
         print_metrics(results, f"depth metrics ({n_params:,} parameters)")
         write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
+                      scenes={split: values for split, values in scenes.items() if values},
                       skipped_steps=model.skipped_steps, bad_samples=model.bad_samples,
                       input=(model.record or {}).get("input"),
                       run={"git_commit": run.get("git_commit"), "git_dirty": run.get("git_dirty"),
@@ -442,12 +460,14 @@ def _producer(cfg: DictConfig, model: L.LightningModule) -> dict[str, Any]:
 
 
 def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions: Path,
-                       thresholds) -> tuple[dict, list[str]]:
-    """Test into ``predictions`` (views of the same producer reused); metrics over every view's record."""
+                       thresholds) -> tuple[dict, list[str], dict]:
+    """Test into ``predictions`` (views of the same producer reused); metrics over every view's record: the
+    split's, the scans tested, and the metrics per scan."""
     from torch.utils.data import Subset
 
+    from mvsmamba.metrics import metrics_from_views, scene_metrics
     from mvsmamba.training.callbacks.predictions import (PredictionWriter, claim_output_dir, is_written,
-                                                         metrics_from_views, views_records, write_scan_pairs)
+                                                         views_records, write_scan_pairs)
 
     overwrite = bool(cfg.eval.get("overwrite", False))
     producer = claim_output_dir(predictions, _producer(cfg, model), overwrite)
@@ -471,10 +491,12 @@ def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions:
     view_metrics = metrics_from_views(records, thresholds)
     if view_metrics:
         results["test"] = view_metrics  # over every view written for the split, reused or computed now
+    absent = set(missing)
+    scenes = scene_metrics(zip((scan for scan, ref in keys if (scan, ref) not in absent), records), thresholds)
     scans = list(dict.fromkeys(scan for scan, _ in keys))
     for scan in scans:
         write_scan_pairs(predictions / scan, dataset.scan_pairs(scan), producer)
-    return results, scans
+    return results, scans, scenes
 
 
 def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
@@ -502,6 +524,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     if not cfg.eval.get("outputs", True):
         trainer.test(model, datamodule=datamodule, verbose=False)
         results = dict(_depth_metrics(trainer))
+        scenes = _scene_results(trainer)
         print_metrics(results, "depth metrics")
     else:
         predictions = output_dir / "predictions"
@@ -511,7 +534,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
             raise MVSDataError(f"{error}: another evaluation is writing there; wait for it or use another "
                                "eval.output_dir") from None
         with contextlib.closing(lock):
-            results, scans = _write_predictions(cfg, datamodule, model, trainer, predictions, thresholds)
+            results, scans, scenes = _write_predictions(cfg, datamodule, model, trainer, predictions, thresholds)
         print_metrics(results, "depth metrics")
         record["predictions"] = str(predictions)
         if cfg.eval.get("fuse", True):
@@ -524,6 +547,8 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
             record["fusion"] = {scan: {k: r[k] for k in ("ply", "points", "fusion")} for scan, r in fused.items()}
             record["point_clouds"] = point_cloud_metrics(cfg, output_dir / "points",
                                                          [s for s, r in fused.items() if r["points"]])
+    print_scene_metrics(scenes)
     n_params = sum(p.numel() for p in model.net.parameters())
-    write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback), **record)
+    write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
+                  scenes={"test": scenes} if scenes else {}, **record)
     return results

@@ -1,21 +1,29 @@
-"""Depth metrics on validation and test: MAE, RMSE and precision at 1/2/4 mm over all valid pixels."""
+"""Depth metrics on validation and test: MAE, RMSE and precision at 1/2/4 mm over all valid pixels, and on test
+the same metrics per scene."""
 from __future__ import annotations
 
 from typing import Sequence
 
 import lightning as L
+import torch
 
-from mvsmamba.metrics import DepthMetrics
+from mvsmamba.metrics import DepthMetrics, scene_metrics, view_sums
 
 
 class DepthMetricsCallback(L.Callback):
-    """Accumulates :class:`DepthMetrics` over the steps' ``depth``/``depth_gt``/``mask`` and logs ``{split}/mae`` etc."""
+    """Accumulates :class:`DepthMetrics` over the steps' ``depth``/``depth_gt``/``mask`` and logs ``{split}/mae`` etc.
+
+    ``results``: {split: metrics} of the last validation and test; ``scenes``: {scene: metrics + views, pixels} of
+    the last test (over every process).
+    """
 
     def __init__(self, thresholds: Sequence[float] = (1.0, 2.0, 4.0)):
         self.thresholds = tuple(thresholds)
         self.metrics: dict[str, DepthMetrics] = {}
         #: the last computed values per split, as floats (for printing)
         self.results: dict[str, dict[str, float]] = {}
+        self.scenes: dict[str, dict[str, float]] = {}
+        self._scene_records: list[tuple[str, dict]] = []
 
     def setup(self, trainer, pl_module, stage=None) -> None:
         # created here, outside the evaluation loops' inference mode, so their states stay ordinary tensors
@@ -26,10 +34,23 @@ class DepthMetricsCallback(L.Callback):
     def _metric(self, split: str, pl_module: L.LightningModule) -> DepthMetrics:
         return self.metrics[split].to(pl_module.device)
 
-    def _update(self, split, trainer, pl_module, outputs) -> None:
+    def _update(self, split, trainer, pl_module, outputs, batch) -> None:
         if trainer.sanity_checking or not outputs or "depth_gt" not in outputs:
             return
         self._metric(split, pl_module).update(outputs["depth"].detach(), outputs["depth_gt"], outputs["mask"])
+        if split == "test" and "scan" in batch:
+            depth, depth_gt, mask = (outputs[k].detach().cpu() for k in ("depth", "depth_gt", "mask"))
+            self._scene_records += [(scan, {"sums": view_sums(depth[i], depth_gt[i], mask[i], self.thresholds)})
+                                    for i, scan in enumerate(batch["scan"])]
+
+    def _collect_scenes(self) -> None:
+        records = self._scene_records
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            gathered: list = [None] * torch.distributed.get_world_size()
+            torch.distributed.all_gather_object(gathered, records)
+            records = [record for rank in gathered for record in rank]
+        self.scenes = scene_metrics(records, self.thresholds)
+        self._scene_records = []
 
     def _log(self, split, trainer, pl_module) -> None:
         metric = self.metrics.get(split)
@@ -43,13 +64,17 @@ class DepthMetricsCallback(L.Callback):
         self.results[split] = {k: float(v) for k, v in values.items()}
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
-        self._update("val", trainer, pl_module, outputs)
+        self._update("val", trainer, pl_module, outputs, batch)
 
     def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
-        self._update("test", trainer, pl_module, outputs)
+        self._update("test", trainer, pl_module, outputs, batch)
 
     def on_validation_epoch_end(self, trainer, pl_module):
         self._log("val", trainer, pl_module)
 
+    def on_test_epoch_start(self, trainer, pl_module):
+        self._scene_records = []
+
     def on_test_epoch_end(self, trainer, pl_module):
         self._log("test", trainer, pl_module)
+        self._collect_scenes()

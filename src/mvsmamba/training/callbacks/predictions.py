@@ -24,14 +24,12 @@ from lightning.pytorch.callbacks import Callback
 
 from mvsmamba.data.io import Camera, MVSDataError, write_cam_file, write_image, write_pair_file, write_pfm
 from mvsmamba.fusion.scan import CONFIDENCE_FILES, confidence_path, view_paths
-from mvsmamba.metrics import RELATIVE_THRESHOLDS, DepthMetrics, metrics_from_sums
+from mvsmamba.metrics import view_sums
 from mvsmamba.utils.atomic import atomic_path
 
 #: the four stages' confidence files, coarsest first (the last stage's has no suffix)
 STAGE_SUFFIXES = CONFIDENCE_FILES["stage_product"]
 PRODUCER_FILE = "producer.json"
-#: the per-view depth-error sums kept in a view's record (the states of :class:`DepthMetrics`)
-SUM_STATES = ("abs_error", "sq_error", "count", "within", "rel_error", "within_rel")
 
 
 def weights_digest(module: torch.nn.Module) -> str:
@@ -104,36 +102,6 @@ def claim_output_dir(output_dir: Path, producer: Mapping[str, Any], overwrite: b
                            "tool); use another eval.output_dir, or eval.overwrite=true to redo every view there")
     _write_json(path, {"id": ident, "producer": dict(producer)})
     return ident
-
-
-def view_sums(depth: torch.Tensor, depth_gt: torch.Tensor, mask: torch.Tensor, thresholds: Sequence[float]) -> dict:
-    """The depth-error sums of one view (H, W), as :class:`DepthMetrics` accumulates them."""
-    metric = DepthMetrics(thresholds)
-    metric.update(depth[None], depth_gt[None], mask[None])
-    return {name: getattr(metric, name).tolist() for name in SUM_STATES}
-
-
-def metrics_from_views(records: Iterable[Mapping[str, Any]], thresholds: Sequence[float]) -> dict[str, float]:
-    """Depth metrics over views from their records' sums (added in the order given), as :class:`DepthMetrics`
-    computes them over those pixels; {} when no view has ground truth."""
-    with_sums = [record["sums"] for record in records if record.get("sums") is not None]
-    if not with_sums:
-        return {}
-    totals = {name: torch.tensor(0.0, dtype=torch.float64) for name in ("abs_error", "sq_error", "rel_error")}
-    count, within = torch.tensor(0, dtype=torch.long), torch.zeros(len(thresholds), dtype=torch.long)
-    within_rel = torch.zeros(len(RELATIVE_THRESHOLDS), dtype=torch.long)
-    # records written before the relative sums existed: those metrics are left out rather than made up
-    relative = all("rel_error" in sums for sums in with_sums)
-    for sums in with_sums:
-        for name in ("abs_error", "sq_error", "rel_error") if relative else ("abs_error", "sq_error"):
-            totals[name] = totals[name] + torch.tensor(sums[name], dtype=torch.float64)
-        count = count + int(sums["count"])
-        within = within + torch.tensor(sums["within"], dtype=torch.long)
-        if relative:
-            within_rel = within_rel + torch.tensor(sums["within_rel"], dtype=torch.long)
-    values = metrics_from_sums(totals["abs_error"], totals["sq_error"], count, within, thresholds,
-                               totals["rel_error"] if relative else None, within_rel, RELATIVE_THRESHOLDS)
-    return {k: float(v) for k, v in values.items()}
 
 
 class PredictionWriter(Callback):
@@ -213,5 +181,5 @@ def write_scan_pairs(scan_dir: Path, pairs: list[tuple[int, list[tuple[int, floa
     return path
 
 
-__all__ = ["PredictionWriter", "claim_output_dir", "is_written", "metrics_from_views", "views_records",
+__all__ = ["PredictionWriter", "claim_output_dir", "is_written", "views_records",
            "weights_digest", "write_scan_pairs"]
