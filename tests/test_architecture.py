@@ -19,7 +19,7 @@ ALLOWED = {
     "visualization": {"data", "evaluation", "fusion"},
     "checkpoints": {"models", "runs", "<hydra>", "<omegaconf>"},
     "testing": {"data", "evaluation", "fusion"},
-    "pretrained": {"checkpoints", "data"},
+    "pretrained": {"checkpoints", "data", "utils"},
     "training": {"*"},
     "tools": {"*"},
 }

@@ -9,7 +9,6 @@ mvsmamba.tools.export_pretrained`` writes both files from a finished run.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import tempfile
@@ -20,8 +19,9 @@ import torch
 from torch import nn
 
 from mvsmamba.checkpoints import CheckpointError, load_network
+from mvsmamba.utils.digest import file_sha256
 
-__all__ = ["FIXED_SAMPLE", "checkpoint_path", "file_sha256", "load", "recorded_checkpoint", "sample_figures", "sidecar",
+__all__ = ["FIXED_SAMPLE", "checkpoint_path", "load", "recorded_checkpoint", "sample_figures", "sidecar",
            "sidecar_path"]
 
 FOLDER = Path(__file__).resolve().parent
@@ -52,11 +52,6 @@ def sidecar(folder: str | Path = FOLDER) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: the pretrained checkpoint's record is missing")
     return json.loads(path.read_text())
-
-
-def file_sha256(path: Path) -> str:
-    """The SHA-256 of a file's bytes (hex), as the sidecar records it."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def recorded_checkpoint(folder: str | Path = FOLDER) -> Path:

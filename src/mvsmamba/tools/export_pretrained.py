@@ -23,7 +23,8 @@ from mvsmamba.checkpoints import (
     read_checkpoint,
 )
 from mvsmamba.checkpoints.files import checkpoint_kind
-from mvsmamba.pretrained import FIXED_SAMPLE, FOLDER, NAME, file_sha256, sample_figures, sidecar_path
+from mvsmamba.pretrained import FIXED_SAMPLE, FOLDER, NAME, sample_figures, sidecar_path
+from mvsmamba.utils.digest import file_sha256
 
 #: the largest checkpoint the package may ship
 MAX_BYTES = 6 * 1024 * 1024

@@ -1,2 +1,2 @@
-"""Small helpers shared across the package: atomic file writes, folder locks, the process's memory policy, config
-resolvers."""
+"""Small helpers shared across the package: atomic file writes, folder locks, file digests, the process's memory
+policy, config resolvers."""
