@@ -86,6 +86,7 @@ def test_a_deleted_picture_is_redone_and_an_empty_fusion_writes_metrics_and_no_c
 
 def test_an_empty_fusion_names_the_setting_that_emptied_it(tmp_path):
     from mvsmamba.data.io import write_pair_file
+    from mvsmamba.fusion.dynamic import DynamicFusion
     from mvsmamba.fusion.standard import StandardFusion
     from mvsmamba.training.tasks import _empty_fusion_hint
 
@@ -94,6 +95,9 @@ def test_an_empty_fusion_names_the_setting_that_emptied_it(tmp_path):
     # three photos: two sources per view can never make five agree
     assert _empty_fusion_hint(StandardFusion(min_sources=5), pair).endswith("pass fusion.min_sources=2 (or fewer)")
     assert "confidence_threshold" in _empty_fusion_hint(StandardFusion(min_sources=2), pair)
+    # the dynamic fusion's fewest sources are its first level
+    assert _empty_fusion_hint(DynamicFusion(first_level=3), pair).endswith("pass fusion.first_level=2 (or fewer)")
+    assert "confidence_threshold" in _empty_fusion_hint(DynamicFusion(), pair)
 
 
 def test_results_record_each_scene_the_same_whether_maps_are_written_or_not(tmp_path, compose_config):

@@ -163,6 +163,11 @@ class ConsistencyFusion:
         """(H, W) bool from the per-level counts of agreeing sources (n_levels, H, W)."""
         raise NotImplementedError
 
+    def fewest_sources(self) -> tuple[str, int] | None:
+        """The setting that fixes how many agreeing sources a pixel needs at least, and that number, so that an
+        empty fusion of a handful of photos can name what to change; None where no one setting does."""
+        return None
+
     def level_counts(self, levels: torch.Tensor) -> torch.Tensor:
         """(n_levels, H, W) number of sources agreeing at each level, from :meth:`agreement_level`'s (S, H, W)."""
         n_src, height, width = levels.shape

@@ -84,6 +84,9 @@ class DynamicFusion(ConsistencyFusion):
         levels = torch.arange(self.first_level, self.end_level, device=counts.device)
         return (counts >= levels[:, None, None]).any(0) | (counts[-1] >= self.end_level)
 
+    def fewest_sources(self) -> tuple[str, int]:
+        return "first_level", self.first_level  # level i keeps a pixel with i sources agreeing
+
     def settings(self) -> dict:
         return {**super().settings(), "first_level": self.first_level, "end_level": self.end_level,
                 "dist_base": self.dist_base, "diff_base": self.diff_base, "diff_growth": self.diff_growth,

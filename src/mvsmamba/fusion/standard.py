@@ -30,6 +30,9 @@ class StandardFusion(ConsistencyFusion):
     def keep(self, counts: torch.Tensor) -> torch.Tensor:
         return counts[0] >= self.min_sources
 
+    def fewest_sources(self) -> tuple[str, int]:
+        return "min_sources", self.min_sources
+
     def settings(self) -> dict:
         return {**super().settings(), "min_sources": self.min_sources, "max_dist": self.max_dist,
                 "max_relative_diff": self.max_relative_diff}

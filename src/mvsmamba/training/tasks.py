@@ -357,15 +357,17 @@ def _fusion_for(cfg: DictConfig, scan: str) -> Any:
 
 
 def _empty_fusion_hint(fusion: Any, pair_file: Path) -> str:
-    """What to change when a fusion kept no point: ``fusion.min_sources`` where no view has that many sources (a
-    handful of photos), else the confidence threshold."""
+    """What to change when a fusion kept no point: the setting of the fewest agreeing sources (``fusion.min_sources``)
+    where no view has that many sources (a handful of photos), else the confidence threshold."""
     from mvsmamba.data.io import read_pair_file
+    from mvsmamba.fusion.consistency import ConsistencyFusion
 
-    needed = getattr(fusion, "min_sources", None)
+    rule = fusion.fewest_sources() if isinstance(fusion, ConsistencyFusion) else None
     most = max((len(sources) for _, sources in read_pair_file(pair_file)), default=0) if pair_file.is_file() else None
-    if needed is not None and most is not None and most < needed:
-        return (f"no view has more than {most} sources, fewer than fusion.min_sources={needed}: pass "
-                f"fusion.min_sources={most} (or fewer)")
+    if rule is not None and most is not None and most < rule[1]:
+        setting, needed = rule
+        return (f"no view has more than {most} sources, fewer than fusion.{setting}={needed}: pass "
+                f"fusion.{setting}={most} (or fewer)")
     return "lower fusion.confidence_threshold, or check the predictions"
 
 
