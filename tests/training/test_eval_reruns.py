@@ -113,3 +113,18 @@ def test_results_record_each_scene_the_same_whether_maps_are_written_or_not(tmp_
     pooled = sum(s["mae"] * s["pixels"] for s in scenes.values()) / sum(s["pixels"] for s in scenes.values())
     assert written["metrics"]["test"]["mae"] == pytest.approx(pooled, rel=1e-6)
     assert scenes["scan1"]["mae"] != pytest.approx(scenes["scan2"]["mae"], rel=1e-3)
+
+
+def test_metric_tables_in_a_log_file_keep_every_digit_and_scene_name(capsys):
+    from mvsmamba.training.tasks import print_metrics, print_scene_metrics
+
+    metrics = {"mae": 1234.5678, "rmse": 2345.6789, "prec_1mm": 3.25, "prec_2mm": 6.5, "prec_4mm": 12.75,
+               "rel_mae": 30.971, "prec_1pct": 8.521, "prec_2pct": 15.823}
+    print_metrics({"test": metrics}, "depth metrics")
+    print_scene_metrics({"heldout_0012": {**metrics, "views": 8, "pixels": 196608},
+                         "heldout_0013": {**metrics, "views": 8, "pixels": 262144}})
+    out = capsys.readouterr().out  # captured: no terminal, as under SLURM or nohup
+    assert "…" not in out
+    assert all(text in out for text in ("1234.568", "2345.679", "heldout_0012", "heldout_0013", "262144"))
+    print_scene_metrics({"heldout_0012": {**metrics, "views": 8, "pixels": 196608}})  # one scene: the split's
+    assert capsys.readouterr().out == ""

@@ -208,7 +208,11 @@ def print_metrics(results: dict[str, dict[str, float]], title: str, row: str = "
     for split, values in results.items():
         table.add_row(split, *(f"{values.get(n, float('nan')):{'.0f' if n in COUNT_COLUMNS else '.3f'}}"
                                for n in names))
-    Console().print(table)
+    console = Console()
+    if not console.is_terminal:  # a log file has no width: print every digit and scene name, never "12.3…"
+        wanted = console.measure(table, options=console.options.update_width(1000)).maximum
+        console = Console(width=max(console.width, wanted))
+    console.print(table)
 
 
 def print_scene_metrics(scenes: dict[str, dict[str, float]]) -> None:
