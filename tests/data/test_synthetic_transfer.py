@@ -168,6 +168,17 @@ def test_deterministic_and_keyed_by_parameters(tmp_path, full):
         generate_transfer(full, SCENES, SIZES, seed=3)
 
 
+def test_a_complete_set_serves_any_of_its_scenes_and_nothing_else(tmp_path):
+    generator = SyntheticTransfer(SIZES)
+    whole = generator(tmp_path, SCENES[:2])
+    assert generator.folder(tmp_path, SCENES[1:2]) == generator.folder(tmp_path, SCENES[:2]) == whole
+    assert generator.folder(tmp_path, SCENES[1:3]) != whole  # a scene it lacks: a folder of its own
+    assert SyntheticTransfer(SIZES, seed=1).folder(tmp_path, SCENES[:1]) != whole  # other parameters
+    assert SyntheticTransfer(SIZES, sensor=False).folder(tmp_path, SCENES[:1]) != whole
+    (whole / "synthetic_transfer.json").unlink()  # no manifest: not complete, so not reused
+    assert generator.folder(tmp_path, SCENES[1:2]) != whole
+
+
 def test_bad_names_and_sizes_are_errors(tmp_path):
     with pytest.raises(MVSDataError, match="<setting>_<index>"):
         generate_transfer(tmp_path, ["scan1"], SIZES)

@@ -536,6 +536,22 @@ def _params(scenes, image_sizes, n_views, n_sources, seed, specular, sensor) -> 
             "photos": {name: list(SETTINGS[name].photos) for name in settings}}
 
 
+def _read_manifest(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _holds(manifest: dict | None, params: dict) -> bool:
+    """Whether a complete set's manifest has ``params``' parameters and every one of its scenes."""
+    if not isinstance(manifest, dict) or not set(params["scenes"]) <= set(manifest.get("scenes", [])):
+        return False
+    same = all(manifest.get(key) == value for key, value in params.items() if key not in ("scenes", "photos"))
+    photos = manifest.get("photos") or {}
+    return same and all(photos.get(setting) == files for setting, files in params["photos"].items())
+
+
 def _depth_line(rng: np.random.Generator, depth: np.ndarray, path: Path) -> tuple[float, float]:
     valid = depth[depth > 0]
     if valid.size == 0:
@@ -613,8 +629,18 @@ class SyntheticTransfer:
         return _params(scenes, self.image_sizes, self.n_views, self.n_sources, self.seed, self.specular, self.sensor)
 
     def folder(self, parent: str | Path, scenes) -> Path:
-        digest = zlib.crc32(json.dumps(self.params(scenes), sort_keys=True).encode()) & 0xFFFFFFFF
-        return Path(parent) / f"transfer-{self.n_views}v-seed{self.seed}-{digest:08x}"
+        """The folder of these parameters and scenes; a complete folder of the same parameters that holds every
+        one of ``scenes`` is reused (a scene's files depend on its name and the parameters alone), so testing a
+        few scenes of a generated set generates nothing."""
+        params = self.params(scenes)
+        digest = zlib.crc32(json.dumps(params, sort_keys=True).encode()) & 0xFFFFFFFF
+        exact = Path(parent) / f"transfer-{self.n_views}v-seed{self.seed}-{digest:08x}"
+        if exact.is_dir():
+            return exact
+        for candidate in sorted(Path(parent).glob(f"transfer-{self.n_views}v-seed{self.seed}-*")):
+            if _holds(_read_manifest(candidate / MANIFEST), params):
+                return candidate
+        return exact
 
     def is_complete(self, folder: str | Path) -> bool:
         return (Path(folder) / MANIFEST).is_file()
