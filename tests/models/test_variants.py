@@ -59,6 +59,37 @@ def test_peer_scans_cover_every_pixel(name, visits):
     assert torch.equal(torch.bincount(indices.flatten(), minlength=2 * h * w), torch.full((2 * h * w,), visits))
     tokens = torch.randn(1, 2 * h * w, 3)
     torch.testing.assert_close(merge(scan(tokens, indices), indices, 2 * h * w), visits * tokens)
+    # averaging gives each token back once, whatever the visits; with one visit it is the sum, bit for bit
+    assert torch.equal(merge(scan(tokens, indices), indices, 2 * h * w, "mean"),
+                       merge(scan(tokens, indices), indices, 2 * h * w) / visits)
+
+
+def test_a_bad_overlap_merge_is_an_error():
+    indices = scan_indices(2, 2, PEER_PAIR_SCANS["vmamba"])
+    with pytest.raises(ValueError, match="overlap must be one of"):
+        merge(scan(torch.randn(1, 8, 3), indices), indices, 8, "max")
+
+
+@pytest.mark.parametrize("name", ["dm_sdm", "vmamba", "evmamba", "jamma"])
+def test_the_dm_scan_keeps_the_reference_and_sources_at_one_scale(compose_config, name):
+    """At initialisation, the reference refined by four sources stays within a few times its input's norm and the
+    sources' (the cost volume correlates them). VMamba's scan visits each token in all four directions; summed
+    (``aggregation.overlap=sum``), each pair multiplied the reference about 4x, over 400x in all."""
+    torch.manual_seed(0)
+    features = [torch.randn(1, 5, 64, 8, 12)]
+    def growth(overlap):
+        torch.manual_seed(0)
+        cfg = compose_config("train", [f"aggregation={name}", f"aggregation.overlap={overlap}"] if overlap else
+                             [f"aggregation={name}"])
+        aggregation = hydra.utils.instantiate(cfg.model.net.aggregation)([64, 32, 16, 8], 64).eval()
+        with torch.no_grad():
+            out = aggregation.encoder(features)[0][0]
+        return out.flatten(1).norm(dim=1) / features[0][0].flatten(1).norm(dim=1)  # (V,): reference first
+    ratio = growth(None)
+    assert ratio[0] < 6 and ratio[1:].max() < 2 and ratio[0] / ratio[1:].min() < 4
+    if name == "vmamba":
+        summed = growth("sum")
+        assert summed[0] > 100 and summed[0] / summed[1:].min() > 30
 
 
 def test_vmamba_reads_a_row_of_the_reference_then_the_same_row_of_the_source():

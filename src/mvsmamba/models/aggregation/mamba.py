@@ -10,8 +10,8 @@ from torch.utils.checkpoint import checkpoint
 
 from mvsmamba.models import fast_paths
 from mvsmamba.models.aggregation.base import FeatureAggregation
-from mvsmamba.models.aggregation.scans import (PAIR_SCANS, PEER_PAIR_SCANS, SINGLE_DIRECTIONS, ScanDirection, merge,
-                                               pair_directions, scan, scan_indices)
+from mvsmamba.models.aggregation.scans import (OVERLAP_MERGES, PAIR_SCANS, PEER_PAIR_SCANS, SINGLE_DIRECTIONS,
+                                               ScanDirection, merge, pair_directions, scan, scan_indices)
 from mvsmamba.ssm import MambaBlock, parallel_blocks, rescale_prenorm_residual_
 
 NUM_DIRECTIONS = 4
@@ -75,14 +75,20 @@ class DMModule(DirectionalMamba):
 
     scan: "mvsmamba" (the paper's) or a peer's pair scan in the same blocks ("vmamba", "evmamba", "jamma").
     reference_first / dynamic select the concatenation ablation of the "mvsmamba" scan; see :func:`pair_directions`.
+    overlap: how the directions visiting one token are merged (:data:`~.scans.OVERLAP_MERGES`); it matters only for
+    the full-resolution "vmamba" scan, whose sum carries each token four times per pair (so the reference, refined
+    pair after pair, grows about fourfold per source at initialisation), so ``aggregation=vmamba`` takes "mean".
     """
 
     def __init__(self, channels: int, *, scan: str = "mvsmamba", reference_first: bool = True, dynamic: bool = True,
-                 subgrid_table: str = "released", **kwargs):
+                 subgrid_table: str = "released", overlap: str = "sum", **kwargs):
         super().__init__(channels, **kwargs)
         if scan not in PAIR_SCANS:
             raise ValueError(f"scan must be one of {PAIR_SCANS}, got {scan!r}")
+        if overlap not in OVERLAP_MERGES:
+            raise ValueError(f"overlap must be one of {OVERLAP_MERGES}, got {overlap!r}")
         self.scan = scan
+        self.overlap = overlap
         self.reference_first = reference_first
         self.dynamic = dynamic
         self.subgrid_table = subgrid_table
@@ -101,8 +107,8 @@ class DMModule(DirectionalMamba):
             raise ValueError(f"the DM skip scan needs an even feature size, got {h}x{w}")
         indices = scan_indices(h, w, self.directions(source_index))
         tokens = torch.cat([_tokens(reference), _tokens(source)], dim=1)
-        # merge sums the directions; a full-resolution scan (VMamba) visits each token in all of them
-        merged = merge(super().forward(scan(tokens, indices)), indices, tokens.shape[1])
+        # a full-resolution scan (VMamba) visits each token in all four directions: see ``overlap``
+        merged = merge(super().forward(scan(tokens, indices)), indices, tokens.shape[1], self.overlap)
         return _image(merged[:, : h * w], h, w, reference), _image(merged[:, h * w:], h, w, source)
 
 
@@ -140,13 +146,14 @@ class MambaAggregation(FeatureAggregation):
     """MVSMamba's aggregation: DM modules on encoder scales, one SDM module shared by the decoder scales.
 
     encoder_channels[s] is the FPN encoder width at scale s (64, 32, 16, 8 for base 8); decoder_channels the decoder
-    width (64). The full model is dm_scales=(0,), sdm_scales=(1,).
+    width (64). The full model is dm_scales=(0,), sdm_scales=(1,). scan, reference_first, dynamic, subgrid_table and
+    overlap configure the DM modules (:class:`DMModule`).
     """
 
     def __init__(self, encoder_channels: Sequence[int], decoder_channels: int, *, dm_scales: Sequence[int] = (0,),
                  sdm_scales: Sequence[int] = (1,), mlp: bool = True, shared: bool = False, scan: str = "mvsmamba",
                  reference_first: bool = True, dynamic: bool = True, subgrid_table: str = "released",
-                 sdm_token_layout: str = "paper", scan_backend: str = "auto"):
+                 sdm_token_layout: str = "paper", scan_backend: str = "auto", overlap: str = "sum"):
         super().__init__()
         common = dict(mlp=mlp, scan_backend=scan_backend)
         self.dm_scales = tuple(int(s) for s in dm_scales)
@@ -159,7 +166,7 @@ class MambaAggregation(FeatureAggregation):
                                  "(0 is the coarsest, 1/8)")
         self.dm = nn.ModuleDict({
             str(s): DMModule(encoder_channels[s], shared=shared, scan=scan, reference_first=reference_first,
-                             dynamic=dynamic, subgrid_table=subgrid_table, **common)
+                             dynamic=dynamic, subgrid_table=subgrid_table, overlap=overlap, **common)
             for s in self.dm_scales
         })
         self.sdm = SDMModule(decoder_channels, token_layout=sdm_token_layout, **common) if self.sdm_scales else None

@@ -166,8 +166,22 @@ def scan(tokens: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
     return tokens.index_select(1, flat).view(batch, k, length, channels)
 
 
-def merge(sequences: torch.Tensor, indices: torch.Tensor, num_tokens: int) -> torch.Tensor:
-    """Inverse of :func:`scan`: scatter (B, K, L, C) back to (B, num_tokens, C), summing where directions overlap."""
+#: how :func:`merge` combines the directions that visit one token: their sum (the released code's; the skip scans
+#: visit each token once, so nothing is added) or their mean (a full-resolution scan visits each token in every
+#: direction, and each direction's block carries the token itself on its residual path)
+OVERLAP_MERGES = ("sum", "mean")
+
+
+def merge(sequences: torch.Tensor, indices: torch.Tensor, num_tokens: int, overlap: str = "sum") -> torch.Tensor:
+    """Inverse of :func:`scan`: scatter (B, K, L, C) back to (B, num_tokens, C), summing or averaging (``overlap``)
+    where directions overlap."""
+    if overlap not in OVERLAP_MERGES:
+        raise ValueError(f"overlap must be one of {OVERLAP_MERGES}, got {overlap!r}")
     batch, k, length, channels = sequences.shape
+    flat = indices.to(sequences.device).reshape(-1)
     out = sequences.new_zeros(batch, num_tokens, channels)
-    return out.index_add_(1, indices.to(sequences.device).reshape(-1), sequences.reshape(batch, k * length, channels))
+    out = out.index_add_(1, flat, sequences.reshape(batch, k * length, channels))
+    if overlap == "mean":
+        visits = torch.bincount(flat, minlength=num_tokens).clamp_(min=1).to(sequences.dtype)
+        out = out / visits[None, :, None]
+    return out
