@@ -180,8 +180,8 @@ def build(cfg: DictConfig, run: dict | None = None) -> tuple[L.LightningDataModu
     return datamodule, model, trainer
 
 
-def _callback_results(trainer: L.Trainer, kind: type) -> dict:
-    return next((c.results for c in trainer.callbacks if isinstance(c, kind)), {})
+def _callback_results(trainer: L.Trainer, kind: type, attribute: str = "results") -> dict:
+    return dict(next((getattr(c, attribute) for c in trainer.callbacks if isinstance(c, kind)), {}))
 
 
 def _depth_metrics(trainer: L.Trainer) -> dict[str, dict[str, float]]:
@@ -189,7 +189,7 @@ def _depth_metrics(trainer: L.Trainer) -> dict[str, dict[str, float]]:
 
 
 def _scene_results(trainer: L.Trainer) -> dict[str, dict[str, float]]:
-    return dict(next((c.scenes for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), {}))
+    return _callback_results(trainer, DepthMetricsCallback, "scenes")
 
 
 #: columns of a metrics table that count things (printed without decimals)
@@ -479,6 +479,9 @@ def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions:
     producer = claim_output_dir(predictions, _producer(cfg, model), overwrite)
     png = bool(cfg.eval.get("png", True))
     trainer.callbacks.append(PredictionWriter(predictions, png=png, producer=producer, thresholds=thresholds))
+    for callback in trainer.callbacks:  # the per-scene figures come from the views' records, reused ones included
+        if isinstance(callback, DepthMetricsCallback):
+            callback.per_scene = False
     dataset = _test_dataset(datamodule)
     keys = [dataset.sample_key(i) for i in range(len(dataset))]
     keep = [i for i, (scan, ref) in enumerate(keys)

@@ -50,6 +50,7 @@ from mvsmamba.data.io import (
 )
 from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources
 from mvsmamba.data.synthetic.generator import (
+    _read_json,
     TEX_SIZE,
     Box,
     Cylinder,
@@ -536,13 +537,6 @@ def _params(scenes, image_sizes, n_views, n_sources, seed, specular, sensor) -> 
             "photos": {name: list(SETTINGS[name].photos) for name in settings}}
 
 
-def _read_manifest(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def _holds(manifest: dict | None, params: dict) -> bool:
     """Whether a complete set's manifest has ``params``' parameters and every one of its scenes."""
     if not isinstance(manifest, dict) or not set(params["scenes"]) <= set(manifest.get("scenes", [])):
@@ -638,7 +632,7 @@ class SyntheticTransfer:
         if exact.is_dir():
             return exact
         for candidate in sorted(Path(parent).glob(f"transfer-{self.n_views}v-seed{self.seed}-*")):
-            if _holds(_read_manifest(candidate / MANIFEST), params):
+            if _holds(_read_json(candidate / MANIFEST), params):
                 return candidate
         return exact
 

@@ -14,11 +14,13 @@ class DepthMetricsCallback(L.Callback):
     """Accumulates :class:`DepthMetrics` over the steps' ``depth``/``depth_gt``/``mask`` and logs ``{split}/mae`` etc.
 
     ``results``: {split: metrics} of the last validation and test; ``scenes``: {scene: metrics + views, pixels} of
-    the last test (over every process).
+    the last test (over every process), kept when ``per_scene`` (off where the prediction writer's view records
+    hold the same sums).
     """
 
-    def __init__(self, thresholds: Sequence[float] = (1.0, 2.0, 4.0)):
+    def __init__(self, thresholds: Sequence[float] = (1.0, 2.0, 4.0), per_scene: bool = True):
         self.thresholds = tuple(thresholds)
+        self.per_scene = bool(per_scene)
         self.metrics: dict[str, DepthMetrics] = {}
         #: the last computed values per split, as floats (for printing)
         self.results: dict[str, dict[str, float]] = {}
@@ -38,7 +40,7 @@ class DepthMetricsCallback(L.Callback):
         if trainer.sanity_checking or not outputs or "depth_gt" not in outputs:
             return
         self._metric(split, pl_module).update(outputs["depth"].detach(), outputs["depth_gt"], outputs["mask"])
-        if split == "test" and "scan" in batch:
+        if split == "test" and self.per_scene and "scan" in batch:
             depth, depth_gt, mask = (outputs[k].detach().cpu() for k in ("depth", "depth_gt", "mask"))
             self._scene_records += [(scan, {"sums": view_sums(depth[i], depth_gt[i], mask[i], self.thresholds)})
                                     for i, scan in enumerate(batch["scan"])]
