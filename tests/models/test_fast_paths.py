@@ -163,34 +163,65 @@ def test_the_decoder_sum_without_autograd_equals_the_whole_tensor_sum(channels_l
 
 # ----------------------------------------------------------------------------------------------- DCN
 
-@pytest.mark.parametrize("shape", [(2, 8, 13, 17), (1, 4, 1, 5), (1, 3, 6, 1)], ids=["13x17", "1x5", "6x1"])
-def test_sampled_deformable_conv_equals_torchvision(shape):
-    # the CPU inference path (grid_sample per tap) against torchvision's kernel, offsets reaching far outside
-    from torchvision.ops import deform_conv2d
-
-    from mvsmamba.models.aggregation.dcn import sampled_deform_conv2d
-
+def _deformable_inputs(shape, offsets):
     n, c, h, w = shape
     gen = torch.Generator().manual_seed(0)
-    x, weight, bias = torch.randn(n, c, h, w, generator=gen), torch.randn(6, c, 3, 3, generator=gen), torch.randn(6, generator=gen)
-    offset, mask = 3 * torch.randn(n, 18, h, w, generator=gen), torch.rand(n, 9, h, w, generator=gen)
-    expected = deform_conv2d(x, offset, weight, bias, padding=(1, 1), mask=mask)
-    actual = sampled_deform_conv2d(x, offset, weight, bias, 1, mask)
-    assert (actual - expected).abs().max() <= 1e-5 * expected.abs().max()
+    x = torch.randn(n, c, h, w, generator=gen, dtype=torch.float64)
+    weight = torch.randn(6, c, 3, 3, generator=gen, dtype=torch.float64)
+    bias = torch.randn(6, generator=gen, dtype=torch.float64)
+    offset = {"zero": torch.zeros(n, 18, h, w, dtype=torch.float64),
+              "integer": (2 * torch.randn(n, 18, h, w, generator=gen, dtype=torch.float64)).round(),
+              "fractional": 3 * torch.randn(n, 18, h, w, generator=gen, dtype=torch.float64)}[offsets]
+    mask = torch.rand(n, 9, h, w, generator=gen, dtype=torch.float64)
+    return [t.requires_grad_() for t in (x, offset, weight, bias, mask)]
 
 
-def test_deformable_heads_take_the_sampled_path_only_without_autograd(monkeypatch):
+@pytest.mark.parametrize("offsets", ["zero", "integer", "fractional"])
+@pytest.mark.parametrize("shape", [(2, 8, 13, 17), (1, 4, 1, 5), (1, 3, 6, 1)], ids=["13x17", "1x5", "6x1"])
+def test_gathered_deformable_conv_equals_torchvision_values_and_gradients(shape, offsets):
+    # the CPU path against torchvision's kernel in float64: output and the gradients of all five inputs. Integer
+    # coordinates (zero offsets: every layer at initialisation) take torchvision's one-sided slope; fractional
+    # offsets of 3 px reach far outside the image, whose corners read zeros
+    from torchvision.ops import deform_conv2d
+
+    from mvsmamba.models.aggregation.dcn import gathered_deform_conv2d
+
+    inputs = _deformable_inputs(shape, offsets)
+    grad_out = torch.randn(shape[0], 6, shape[2], shape[3], generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    results = []
+    for conv in (lambda x, o, w, b, m: deform_conv2d(x, o, w, b, padding=(1, 1), mask=m),
+                 lambda x, o, w, b, m: gathered_deform_conv2d(x, o, w, b, 1, m)):
+        for t in inputs:
+            t.grad = None
+        out = conv(*inputs)
+        out.backward(grad_out)
+        results.append([out.detach()] + [t.grad.clone() for t in inputs])
+    for name, expected, actual in zip(["output", "x", "offset", "weight", "bias", "mask"], *results):
+        assert (actual - expected).abs().max() <= 1e-12 * max(1.0, float(expected.abs().max())), name
+    assert results[0][2].abs().max() > 0  # the offsets' gradient is exercised, not zero everywhere
+
+
+def test_deformable_heads_take_the_gathered_path_on_the_cpu_in_training_and_inference(monkeypatch):
     import mvsmamba.models.aggregation.dcn as dcn
 
     calls = []
-    original = dcn.sampled_deform_conv2d
-    monkeypatch.setattr(dcn, "sampled_deform_conv2d", lambda *a: calls.append(1) or original(*a))
+    original = dcn.gathered_deform_conv2d
+    monkeypatch.setattr(dcn, "gathered_deform_conv2d", lambda *a: calls.append(1) or original(*a))
     layer = dcn.ModulatedDeformConv(4, 4)
+    torch.nn.init.normal_(layer.conv_offset_mask.weight, std=0.3)  # offsets and masks that vary per pixel
     x = torch.randn(1, 4, 8, 8)
     with torch.no_grad():
         inference = layer(x)
-    assert calls
-    calls.clear()
     training = layer(x)
-    assert not calls and training.requires_grad
-    torch.testing.assert_close(inference, training.detach(), rtol=1e-5, atol=1e-5)
+    assert len(calls) == 2 and training.requires_grad
+    training.square().sum().backward()
+    fast_grads = [p.grad.clone() for p in layer.parameters()]
+    layer.zero_grad()
+    with fast_paths.plain_only():
+        plain = layer(x)
+        plain.square().sum().backward()
+    assert len(calls) == 2  # switched off: torchvision's kernel
+    torch.testing.assert_close(inference, plain.detach(), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(training.detach(), plain.detach(), rtol=1e-5, atol=1e-5)
+    for fast, p in zip(fast_grads, layer.parameters()):
+        torch.testing.assert_close(fast, p.grad, rtol=1e-4, atol=1e-4)

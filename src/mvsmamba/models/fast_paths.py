@@ -15,7 +15,8 @@ The fast paths, and what each buys on the CPU (docs/benchmarks.md has the figure
   (inference);
 - ``DirectionalMamba.mlp_fast``: the MLP checkpointed, its 4x wider hidden layer recomputed in the backward
   (training memory);
-- ``ModulatedDeformConv.deform_fast``: the deformable convolution as one grid_sample per tap (inference).
+- ``ModulatedDeformConv.deform_fast``: the deformable convolution as one weighted row gather per kernel tap,
+  forward and backward (torchvision's CPU kernel is slow, above all its backward).
 """
 from __future__ import annotations
 

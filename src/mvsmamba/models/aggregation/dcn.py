@@ -13,27 +13,45 @@ from mvsmamba.models import fast_paths
 from mvsmamba.models.aggregation.base import FeatureAggregation
 
 
-def sampled_deform_conv2d(x: torch.Tensor, offset: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
-                          padding: int, mask: torch.Tensor) -> torch.Tensor:
-    """torchvision's ``deform_conv2d`` (stride 1, one offset group) as one bilinear ``grid_sample`` and one 1x1
-    convolution per kernel tap, accumulated (faster than torchvision's CPU kernel at the heads' sizes).
+def gathered_deform_conv2d(x: torch.Tensor, offset: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
+                           padding: int, mask: torch.Tensor) -> torch.Tensor:
+    """torchvision's ``deform_conv2d`` (stride 1, dilation 1, one offset group) as, per kernel tap, one weighted
+    gather of the four bilinear corners (``embedding_bag`` over the pixels as rows) and one matrix product.
+
+    Plain autograd differentiates it, with torchvision's gradients: the corner weights are differentiable in the
+    offsets and the corners' indices are not, which is torchvision's one-sided slope where a coordinate is an integer
+    (zero offsets, so at initialisation). Corners outside the image read zeros, as torchvision's do.
     x (N, C, H, W); offset (N, 2k², H, W) as interleaved (dy, dx) per tap; mask (N, k², H, W);
-    weight (O, C, k, k) -> (N, O, H, W). Samples outside the image read zeros, as torchvision's do."""
-    batch, _, height, width = x.shape
-    out_channels, _, kh, kw = weight.shape
+    weight (O, C, k, k); bias (O,) -> (N, O, H, W).
+    """
+    batch, channels, height, width = x.shape
+    out_channels, _, _, kw = weight.shape
+    pixels = x.permute(0, 2, 3, 1).reshape(batch * height * width, channels)
     ys = torch.arange(height, device=x.device, dtype=x.dtype).view(1, height, 1)
     xs = torch.arange(width, device=x.device, dtype=x.dtype).view(1, 1, width)
+    first_pixel = (torch.arange(batch, device=x.device) * (height * width)).view(batch, 1, 1)
     out = None
-    for tap in range(kh * kw):
+    for tap in range(weight.shape[2] * kw):
         row, column = divmod(tap, kw)
         sample_y = ys + (row - padding) + offset[:, 2 * tap]
         sample_x = xs + (column - padding) + offset[:, 2 * tap + 1]
-        # pixel coordinates normalised for align_corners=False, which (unlike True) also holds for a size of 1
-        grid = torch.stack([(2 * sample_x + 1) / width - 1, (2 * sample_y + 1) / height - 1], dim=-1)
-        sampled = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        term = F.conv2d(sampled * mask[:, tap:tap + 1], weight[:, :, row:row + 1, column:column + 1])
-        out = term if out is None else out.add_(term)
-    return out if bias is None else out.add_(bias.view(1, out_channels, 1, 1))
+        top, left = torch.floor(sample_y.detach()), torch.floor(sample_x.detach())
+        below, right = sample_y - top, sample_x - left  # bilinear fractions, differentiable in the offsets
+        top, left = top.long(), left.long()
+        indices, weights = [], []
+        for dy, dx, corner_weight in ((0, 0, (1 - below) * (1 - right)), (0, 1, (1 - below) * right),
+                                      (1, 0, below * (1 - right)), (1, 1, below * right)):
+            cy, cx = top + dy, left + dx
+            inside = (cy >= 0) & (cy < height) & (cx >= 0) & (cx < width)
+            indices.append(torch.where(inside, first_pixel + cy * width + cx, 0))
+            weights.append(corner_weight * mask[:, tap] * inside)
+        sampled = F.embedding_bag(torch.stack(indices, -1).view(-1, 4), pixels,
+                                  per_sample_weights=torch.stack(weights, -1).view(-1, 4), mode="sum")
+        term = sampled @ weight[:, :, row, column].t()
+        out = term if out is None else out + term
+    if bias is not None:
+        out = out + bias
+    return out.view(batch, height, width, out_channels).permute(0, 3, 1, 2)
 
 
 class ModulatedDeformConv(nn.Module):
@@ -54,8 +72,7 @@ class ModulatedDeformConv(nn.Module):
 
     def deform(self, x: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """x (N, C, H, W), offset (N, 2k², H, W), mask (N, k², H, W) -> (N, C_out, H, W)."""
-        if (fast_paths.enabled() and x.device.type == "cpu"
-                and not fast_paths.needs_grad(x, offset, mask, self.weight)):
+        if fast_paths.enabled() and x.device.type == "cpu":
             return self.deform_fast(x, offset, mask)
         return self.deform_plain(x, offset, mask)
 
@@ -64,8 +81,8 @@ class ModulatedDeformConv(nn.Module):
         return deform_conv2d(x, offset, self.weight, self.bias, padding=(self.padding, self.padding), mask=mask)
 
     def deform_fast(self, x: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """The same as one grid_sample per tap (:func:`sampled_deform_conv2d`); inference only."""
-        return sampled_deform_conv2d(x, offset, self.weight, self.bias, self.padding, mask)
+        """The same as row gathers per tap (:func:`gathered_deform_conv2d`), in training and inference."""
+        return gathered_deform_conv2d(x, offset, self.weight, self.bias, self.padding, mask)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         o1, o2, mask = torch.chunk(self.conv_offset_mask(x), 3, dim=1)
