@@ -8,13 +8,14 @@ import pytest
 from mvsmamba.checkpoints import __main__ as checkpoints_cli
 from mvsmamba.ssm import cpu_kernel
 from mvsmamba.ssm.cpu_kernel import __main__ as kernel_cli
-from mvsmamba.tools import bench, export_pretrained, fuse, profile, report, soak
+from mvsmamba.tools import batchnorm, bench, export_pretrained, fuse, profile, report, soak
 
 TOOLS = {"python -m mvsmamba.tools.bench": bench.main, "python -m mvsmamba.tools.profile": profile.main,
          "python -m mvsmamba.tools.soak": soak.main, "python -m mvsmamba.tools.report": report.main,
          "python -m mvsmamba.tools.fuse": fuse.main, "python -m mvsmamba.ssm.cpu_kernel": kernel_cli.main,
          "python -m mvsmamba.checkpoints": checkpoints_cli.main,
-         "python -m mvsmamba.tools.export_pretrained": export_pretrained.main}
+         "python -m mvsmamba.tools.export_pretrained": export_pretrained.main,
+         "python -m mvsmamba.tools.batchnorm": batchnorm.main}
 
 
 def help_text(main, capsys) -> str:

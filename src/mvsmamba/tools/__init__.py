@@ -1,2 +1,3 @@
-"""Command-line tools: the speed benchmark (bench), the efficiency profile (profile), the memory soak (soak) and
-the ablation report (report); each runs as ``python -m mvsmamba.tools.<name>``."""
+"""Command-line tools: the speed benchmark (bench), the efficiency profile (profile), the memory soak (soak), the
+ablation report (report), fusion of one folder (fuse), the pretrained export (export_pretrained) and the BatchNorm
+statistics check (batchnorm); each runs as ``python -m mvsmamba.tools.<name>``."""
