@@ -25,13 +25,13 @@ def gathered_deform_conv2d(x: torch.Tensor, offset: torch.Tensor, weight: torch.
     weight (O, C, k, k); bias (O,) -> (N, O, H, W).
     """
     batch, channels, height, width = x.shape
-    out_channels, _, _, kw = weight.shape
+    out_channels, _, kh, kw = weight.shape
     pixels = x.permute(0, 2, 3, 1).reshape(batch * height * width, channels)
     ys = torch.arange(height, device=x.device, dtype=x.dtype).view(1, height, 1)
     xs = torch.arange(width, device=x.device, dtype=x.dtype).view(1, 1, width)
     first_pixel = (torch.arange(batch, device=x.device) * (height * width)).view(batch, 1, 1)
     out = None
-    for tap in range(weight.shape[2] * kw):
+    for tap in range(kh * kw):
         row, column = divmod(tap, kw)
         sample_y = ys + (row - padding) + offset[:, 2 * tap]
         sample_x = xs + (column - padding) + offset[:, 2 * tap + 1]
