@@ -180,6 +180,8 @@ def test_report_of_one_table_takes_its_rows_from_the_sweeps_of_others(tmp_path):
     assert [(r["row"], r["label"], r["ours_mae"]) for r in records] == [("fmt", "w/ FMT", 9.0),
                                                                          ("dm_sdm", "MVSMamba", 5.0)]
     assert "Tab. 4" in (tmp_path / "report.md").read_text()
+    report.main([str(tmp_path / "aggregation"), "--output", str(tmp_path / "new" / "reports")])  # made if missing
+    assert {p.name for p in (tmp_path / "new" / "reports").iterdir()} == {"report.md", "report.tex", "report.csv"}
 
 
 def test_report_of_a_folder_without_runs_is_one_line(tmp_path, capsys):

@@ -346,6 +346,7 @@ def report(folders: Sequence[Path], split: str = "test", output: Path | None = N
     if failed:
         markdown += "\nFailed runs:\n" + "\n".join(f"- {folder}: {error}" for folder, error in failed) + "\n"
     output = Path(output or folders[0])
+    output.mkdir(parents=True, exist_ok=True)
     (output / "report.md").write_text(markdown)
     (output / "report.tex").write_text(to_latex(name, title, caveats, parts))
     records = csv_records(table, rows)
