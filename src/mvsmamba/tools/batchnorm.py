@@ -36,6 +36,10 @@ def _batchnorms(net: nn.Module) -> dict[str, nn.modules.batchnorm._BatchNorm]:
     return {name: m for name, m in net.named_modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)}
 
 
+def _statistics(bn: nn.modules.batchnorm._BatchNorm) -> list[torch.Tensor]:
+    return [t for t in (bn.running_mean, bn.running_var, bn.num_batches_tracked) if t is not None]
+
+
 @contextmanager
 def batch_statistics(net: nn.Module, groups: Iterable[str] | None) -> Iterator[None]:
     """Within the block the network is in eval mode but the BatchNorms of ``groups`` (all when None) normalise by
@@ -46,16 +50,14 @@ def batch_statistics(net: nn.Module, groups: Iterable[str] | None) -> Iterator[N
     saved = {}
     for name, bn in _batchnorms(net).items():
         if chosen is None or batchnorm_group(name) in chosen:
-            saved[name] = [t.clone() for t in (bn.running_mean, bn.running_var, bn.num_batches_tracked)
-                           if t is not None]
+            saved[name] = [t.clone() for t in _statistics(bn)]
             bn.train()
     try:
         yield
     finally:
         for name, bn in _batchnorms(net).items():
             if name in saved:
-                for tensor, kept in zip([t for t in (bn.running_mean, bn.running_var, bn.num_batches_tracked)
-                                         if t is not None], saved[name]):
+                for tensor, kept in zip(_statistics(bn), saved[name]):
                     tensor.copy_(kept)
         net.train(was_training)
 
