@@ -51,6 +51,7 @@ def test_help_names_the_command_and_explains_every_option(command, capsys, monke
     text = help_text(TOOLS[command], capsys)
     assert text.startswith(f"usage: {command}")
     assert not re.search(r"#\d", text), "issue numbers in the help"
+    assert not re.search(r"\(default[^)]*\)\s+\(default", text), "an option shows two defaults"
     for parser, action in actions(parser_of(TOOLS[command], monkeypatch)):
         name = "/".join(action.option_strings) or action.dest
         assert action.help, f"{command} {name} has no help text"
