@@ -355,15 +355,16 @@ def report(folders: Sequence[Path], split: str = "test", output: Path | None = N
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.report", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.report", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("folders", type=Path, nargs="+", metavar="SWEEP_DIR",
                         help="multirun folders of src/train.py (or single run folders); runs of one row are pooled")
-    parser.add_argument("--split", default="test", choices=("test", "val"), help="whose depth metrics to report (default: test)")
-    parser.add_argument("--output", type=Path, default=None, help="where to write the reports (default: the first "
-                                                                   "folder)")
+    parser.add_argument("--split", default="test", choices=("test", "val"), help="whose depth metrics to report")
+    parser.add_argument("--output", type=Path, default=None, help="where to write the reports; the first folder "
+                                                                   "when not given")
     parser.add_argument("--table", default=None, choices=sorted(TABLES),
                         help="report this paper table from the runs that are its rows, whatever sweep ran them "
-                             "(default: the table the runs' sweep names)")
+                             "(the table the runs' sweep names when not given)")
     args = parser.parse_args(argv)
     try:
         result = report(args.folders, args.split, args.output, args.table)
