@@ -22,12 +22,19 @@ RUN = ["debug=tiny", "data.train_samples_per_epoch=8", "trainer.max_epochs=2", "
 STOP_STEP = 6
 
 
+def _ctrl_c_as_from_a_terminal() -> None:
+    # a suite started in the background (`cmd &`, nohup) hands its children an ignored SIGINT, which Python and the
+    # trainer rightly keep ignoring; the Ctrl-C case needs the disposition a terminal gives
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start(tmp: Path, name: str, *extra: str) -> subprocess.Popen:
     out = tmp / "logs" / "train" / "runs" / name
     args = [sys.executable, "src/train.py", *RUN, f"paths.data_dir={tmp / 'data'}", f"paths.log_dir={tmp / 'logs'}",
             f"hydra.run.dir={out}", *extra]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests")])}
-    return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=_ctrl_c_as_from_a_terminal)
 
 
 def finish(process: subprocess.Popen, timeout: float = 300) -> tuple[int, str]:
