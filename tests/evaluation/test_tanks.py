@@ -1,61 +1,67 @@
-"""Tanks-and-Temples F-score: clouds against themselves, shifted and misaligned copies, crop and alignment files."""
+"""Tanks-and-Temples F-score: held to the official toolbox's numbers on synthetic scenes (with and without ICP, a
+cloud in its own frame with its cameras), clouds against themselves and shifted copies, crop and alignment files,
+and one line for each bad input."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.tanks_scenes import CASES, box_grid, write_case, write_log, write_scene
 
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.evaluation.tanks import (
-    TAU,
-    evaluate_scene,
-    main,
-    read_alignment,
-    read_crop,
-)
-from mvsmamba.fusion.ply import write_ply
+from mvsmamba.evaluation.tanks import TAU, evaluate_scene, main, read_alignment, read_crop
+from mvsmamba.fusion.ply import read_ply, write_ply
 
 TAU_BARN = TAU["Barn"]  # 0.01
-
-
-def box_surface(size=(0.4, 0.3, 0.2), step=0.0025):
-    """Points (N, 3) on the six faces of a box with a corner at the origin, ``step`` apart (metres)."""
-    faces = []
-    for axis in range(3):
-        u, v = [a for a in range(3) if a != axis]
-        gu, gv = np.meshgrid(np.arange(0, size[u] + 1e-9, step), np.arange(0, size[v] + 1e-9, step))
-        for level in (0.0, size[axis]):
-            face = np.zeros((gu.size, 3))
-            face[:, u], face[:, v], face[:, axis] = gu.ravel(), gv.ravel(), level
-            faces.append(face)
-    return np.unique(np.round(np.concatenate(faces), 9), axis=0)
-
-
-def write_scene(root, gt, trans=np.eye(4), z_range=(-0.1, 0.3)):
-    """GT ply, crop json (a square prism around the box along z) and _trans.txt of scene Barn."""
-    root.mkdir(parents=True, exist_ok=True)
-    write_ply(root / "Barn.ply", gt)
-    polygon = [[-0.1, -0.1, 0.0], [0.6, -0.1, 0.0], [0.6, 0.5, 0.0], [-0.1, 0.5, 0.0]]
-    (root / "Barn.json").write_text(json.dumps({
-        "class_name": "SelectionPolygonVolume", "orthogonal_axis": "Z", "axis_min": z_range[0],
-        "axis_max": z_range[1], "bounding_polygon": polygon, "version_major": 1, "version_minor": 0}))
-    np.savetxt(root / "Barn_trans.txt", trans)
-    return root
-
-
-def rotation_z(degrees):
-    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+TOOLBOX = json.loads((Path(__file__).parent / "fixtures" / "tanks_toolbox.json").read_text())
+SQUARE = [[-0.1, -0.1, 0.0], [0.6, -0.1, 0.0], [0.6, 0.5, 0.0], [-0.1, 0.5, 0.0]]  # around box_grid's box
 
 
 @pytest.fixture(scope="module")
 def gt():
-    return box_surface()
+    return box_grid()
 
 
-def evaluate(tmp_path, gt, pred, icp=False, **scene):
-    write_scene(tmp_path / "gt", gt, **scene)
+def evaluate(tmp_path, gt, pred, icp=False, trans=np.eye(4)):
+    write_scene(tmp_path / "gt", "Barn", gt, SQUARE, (-0.1, 0.3), trans)
     write_ply(tmp_path / "pred.ply", pred)
     return evaluate_scene(tmp_path / "pred.ply", tmp_path / "gt", "Barn", icp=icp)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_scores_equal_the_official_toolbox(tmp_path, name):
+    """F, P, R and the final alignment of the toolbox (trajectory step, its three ICP rounds, EvaluateHisto) on the
+    same files; the ICP cases differ on the earlier loop (which stopped on an RMSE change), the own-frame case needs
+    the trajectory step, the grid case is the one an earlier test held to F > 99 (the toolbox gives 88.86)."""
+    paths = write_case(tmp_path, name)
+    expected = TOOLBOX["cases"][name]
+    for cloud, path in (("pred", paths["pred"]), ("gt", paths["gt_dir"] / f"{paths['scene']}.ply")):
+        points = read_ply(path).points
+        assert (len(points), points.sum()) == pytest.approx(tuple(expected["inputs"][cloud].values()), rel=1e-12), \
+            f"the {cloud} cloud of {name} is not the one the toolbox scored: tests/helpers/tanks_scenes.py changed"
+    cameras = {"trajectory": paths["traj"]} if paths["traj"] else {}
+    for mode in ("no_icp", "icp"):
+        result = evaluate_scene(paths["pred"], paths["gt_dir"], paths["scene"], icp=mode == "icp", **cameras)
+        for key in ("precision", "recall", "fscore"):
+            assert result[key] == pytest.approx(expected[mode][key], abs=1e-9), (mode, key)
+        np.testing.assert_allclose(result["alignment"], expected[mode]["alignment"], rtol=0, atol=1e-9)
+
+
+def test_crop_keeps_the_boundary_points_open3d_keeps(tmp_path):
+    # open3d counts an edge point on the polygon's right and top sides (and both axis bounds) as inside
+    boundary = TOOLBOX["crop_boundary"]
+    (tmp_path / "crop.json").write_text(json.dumps(boundary["crop"]))
+    crop = read_crop(tmp_path / "crop.json")
+    assert crop.contains(np.array(boundary["points"])).tolist() == boundary["inside"]
+
+
+def test_icp_gains_what_the_toolbox_gains():
+    # the toolbox's own numbers: ICP recovers a 0.5 degree turn and a 2 % scale, and cannot remove outliers
+    cases = TOOLBOX["cases"]
+    assert cases["rotated_half_degree"]["icp"]["fscore"] > cases["rotated_half_degree"]["no_icp"]["fscore"] + 40
+    assert cases["scaled_2_percent"]["icp"]["fscore"] > cases["scaled_2_percent"]["no_icp"]["fscore"]
+    outliers = cases["outliers_20_percent"]["icp"]
+    assert outliers["precision"] < 90 < outliers["recall"]
 
 
 def test_a_cloud_against_itself_scores_100(tmp_path, gt):
@@ -81,19 +87,10 @@ def test_shifted_copies_fall_as_expected(tmp_path):
     assert far["fscore"] == 0.0
 
 
-def test_icp_recovers_a_small_misalignment(tmp_path, gt):
-    moved = (gt - gt.mean(0)) @ rotation_z(1.0).T + gt.mean(0) + [3 * TAU_BARN, -2 * TAU_BARN, TAU_BARN]
-    assert evaluate(tmp_path, gt, moved, icp=False)["fscore"] < 50
-    refined = evaluate(tmp_path, gt, moved, icp=True)
-    assert refined["fscore"] > 99.0
-    scaled = evaluate(tmp_path, gt, (gt - gt.mean(0)) * 1.03 + gt.mean(0), icp=True)  # the toolbox fits scale
-    assert scaled["fscore"] > 99.0 and np.linalg.det(np.array(scaled["alignment"])[:3, :3]) ** (1 / 3) == \
-        pytest.approx(1 / 1.03, rel=1e-3)
-
-
 def test_alignment_file_and_crop_are_applied(tmp_path, gt):
+    c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = rotation_z(30.0), [1.0, -2.0, 0.5]
+    T[:3, :3], T[:3, 3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]], [1.0, -2.0, 0.5]
     colmap_frame = (gt - T[:3, 3]) @ T[:3, :3]  # T maps it back onto the GT
     assert evaluate(tmp_path, gt, colmap_frame, trans=T)["fscore"] == pytest.approx(100.0)
     junk = np.random.default_rng(0).uniform([0, 0, 0.5], [0.4, 0.3, 0.8], (5000, 3))  # above axis_max
@@ -104,23 +101,85 @@ def test_alignment_file_and_crop_are_applied(tmp_path, gt):
 
 
 def test_bad_files_are_named(tmp_path, gt):
-    root = write_scene(tmp_path / "gt", gt)
+    root = write_scene(tmp_path / "gt", "Barn", gt, SQUARE, (-0.1, 0.3))
     (root / "Barn_trans.txt").write_text("1 0 0\n0 1 0\n")
     with pytest.raises(MVSDataError, match="Barn_trans.txt"):
         read_alignment(root / "Barn_trans.txt")
     (root / "Barn.json").write_text(json.dumps({"axis_min": 0}))
     with pytest.raises(MVSDataError, match="Barn.json"):
         read_crop(root / "Barn.json")
-    (root / "Barn.json").unlink()
     write_ply(tmp_path / "p.ply", gt)
-    with pytest.raises(FileNotFoundError, match="Barn.json"):
-        evaluate_scene(tmp_path / "p.ply", root, "Barn")
     with pytest.raises(ValueError, match="tau"):
         evaluate_scene(tmp_path / "p.ply", root, "Family")
 
 
-def test_cli(tmp_path, gt, capsys):
-    write_scene(tmp_path / "data" / "Barn", gt)
+def cli_error(*argv):
+    """The one-line message (and exit status 1) of a CLI run that must fail."""
+    with pytest.raises(SystemExit) as stop:
+        main([str(a) for a in argv])
+    message = stop.value.code
+    assert isinstance(message, str) and message.startswith("error: ") and "\n" not in message, message
+    return message  # a string code: Python prints it to stderr and exits with status 1
+
+
+@pytest.fixture()
+def scene(tmp_path, gt):
+    """A Barn scene in tmp_path/data/Barn and a good reconstruction of it; returns the CLI's first arguments."""
+    write_scene(tmp_path / "data" / "Barn", "Barn", gt, SQUARE, (-0.1, 0.3))
     write_ply(tmp_path / "Barn.ply", gt)
-    main(["--pred", str(tmp_path / "Barn.ply"), "--gt-dir", str(tmp_path / "data"), "--scene", "Barn", "--no-icp"])
+    return ["--pred", tmp_path / "Barn.ply", "--gt-dir", tmp_path / "data", "--scene", "Barn", "--no-icp"]
+
+
+def test_cli(scene, capsys):
+    main([str(a) for a in scene])
     assert "F-score 100.00 %" in capsys.readouterr().out
+
+
+def test_bad_clouds_and_tau_are_one_line(tmp_path, scene, gt):
+    pred = tmp_path / "bad.ply"
+    args = scene[2:]
+    write_ply(pred, np.zeros((0, 3)))
+    assert "no finite point" in cli_error("--pred", pred, *args)
+    write_ply(pred, np.full((10, 3), np.nan))
+    assert "no finite point" in cli_error("--pred", pred, *args)
+    write_ply(pred, gt + 5.0)  # a cloud in its own frame, given without its cameras
+    assert "no point lies inside the crop" in cli_error("--pred", pred, *args) and "--traj" in cli_error(
+        "--pred", pred, *args)
+    for tau in ("0", "-0.01", "nan", "inf"):
+        assert "tau must be a positive distance" in cli_error(*scene, "--tau", tau)
+    assert "reconstruction not found" in cli_error("--pred", tmp_path / "none.ply", *args)
+
+
+def test_empty_ground_truth_is_one_line(tmp_path, scene, gt):
+    gt_ply = tmp_path / "data" / "Barn" / "Barn.ply"
+    write_ply(gt_ply, gt + [0.0, 0.0, 1.0])  # all above the crop
+    assert "no ground-truth point lies inside the crop" in cli_error(*scene)
+    write_ply(gt_ply, np.zeros((0, 3)))
+    assert "Barn.ply: the ground truth has no finite point" in cli_error(*scene)
+
+
+def test_missing_files_are_named_before_the_ground_truth_is_read(tmp_path, scene):
+    root = tmp_path / "data" / "Barn"
+    (root / "Barn.ply").write_text("not a ply")  # never read: the missing files are found first
+    (root / "Barn.json").unlink()
+    (root / "Barn_trans.txt").unlink()
+    message = cli_error(*scene)
+    assert f"create {root / 'Barn.json'}, {root / 'Barn_trans.txt'}" in message
+    (root / "Barn.json").write_text("{}")
+    np.savetxt(root / "Barn_trans.txt", np.eye(4))
+    # with --traj the reference cameras are needed too, and the trajectory itself
+    assert f"create {root / 'Barn_COLMAP_SfM.log'}" in cli_error(*scene, "--traj", tmp_path / "Barn.ply")
+    assert "none.log: camera trajectory (.log) not found" in cli_error(*scene, "--traj", tmp_path / "none.log")
+    assert "ground-truth folder not found" in cli_error(*scene[:2], "--gt-dir", tmp_path / "nowhere", "--scene",
+                                                        "Barn")
+
+
+def test_trajectories_that_do_not_pair_are_one_line(tmp_path, scene):
+    root = tmp_path / "data" / "Barn"
+    poses = np.tile(np.eye(4), (8, 1, 1))
+    poses[:, :3, 3] = np.random.default_rng(0).normal(size=(8, 3))
+    write_log(root / "Barn_COLMAP_SfM.log", poses)
+    write_log(tmp_path / "cams.log", poses[:7])
+    assert "the trajectory has 7 cameras, the reference 8" in cli_error(*scene, "--traj", tmp_path / "cams.log")
+    (tmp_path / "cams.log").write_text("0 0 1\n1 0 0 0\n")
+    assert "cams.log: a .log trajectory is blocks of 5 lines" in cli_error(*scene, "--traj", tmp_path / "cams.log")
