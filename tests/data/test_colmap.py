@@ -2,6 +2,7 @@
 
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -9,9 +10,11 @@ import torch
 from mvsmamba.data.colmap import (
     ColmapCamera,
     ColmapDataset,
+    ColmapImage,
     colmap_scene,
     known_pose_scene,
     output_size,
+    photo_stem,
     qvec_to_rotmat,
     read_model,
     rotmat_to_qvec,
@@ -102,19 +105,63 @@ def test_converter_matches_generator(tmp_path, binary):
         assert expect[0] < d[d > 0].min() and d.max() < expect[1]
 
 
-def test_resize_rescales_K_per_axis(tmp_path):
+def test_resize_keeps_the_whole_photo_and_pads_to_the_network_size(tmp_path):
+    # 256x192 at max_size=200 is 200x150: padded to 256x192, never floored to 192x128 (a quarter of it cropped)
     info = write_colmap_model(tmp_path, 3, (192, 256), seed=3, points_per_view=60)
     sc = colmap_scene(tmp_path, max_size=200)
-    assert output_size(192, 256, 200) == sc.size == (128, 192)
-    sy, sx = 128 / 192, 192 / 256
+    assert output_size(192, 256, 200) == sc.view_sizes[0] == (150, 200) and sc.size == (192, 256)
+    sy, sx = 150 / 192, 200 / 256
     for k, cam in enumerate(info["cameras"]):
         K = cam.K
         expect = np.array([[K[0, 0] * sx, 0, (K[0, 2] + 0.5) * sx - 0.5],
                            [0, K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5], [0, 0, 1]])
         np.testing.assert_allclose(sc.K[k], expect, atol=1e-9)
     s = ColmapDataset(tmp_path, ["."], n_views=3, max_size=200)[0]
-    assert s["imgs"].shape == (3, 3, 128, 192)
+    assert s["imgs"].shape == (3, 3, 192, 256) and s["image_size"].tolist() == [150, 200]
+    # the photo, resized, at the top-left; black padding at the right and bottom (so K is the photo's)
+    photo = cv2.resize(read_image(tmp_path / "images" / info["names"][s["ref_view"]]), (200, 150),
+                       interpolation=cv2.INTER_AREA)
+    torch.testing.assert_close(s["imgs"][0, :, :150, :200], torch.from_numpy(photo).permute(2, 0, 1))
+    assert s["imgs"][:, :, 150:].abs().max() == 0 and s["imgs"][:, :, :, 200:].abs().max() == 0
     torch.testing.assert_close(s["proj_matrices"]["stage4"][0, 1, :3, :3], torch.tensor(sc.K[0], dtype=torch.float32))
+    assert s["depth_unit"] == "scene units" and output_size(479, 639, 640) == (479, 639)
+
+
+def test_scale_turns_scene_units_into_the_users(written):
+    root, _ = written
+    plain, scaled = (ColmapDataset(root, ["."], n_views=3, **kw) for kw in ({}, {"scale": 2.5, "unit": "m"}))
+    a, b = plain[0], scaled[0]
+    torch.testing.assert_close(b["depth_values"], a["depth_values"] * 2.5)
+    torch.testing.assert_close(b["proj_matrices"]["stage4"][:, 0, :3, 3], a["proj_matrices"]["stage4"][:, 0, :3, 3] * 2.5)
+    assert b["depth_unit"] == "m"
+    with pytest.raises(MVSDataError, match="scale must be a positive number"):
+        ColmapDataset(root, ["."], n_views=3, scale=-1.0)
+
+
+def test_photos_of_several_sizes_share_a_scene(written, tmp_path):
+    dst = _copy(written[0], tmp_path)
+    model = read_model(dst / "sparse")
+    c = model.cameras[2]  # view_001 at half size, its own camera
+    model.cameras[2] = ColmapCamera(c.id, "PINHOLE", 96, 64, c.params * 0.5)
+    write_model(dst / "sparse", model)
+    path = dst / "images" / "view_001.jpg"
+    write_image(path, cv2.resize(read_image(path), (96, 64), interpolation=cv2.INTER_AREA))
+    sc = colmap_scene(dst)
+    assert sc.size == SIZE and sc.view_sizes[1] == (64, 96) and sc.view_sizes[0] == SIZE
+    sample = ColmapDataset(dst, ["."], n_views=3)[1]
+    assert sample["imgs"].shape[2:] == SIZE and sample["image_size"].tolist() == [64, 96]
+
+
+def test_two_photos_with_one_stem_are_refused(written, tmp_path):
+    dst = _copy(written[0], tmp_path)
+    model = read_model(dst / "sparse")
+    im = model.images[2]
+    shutil.copy(dst / "images" / im.name, dst / "images" / "view_000.png")
+    model.images[2] = ColmapImage(im.id, im.qvec, im.tvec, im.camera_id, "view_000.png", im.xys, im.point3D_ids)
+    write_model(dst / "sparse", model)
+    with pytest.raises(MVSDataError, match="'view_000.jpg' and 'view_000.png' would both be named 'view_000'"):
+        colmap_scene(dst)
+    assert photo_stem("IMG_5.JPG") == "IMG_5" and photo_stem("day1/IMG_5.jpg") == "day1_IMG_5"
 
 
 def test_view_selection_prefers_close_overlap():

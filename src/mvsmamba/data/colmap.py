@@ -10,7 +10,15 @@ Scene layouts under ``root/{scan}`` (``scan`` may be ``"."``)::
 Conventions. COLMAP places pixel centres at half-integers (the top-left pixel's centre is (0.5, 0.5)); this
 project puts them at integers, so ``K = K_colmap - 0.5`` on cx, cy after scaling in COLMAP's corner convention.
 COLMAP's ``qvec`` (w, x, y, z) and ``tvec`` map world to camera: ``X_cam = R(q) X + t``. View ids are the
-registered images' indices in name order. The binary formats read are COLMAP's documented little-endian ones.
+registered images' indices in name order; outputs are named by the image's stem (:func:`photo_stem`). The binary
+formats read are COLMAP's documented little-endian ones.
+
+Sizes. Every photo is resized so that its longest side is at most ``max_size`` (aspect kept, K by the exact
+pixel-centre mapping), then padded with black at the right and bottom to the scene's network size, the smallest
+multiples of 64 that hold every view (padding there leaves K unchanged); ``image_size`` in each sample says which
+top-left part is the photo, and the prediction writer crops the outputs back to it. So the network sees the whole
+field of view and photos of several sizes (one camera per size, portrait and landscape) share a scene. Depth is in
+the model's unit, arbitrary for SfM ("scene units"), unless ``scale`` (scene units -> ``unit``) is given.
 
 View selection (MVSNet/colmap2mvsnet): score(i, j) = sum over 3D points seen by both of
 ``exp(-(theta - 5)^2 / (2 sigma^2))``, theta = triangulation angle in degrees, sigma = 1 if theta <= 5 else 10.
@@ -35,8 +43,8 @@ from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources, make_sample, resiz
 __all__ = [
     "CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoint", "ColmapModel", "MVSScene",
     "read_model", "write_model", "qvec_to_rotmat", "rotmat_to_qvec", "pinhole_K", "view_selection_scores",
-    "depth_range", "output_size", "colmap_scene", "known_pose_scene", "known_pose_scores",
-    "ColmapDataset",
+    "depth_range", "output_size", "padded_size", "photo_stem", "colmap_scene", "known_pose_scene",
+    "known_pose_scores", "ColmapDataset",
 ]
 
 # model id -> (name, number of params), COLMAP's src/colmap/sensor/models.h
@@ -353,12 +361,34 @@ def _check_range(lo: float, hi: float, source: str) -> None:
 
 
 def output_size(height: int, width: int, max_size: int | None) -> tuple[int, int]:
-    """(H, W) after downscaling so that max(H, W) <= ``max_size`` and flooring both to multiples of 64."""
+    """(H, W) of a photo after downscaling so that max(H, W) <= ``max_size``, aspect kept (nothing cropped)."""
     s = 1.0 if not max_size else min(1.0, max_size / max(height, width))
-    h, w = int(height * s) // SIZE_MULTIPLE * SIZE_MULTIPLE, int(width * s) // SIZE_MULTIPLE * SIZE_MULTIPLE
-    if h == 0 or w == 0:
-        raise MVSDataError(f"image {width}x{height} with max_size={max_size} is smaller than {SIZE_MULTIPLE} px")
+    h, w = max(1, round(height * s)), max(1, round(width * s))
+    if min(h, w) < SIZE_MULTIPLE // 2:
+        raise MVSDataError(f"image {width}x{height} with max_size={max_size} becomes {w}x{h}, too small for the "
+                           f"network (sides of at least {SIZE_MULTIPLE // 2} px)")
     return h, w
+
+
+def padded_size(sizes) -> tuple[int, int]:
+    """The network size (H, W) that holds every (H, W) of ``sizes``: each side rounded up to a multiple of 64."""
+    h, w = (max(int(size[i]) for size in sizes) for i in (0, 1))
+    return -(-h // SIZE_MULTIPLE) * SIZE_MULTIPLE, -(-w // SIZE_MULTIPLE) * SIZE_MULTIPLE
+
+
+def photo_stem(name: str) -> str:
+    """The stem outputs of a photo are named by: ``IMG_5.jpg`` -> ``IMG_5`` (sub-folders joined with "_")."""
+    path = Path(name)
+    return "_".join((*path.parent.parts, path.stem)) if path.parent.parts else path.stem
+
+
+def _check_stems(names: list[str], source: str) -> None:
+    seen: dict[str, str] = {}
+    for name in names:
+        other = seen.setdefault(photo_stem(name), name)
+        if other != name:
+            raise MVSDataError(f"{source}: {other!r} and {name!r} would both be named {photo_stem(name)!r} in the "
+                               "outputs; rename one of them")
 
 
 def _resize_K(K_corner: np.ndarray, size: tuple[int, int], new: tuple[int, int]) -> np.ndarray:
@@ -375,9 +405,10 @@ def _resize_K(K_corner: np.ndarray, size: tuple[int, int], new: tuple[int, int])
 
 @dataclass
 class MVSScene:
-    """One scene ready for MVS: per view (V) the image path, K (3, 3) at ``size``, world->camera (4, 4),
-    depth range (2,); pairs as in pair.txt, by position; ``size`` = (H, W) of the network images; ``file_size`` the
-    files'."""
+    """One scene ready for MVS: per view (V) the image path, K (3, 3) at its ``view_sizes`` entry, world->camera
+    (4, 4), depth range (2,); pairs as in pair.txt, by position; ``size`` = (H, W) of the network images (padded,
+    multiples of 64); ``file_sizes`` the files' (H, W), ``view_sizes`` the photos' (H, W) at the network's scale
+    (the top-left part of ``size`` each view fills)."""
 
     names: list[str]
     paths: list[Path]
@@ -386,7 +417,8 @@ class MVSScene:
     depth_ranges: np.ndarray
     pairs: list[tuple[int, list[tuple[int, float]]]]
     size: tuple[int, int]
-    file_size: tuple[int, int]
+    file_sizes: list[tuple[int, int]]
+    view_sizes: list[tuple[int, int]]
     #: the view id of each position, which outputs are named by (known poses: the cam files' numbers)
     ids: list[int] | None = None
 
@@ -435,9 +467,10 @@ def colmap_scene(scene: str | Path, max_size: int | None = None, n_sources: int 
         warnings.warn(f"{image_dir}: {len(unregistered)} image(s) not registered in the model are skipped "
                       f"(e.g. {sorted(unregistered)[0]!r})", stacklevel=2)
 
+    _check_stems([im.name for im in images], str(sparse))
     index = {im.id: k for k, im in enumerate(images)}
     E = np.tile(np.eye(4), (len(images), 1, 1))
-    Ks, file_size = [], None
+    Ks, file_sizes = [], []
     for k, im in enumerate(images):
         if im.camera_id not in model.cameras:
             raise MVSDataError(f"{sparse}: image {im.name!r} refers to camera {im.camera_id}, absent from cameras")
@@ -447,16 +480,12 @@ def colmap_scene(scene: str | Path, max_size: int | None = None, n_sources: int 
             raise MVSDataError(f"{image_dir / im.name}: file is {w}x{h} but its camera {cam.id} is "
                                f"{cam.width}x{cam.height}; the intrinsics are for another size (images resized "
                                f"after SfM?), use the images the model was built from")
-        if file_size is None:
-            file_size = (h, w)
-        elif file_size != (h, w):
-            raise MVSDataError(f"{image_dir / im.name}: file is {w}x{h}, the first image is "
-                               f"{file_size[1]}x{file_size[0]}; one scene needs one image size")
+        file_sizes.append((h, w))
         Ks.append(pinhole_K(cam, str(sparse)))
         E[k, :3, :3] = qvec_to_rotmat(im.qvec)
         E[k, :3, 3] = im.tvec
-    size = output_size(*file_size, max_size)
-    K = np.stack([_resize_K(Kc, file_size, size) for Kc in Ks])
+    view_sizes = [output_size(*fs, max_size) for fs in file_sizes]
+    K = np.stack([_resize_K(Kc, fs, vs) for Kc, fs, vs in zip(Ks, file_sizes, view_sizes)])
 
     pids = sorted(model.points)
     xyz = np.array([model.points[p].xyz for p in pids]).reshape(-1, 3)
@@ -469,7 +498,8 @@ def colmap_scene(scene: str | Path, max_size: int | None = None, n_sources: int 
         X = np.array([model.points[p].xyz for p in seen]).reshape(-1, 3)
         ranges.append(depth_range((X @ E[k, :3, :3].T + E[k, :3, 3])[:, 2], f"{sparse}: image {im.name!r}"))
     return MVSScene([im.name for im in images], [image_dir / im.name for im in images], K, E, np.array(ranges),
-                    best_sources(scores, min(n_sources, len(images) - 1)), size, file_size)
+                    best_sources(scores, min(n_sources, len(images) - 1)), padded_size(view_sizes), file_sizes,
+                    view_sizes)
 
 
 def known_pose_scores(extrinsics: np.ndarray, K: np.ndarray, depth_ranges: np.ndarray, size: tuple[int, int]
@@ -527,15 +557,12 @@ def known_pose_scene(scene: str | Path, max_size: int | None = None, n_sources: 
     names, ids = _known_pose_views(image_dir, cam_dir)
     if len(names) < 2:
         raise MVSDataError(f"{image_dir}: {len(names)} image(s), MVS needs at least 2")
-    cams, file_size = [], None
+    cams, file_sizes = [], []
     for name in names:
         cam_file = cam_dir / f"{Path(name).stem}_cam.txt"
         cam = read_cam_file(cam_file)
         h, w = _image_size(image_dir / name)
-        file_size = file_size or (h, w)
-        if file_size != (h, w):
-            raise MVSDataError(f"{image_dir / name}: file is {w}x{h}, the first image is {file_size[1]}x"
-                               f"{file_size[0]}; one scene needs one image size")
+        file_sizes.append((h, w))
         cx, cy = cam.intrinsic[0, 2], cam.intrinsic[1, 2]
         if not (0 < cx < w and 0 < cy < h):
             raise MVSDataError(f"{cam_file}: principal point ({cx:g}, {cy:g}) lies outside the {w}x{h} image "
@@ -547,12 +574,12 @@ def known_pose_scene(scene: str | Path, max_size: int | None = None, n_sources: 
         hi = cam.depth_max if cam.depth_max is not None else lo + cam.depth_interval * num_depths
         _check_range(lo, hi, str(cam_file))
         cams.append((cam, (lo, hi)))
-    size = output_size(*file_size, max_size)
+    view_sizes = [output_size(*fs, max_size) for fs in file_sizes]
     K = np.stack([c.intrinsic for c, _ in cams])
     K_out = K.copy()
     # file K is centre-convention: shift to corners, scale, shift back
     K_out[:, :2, 2] += 0.5
-    K_out = np.stack([_resize_K(k, file_size, size) for k in K_out])
+    K_out = np.stack([_resize_K(k, fs, vs) for k, fs, vs in zip(K_out, file_sizes, view_sizes)])
     E = np.stack([c.extrinsic for c, _ in cams])
     ranges = np.array([r for _, r in cams])
     pair_path = scene / "pair.txt"
@@ -566,8 +593,9 @@ def known_pose_scene(scene: str | Path, max_size: int | None = None, n_sources: 
                                f"{known}, {ids[0]}..{ids[-1]})")
         pairs = [(position[ref], [(position[s], score) for s, score in srcs]) for ref, srcs in listed]
     else:
-        pairs = best_sources(known_pose_scores(E, K, ranges, file_size), min(n_sources, len(names) - 1))
-    return MVSScene(names, [image_dir / n for n in names], K_out, E, ranges, pairs, size, file_size, ids)
+        pairs = best_sources(known_pose_scores(E, K, ranges, tuple(map(max, zip(*file_sizes)))), min(n_sources, len(names) - 1))
+    return MVSScene(names, [image_dir / n for n in names], K_out, E, ranges, pairs, padded_size(view_sizes),
+                    file_sizes, view_sizes, ids)
 
 
 # --------------------------------------------------------------------------------------- dataset
@@ -577,8 +605,13 @@ class ColmapDataset(Dataset):
     """Test samples (no depth) of the scenes ``root/{scan}`` (``scans=["."]`` for ``root`` itself): a COLMAP
     model when ``sparse/`` exists, else the known-pose ``cams/`` folder.
 
-    Sample: ``imgs`` (V, 3, H, W) in [0, 1] resized to :func:`output_size`, ``proj_matrices`` (stage -> (V, 2, 4, 4)),
-    ``depth_values`` (2,) of the reference, ``scan``, ``ref_view``, ``src_views``, ``filename`` and ``image_name``.
+    Sample: ``imgs`` (V, 3, H, W) in [0, 1], each photo resized to :func:`output_size` and padded at the right and
+    bottom to the scene's :func:`padded_size`, ``proj_matrices`` (stage -> (V, 2, 4, 4)), ``depth_values`` (2,) of
+    the reference, ``scan``, ``ref_view``, ``src_views``, ``filename``, ``image_name``, ``image_size`` (2,) the
+    reference photo's (H, W) inside the padded image, ``depth_unit``.
+
+    scale: multiplies the model's unit (translations, depth ranges) so that depth comes out in ``unit`` (e.g. 0.37
+    and "m" when 1 scene unit is 0.37 m); without it depth is in the model's own unit, "scene units" for SfM.
     """
 
     #: the folder ``root`` must be, for messages
@@ -586,8 +619,14 @@ class ColmapDataset(Dataset):
               "e.g. data.root=/data/my_photos data.test_scans=[.]")
 
     def __init__(self, root: str | Path, scans: list[str] = (".",), split: str = "test", n_views: int = 5,
-                 max_size: int | None = None, num_depths: int = 192, seed: int = 0) -> None:
+                 max_size: int | None = None, num_depths: int = 192, seed: int = 0, scale: float | None = None,
+                 unit: str | None = None) -> None:
         self.root = Path(root)
+        if scale is not None and not (np.isfinite(scale) and scale > 0):
+            raise MVSDataError(f"data.options.scale must be a positive number (scene units -> {unit or 'your unit'}), "
+                               f"got {scale}")
+        self.scale = None if scale is None else float(scale)
+        self.depth_unit = unit or ("scene units" if self.scale is None else f"scene units x {self.scale:g}")
         self.scans = list(scans)
         self.n_views = int(n_views)
         if self.n_views < 2:
@@ -604,6 +643,9 @@ class ColmapDataset(Dataset):
                 sc = known_pose_scene(folder, max_size, max(10, self.n_views - 1), num_depths)
             else:
                 raise MVSDataError(f"{folder}: neither sparse/ (COLMAP model) nor cams/ (known poses) found")
+            if self.scale is not None:
+                sc.extrinsics[:, :3, 3] *= self.scale
+                sc.depth_ranges = sc.depth_ranges * self.scale
             if len(sc.names) < self.n_views:
                 raise MVSDataError(f"{folder}: {len(sc.names)} views, fewer than n_views={self.n_views}; "
                                    f"pass eval.n_views={len(sc.names)} (or fewer) to use them all")
@@ -641,14 +683,18 @@ class ColmapDataset(Dataset):
         imgs = []
         for v in views:
             img = read_image(sc.paths[v])
-            if img.shape[:2] != sc.file_size:
-                raise MVSDataError(f"{sc.paths[v]}: size {img.shape[1]}x{img.shape[0]} differs from the scene's "
-                                   f"{sc.file_size[1]}x{sc.file_size[0]}")
-            if img.shape[:2] != (h, w):
-                img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-            imgs.append(torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1))
+            if img.shape[:2] != sc.file_sizes[v]:
+                raise MVSDataError(f"{sc.paths[v]}: size {img.shape[1]}x{img.shape[0]} differs from its camera's "
+                                   f"{sc.file_sizes[v][1]}x{sc.file_sizes[v][0]}")
+            vh, vw = sc.view_sizes[v]
+            if img.shape[:2] != (vh, vw):
+                img = cv2.resize(img, (vw, vh), interpolation=cv2.INTER_AREA)
+            padded = np.zeros((h, w, 3), np.float32)  # right and bottom: K stays the photo's
+            padded[:vh, :vw] = img
+            imgs.append(torch.from_numpy(padded).permute(2, 0, 1))
         # "." (root itself) is named after the folder, so that outputs of several roots do not collide
         name = self.scan_name(scan)
         return make_sample(imgs, sc.extrinsics[views], sc.K[views], tuple(sc.depth_ranges[ref]), name,
                            sc.view_id(ref), [sc.view_id(s) for s in srcs], source=str(sc.paths[ref]),
-                           image_name=sc.names[ref])
+                           image_name=sc.names[ref], image_size=torch.tensor(sc.view_sizes[ref]),
+                           depth_unit=self.depth_unit)

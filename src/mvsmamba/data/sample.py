@@ -104,7 +104,8 @@ class Sample(TypedDict, total=False):
     ``filename`` "{scan}/{}/{ref:08d}" (format with a folder name, e.g. "depth_est"). With ground truth:
     ``depth`` {stage: float32 (H_s, W_s)} in the same unit, 0 where unknown, and ``mask`` {stage: float32
     (H_s, W_s)} 1 where the depth counts. Layout extras: ``light`` (DTU), ``depth_scale`` (BlendedMVS),
-    ``image_name`` (COLMAP).
+    ``image_name`` (COLMAP), ``image_size`` (H, W) of the photo's pixels at the top-left of a padded image and
+    ``depth_unit`` (COLMAP: "scene units" unless scaled).
     """
 
     imgs: torch.Tensor
@@ -119,10 +120,12 @@ class Sample(TypedDict, total=False):
     light: int
     depth_scale: float
     image_name: str
+    image_size: torch.Tensor
+    depth_unit: str
 
 
 #: the layout-specific keys a sample may carry besides the contract's
-SAMPLE_EXTRAS = ("light", "depth_scale", "image_name")
+SAMPLE_EXTRAS = ("light", "depth_scale", "image_name", "image_size", "depth_unit")
 
 
 def _stage_maps(x: np.ndarray) -> dict[str, torch.Tensor]:

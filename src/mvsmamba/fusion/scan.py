@@ -7,12 +7,15 @@ Layout read (``scan_dir``)::
     cams/{ref:08d}_cam.txt           MVSNet camera, K at the depth map's resolution
     images/{ref:08d}.jpg             the network-size input image (resized to the depth map if it differs)
     pair.txt                         MVSNet pair file (all listed sources are checked)
+    views.json                       optional: {view id: file stem} where views are named after their photos
+                                     (``depth_est/IMG_5.pfm``, ``cams/IMG_5_cam.txt``, ...); absent: ``{ref:08d}``
 
 From the command line: ``python -m mvsmamba.tools.fuse`` (any ``fusion=`` config of conf/fusion/).
 """
 
 from __future__ import annotations
 
+import json
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -25,8 +28,10 @@ import torch
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file, read_pfm
 from mvsmamba.fusion.consistency import ConsistencyFusion, FusionView
 from mvsmamba.fusion.ply import write_ply, write_sidecar
+from mvsmamba.utils.atomic import atomic_path
 
-__all__ = ["fuse_scan", "load_view", "view_paths", "CONFIDENCE_FILES"]
+__all__ = ["fuse_scan", "load_view", "view_paths", "view_stem", "view_stems", "write_view_stems", "CONFIDENCE_FILES",
+           "VIEW_STEMS_FILE"]
 
 PathLike = str | Path
 
@@ -37,18 +42,54 @@ CONFIDENCE_FILES = {
 }
 
 
+VIEW_STEMS_FILE = "views.json"
+_STEMS_CACHE: dict[Path, tuple[int, dict[int, str]]] = {}
+
+
+def view_stems(scan_dir: PathLike) -> dict[int, str]:
+    """{view id: file stem} of a prediction folder whose views are named after photos ({} without views.json)."""
+    path = Path(scan_dir) / VIEW_STEMS_FILE
+    try:
+        stamp = path.stat().st_mtime_ns
+    except OSError:
+        return {}
+    cached = _STEMS_CACHE.get(path)
+    if cached is None or cached[0] != stamp:
+        try:
+            stems = {int(k): str(v) for k, v in json.loads(path.read_text()).items()}
+        except (OSError, ValueError, AttributeError) as error:
+            raise MVSDataError(f"{path}: unreadable view names ({error})") from None
+        cached = _STEMS_CACHE[path] = (stamp, stems)
+    return cached[1]
+
+
+def write_view_stems(scan_dir: PathLike, stems: Mapping[int, str]) -> None:
+    """Add ``stems`` ({view id: file stem}) to the folder's views.json (written atomically; earlier ids kept)."""
+    merged = {**view_stems(scan_dir), **{int(k): str(v) for k, v in stems.items()}}
+    path = Path(scan_dir) / VIEW_STEMS_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps({str(k): v for k, v in sorted(merged.items())}, indent=1))
+
+
+def view_stem(scan_dir: PathLike, view: int) -> str:
+    """The file stem of view ``view``: its photo's stem where views.json names it, else ``{view:08d}``."""
+    return view_stems(scan_dir).get(int(view), f"{int(view):08d}")
+
+
 def view_paths(scan_dir: PathLike, view: int) -> dict[str, Path]:
     """The files of view ``view`` in a prediction folder (layout above; ``*_png`` are the pictures beside the maps,
     ``confidence`` the final stage's, other stages by :func:`confidence_path`)."""
-    scan_dir, name = Path(scan_dir), f"{view:08d}"
+    scan_dir = Path(scan_dir)
+    name = view_stem(scan_dir, view)
     return {"depth": scan_dir / "depth_est" / f"{name}.pfm", "depth_png": scan_dir / "depth_est" / f"{name}.png",
             "confidence": confidence_path(scan_dir, view), "confidence_png": scan_dir / "confidence" / f"{name}.png",
             "cam": scan_dir / "cams" / f"{name}_cam.txt", "image": scan_dir / "images" / f"{name}.jpg"}
 
 
 def confidence_path(scan_dir: PathLike, view: int, suffix: str = "") -> Path:
-    """``confidence/{view:08d}{suffix}.pfm``: suffix "" for the final stage, "_stage1".."_stage3" for the others."""
-    return Path(scan_dir) / "confidence" / f"{view:08d}{suffix}.pfm"
+    """``confidence/{stem}{suffix}.pfm``: suffix "" for the final stage, "_stage1".."_stage3" for the others."""
+    return Path(scan_dir) / "confidence" / f"{view_stem(scan_dir, view)}{suffix}.pfm"
 
 
 def _resized(array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

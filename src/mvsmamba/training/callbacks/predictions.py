@@ -8,8 +8,13 @@ Tanks' confidence product) and ``.png``, ``cams/{ref:08d}_cam.txt`` (K at the de
 view's record: the producer's id and, where there is ground truth, the view's depth-error sums. It is written last,
 so a view is complete exactly when its record names the current producer. :func:`write_scan_pairs` adds
 ``pair.txt`` (the data set's pair list restricted to the views written). ``output_dir/producer.json`` describes the
-producer (weights, network, data options): a rerun reuses views only of the same producer. Every file is written
-atomically.
+producer (weights, network, data options): a rerun reuses views only of the same producer; a record that no view
+names (an evaluation that failed before its first view) is replaced. Every file is written atomically.
+
+Samples that carry ``image_name`` (photos, COLMAP scenes) are named by the photo's stem instead of ``{ref:08d}``
+(``views.json`` maps view ids to stems, :func:`~mvsmamba.fusion.scan.view_stems`); samples that carry
+``image_size`` (a photo padded to the network's size) are cropped back to it: maps, image and cameras at the
+photo's size at the network's scale (the padding is at the right and bottom, so K holds as it is).
 """
 from __future__ import annotations
 
@@ -22,8 +27,9 @@ import lightning as L
 import torch
 from lightning.pytorch.callbacks import Callback
 
+from mvsmamba.data.colmap import photo_stem
 from mvsmamba.data.io import Camera, MVSDataError, write_cam_file, write_image, write_pair_file, write_pfm
-from mvsmamba.fusion.scan import CONFIDENCE_FILES, confidence_path, view_paths
+from mvsmamba.fusion.scan import CONFIDENCE_FILES, confidence_path, view_paths, view_stem, write_view_stems
 from mvsmamba.metrics import view_sums
 from mvsmamba.utils.atomic import atomic_path
 
@@ -48,7 +54,7 @@ def producer_id(producer: Mapping[str, Any]) -> str:
 
 
 def record_path(scan_dir: str | Path, ref: int) -> Path:
-    return Path(scan_dir) / "depth_est" / f"{ref:08d}.json"
+    return Path(scan_dir) / "depth_est" / f"{view_stem(scan_dir, ref)}.json"
 
 
 def _write_json(path: Path, value: Any) -> None:
@@ -82,7 +88,8 @@ def claim_output_dir(output_dir: Path, producer: Mapping[str, Any], overwrite: b
     folder of another producer."""
     ident = producer_id(producer)
     path = output_dir / PRODUCER_FILE
-    if path.is_file() and not overwrite:
+    # a record no view names (an evaluation that failed before its first view) holds nothing to mix: replaced
+    if path.is_file() and not overwrite and _has_views(output_dir):
         try:
             theirs = json.loads(path.read_text())
         except ValueError:
@@ -102,6 +109,11 @@ def claim_output_dir(output_dir: Path, producer: Mapping[str, Any], overwrite: b
                            "tool); use another eval.output_dir, or eval.overwrite=true to redo every view there")
     _write_json(path, {"id": ident, "producer": dict(producer)})
     return ident
+
+
+def _has_views(output_dir: Path) -> bool:
+    """Whether any scan folder of ``output_dir`` holds a written view (its record)."""
+    return any(output_dir.glob("*/depth_est/*.json"))
 
 
 class PredictionWriter(Callback):
@@ -137,18 +149,24 @@ class PredictionWriter(Callback):
         images = batch["imgs"][:, 0].permute(0, 2, 3, 1).float().cpu().numpy()
         for i, (scan, ref) in enumerate(zip(batch["scan"], batch["ref_view"].tolist())):
             scan_dir, ref = self.scan_dir(scan), int(ref)
+            if "image_name" in batch:  # named after the photo, before any of its files is written
+                write_view_stems(scan_dir, {ref: photo_stem(batch["image_name"][i])})
+            h, w = (int(v) for v in batch["image_size"][i]) if "image_size" in batch else depth.shape[1:]
+            view_depth, view_stages = depth[i, :h, :w].numpy(), stages[i, :, :h, :w]
             paths = view_paths(scan_dir, ref)
-            write_pfm(paths["depth"], depth[i].numpy())
-            for suffix, confidence in zip(STAGE_SUFFIXES, stages[i]):
+            write_pfm(paths["depth"], view_depth)
+            for suffix, confidence in zip(STAGE_SUFFIXES, view_stages):
                 write_pfm(confidence_path(scan_dir, ref, suffix), confidence)
             lo, hi = float(ranges[i, 0]), float(ranges[i, -1])
             write_cam_file(paths["cam"], Camera(extrinsics[i], intrinsics[i], lo, (hi - lo) / 192, 192, hi))
-            write_image(paths["image"], images[i])
+            write_image(paths["image"], images[i, :h, :w])
             if self.png:
-                from mvsmamba.visualization import save_confidence_png, save_depth_png
+                from mvsmamba.visualization import depth_to_rgb, save_confidence_png
+                from mvsmamba.visualization.colormaps import save_png
 
-                save_depth_png(paths["depth_png"], depth[i].numpy(), depth_range=(lo, hi))
-                save_confidence_png(paths["confidence_png"], stages[i, -1])
+                unit = batch["depth_unit"][i] if "depth_unit" in batch else "mm"
+                save_png(paths["depth_png"], depth_to_rgb(view_depth, (lo, hi), label=f"depth ({unit})"))
+                save_confidence_png(paths["confidence_png"], view_stages[-1])
             sums = None
             if "depth_gt" in outputs:
                 sums = view_sums(depth[i], outputs["depth_gt"][i].detach().cpu(), outputs["mask"][i].detach().cpu(),
