@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.tanks_scenes import CASES, box_grid, write_case, write_log, write_scene
+from helpers.tanks_scenes import CASES, box_grid, rotation, write_case, write_log, write_scene
 
 from mvsmamba.data.io import MVSDataError
 from mvsmamba.evaluation.tanks import TAU, evaluate_scene, main, read_alignment, read_crop
+from mvsmamba.evaluation.trajectory import align_trajectory, read_log, read_mapping
 from mvsmamba.fusion.ply import read_ply, write_ply
 
 TAU_BARN = TAU["Barn"]  # 0.01
@@ -143,8 +144,8 @@ def test_bad_clouds_and_tau_are_one_line(tmp_path, scene, gt):
     write_ply(pred, np.full((10, 3), np.nan))
     assert "no finite point" in cli_error("--pred", pred, *args)
     write_ply(pred, gt + 5.0)  # a cloud in its own frame, given without its cameras
-    assert "no point lies inside the crop" in cli_error("--pred", pred, *args) and "--traj" in cli_error(
-        "--pred", pred, *args)
+    message = cli_error("--pred", pred, *args)
+    assert "no point lies inside the crop" in message and "(--traj)" in message
     for tau in ("0", "-0.01", "nan", "inf"):
         assert "tau must be a positive distance" in cli_error(*scene, "--tau", tau)
     assert "reconstruction not found" in cli_error("--pred", tmp_path / "none.ply", *args)
@@ -183,3 +184,26 @@ def test_trajectories_that_do_not_pair_are_one_line(tmp_path, scene):
     assert "the trajectory has 7 cameras, the reference 8" in cli_error(*scene, "--traj", tmp_path / "cams.log")
     (tmp_path / "cams.log").write_text("0 0 1\n1 0 0 0\n")
     assert "cams.log: a .log trajectory is blocks of 5 lines" in cli_error(*scene, "--traj", tmp_path / "cams.log")
+
+
+def test_a_video_trajectory_is_reduced_to_the_reference_frames(tmp_path):
+    # 1700 video frames, of which the reference has 40 (1-based frame numbers in the mapping); 3 of them wrong
+    rng = np.random.default_rng(3)
+    frames = np.sort(rng.choice(1700, 40, replace=False))
+    reference = np.tile(np.eye(4), (40, 1, 1))
+    reference[:, :3, 3] = rng.uniform(-2, 2, (40, 3))
+    gt_trans = np.diag([2.0, 2.0, 2.0, 1.0])
+    gt_trans[:3, 3] = [0.5, 0.0, -1.0]
+    own = np.eye(4)
+    own[:3, :3], own[:3, 3] = 0.5 * rotation(40.0, (1.0, 0.0, 1.0)), [3.0, -1.0, 2.0]  # reconstruction's frame
+    video = np.tile(np.eye(4), (1700, 1, 1))
+    video[:, :3, 3] = rng.uniform(-9, 9, (1700, 3))
+    video[frames, :3, 3] = reference[:, :3, 3] @ own[:3, :3].T + own[:3, 3]
+    video[frames[[2, 11, 29]], :3, 3] += 1.0
+    (tmp_path / "map.txt").write_text("40\n1700\n" + "".join(f"{i} {f + 1}\n" for i, f in enumerate(frames)))
+    write_log(tmp_path / "video.log", video)
+    poses = read_log(tmp_path / "video.log")
+    found = align_trajectory(poses, reference, gt_trans, read_mapping(tmp_path / "map.txt"))
+    np.testing.assert_allclose(found, gt_trans @ np.linalg.inv(own), atol=1e-9)
+    with pytest.raises(MVSDataError, match="1700 cameras needs the frame mapping"):
+        align_trajectory(poses, reference, gt_trans)
