@@ -12,7 +12,7 @@ ALLOWED = {
     "models": {"ssm"},
     "metrics": set(),
     "utils": {"<omegaconf>"},
-    "runs": {"<hydra>", "<omegaconf>", "<lightning>"},
+    "runs": {"ssm", "<hydra>", "<omegaconf>", "<lightning>"},
     "data": {"utils", "<lightning>"},
     "fusion": {"data", "utils"},
     "evaluation": {"data", "fusion"},
@@ -20,6 +20,7 @@ ALLOWED = {
     "checkpoints": {"models", "runs", "<hydra>", "<omegaconf>"},
     "testing": {"data", "evaluation", "fusion"},
     "pretrained": {"checkpoints", "data", "utils"},
+    "photos": {"data", "fusion", "utils", "visualization"},
     "training": {"*"},
     "tools": {"*"},
 }

@@ -98,9 +98,27 @@ def _resized(array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return cv2.resize(array, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
+def _pfm_shape(path: Path) -> tuple[int, int]:
+    """(H, W) of a PFM file from its header."""
+    with path.open("rb") as stream:
+        stream.readline()
+        width, height = (int(v) for v in stream.readline().split())
+    return height, width
+
+
+def _padded(array: np.ndarray, shape: tuple[int, int] | None) -> np.ndarray:
+    """``array`` (H, W, ...) with zeros at the right and bottom up to ``shape`` (0 depth: no surface; K holds)."""
+    if shape is None or array.shape[:2] == tuple(shape):
+        return array
+    out = np.zeros((*shape, *array.shape[2:]), array.dtype)
+    out[:array.shape[0], :array.shape[1]] = array
+    return out
+
+
 def load_view(scan_dir: PathLike, view: int, confidence: str = "final", device: str | torch.device = "cpu",
-              dtype: torch.dtype = torch.float32) -> FusionView:
-    """Read view ``view`` of ``scan_dir`` (layout above) as a :class:`FusionView` on ``device``."""
+              dtype: torch.dtype = torch.float32, pad_to: tuple[int, int] | None = None) -> FusionView:
+    """Read view ``view`` of ``scan_dir`` (layout above) as a :class:`FusionView` on ``device``; ``pad_to`` (H, W)
+    pads the maps and image at the right and bottom (photos of several sizes fused together)."""
     if confidence not in CONFIDENCE_FILES:
         raise ValueError(f"confidence must be one of {sorted(CONFIDENCE_FILES)}, got {confidence!r}")
     paths = view_paths(scan_dir, view)
@@ -117,8 +135,9 @@ def load_view(scan_dir: PathLike, view: int, confidence: str = "final", device: 
     def tensor(a):
         return torch.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
 
-    return FusionView(tensor(np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0)), tensor(conf),
-                      tensor(cam.intrinsic), tensor(cam.extrinsic), torch.as_tensor(image8, device=device))
+    depth = np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0)
+    return FusionView(tensor(_padded(depth, pad_to)), tensor(_padded(conf, pad_to)), tensor(cam.intrinsic),
+                      tensor(cam.extrinsic), torch.as_tensor(_padded(image8, pad_to), device=device))
 
 
 class _ViewCache(Mapping):
@@ -164,7 +183,11 @@ def fuse_scan(scan_dir: PathLike, fusion: ConsistencyFusion, output_ply: PathLik
         wanted = {int(v) for v in views}
         pairs = [p for p in pairs if p[0] in wanted]
     needed = sorted({ref for ref, _ in pairs} | {s for _, sources in pairs for s in sources})
-    loaded = _ViewCache(needed, lambda v: load_view(scan_dir, v, fusion.confidence, device, dtype), cached_views)
+    # views named after photos may differ in size (one camera per photo size): padded to the largest
+    shapes = {_pfm_shape(view_paths(scan_dir, v)["depth"]) for v in needed} if view_stems(scan_dir) else set()
+    pad_to = tuple(map(max, zip(*shapes))) if len(shapes) > 1 else None
+    loaded = _ViewCache(needed, lambda v: load_view(scan_dir, v, fusion.confidence, device, dtype, pad_to),
+                        cached_views)
     cloud = fusion.fuse_views(loaded, pairs)
     write_ply(output_ply, cloud.points, cloud.colors)
     record = {"ply": str(output_ply), "scan_dir": str(scan_dir), "points": int(len(cloud.points)),
