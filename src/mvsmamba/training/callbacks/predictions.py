@@ -4,6 +4,7 @@
 Per scan folder under ``output_dir``: ``depth_est/{ref:08d}.pfm`` (depth, scene units) and ``.png`` (colour map with
 a colour bar), ``confidence/{ref:08d}.pfm`` (final stage) and ``_stage1..3.pfm`` (earlier stages at full size, for
 Tanks' confidence product) and ``.png``, ``cams/{ref:08d}_cam.txt`` (K at the depth map's resolution),
+``confidence/{ref:08d}_ranking.pfm`` (the network's ranking confidence, which the photo data sets' fusion reads),
 ``images/{ref:08d}.jpg`` (the network's input image: the points' colours), and ``depth_est/{ref:08d}.json``, the
 view's record: the producer's id and, where there is ground truth, the view's depth-error sums. It is written last,
 so a view is complete exactly when its record names the current producer. :func:`write_scan_pairs` adds
@@ -20,6 +21,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
+import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -36,6 +39,7 @@ from mvsmamba.utils.atomic import atomic_path
 #: the four stages' confidence files, coarsest first (the last stage's has no suffix)
 STAGE_SUFFIXES = CONFIDENCE_FILES["stage_product"]
 PRODUCER_FILE = "producer.json"
+log = logging.getLogger(__name__)
 
 
 def weights_digest(module: torch.nn.Module) -> str:
@@ -73,7 +77,8 @@ def is_written(scan_dir: str | Path, ref: int, producer: str | None = None, png:
     """Whether view ``ref`` is complete: the files fusion needs (and the PNGs when ``png``), and, given
     ``producer``, a record naming that producer."""
     paths = view_paths(scan_dir, ref)
-    needed = ("depth", "confidence", "cam", "image") + (("depth_png", "confidence_png") if png else ())
+    needed = ("depth", "confidence", "ranking_confidence", "cam", "image") + \
+        (("depth_png", "confidence_png") if png else ())
     if not all(paths[k].is_file() for k in needed):
         return False
     if producer is None:
@@ -122,7 +127,8 @@ class PredictionWriter(Callback):
 
     png: also write colour-mapped PNGs of depth and confidence (with colour bars). producer: the id of what
     produces the maps (:func:`claim_output_dir`). thresholds: the precision thresholds of the per-view sums.
-    ``written``: {scan: set of reference ids} written by this run.
+    ``written``: {scan: set of reference ids} written by this run; ``seconds``: the test loop's wall time. Views
+    named after photos log a line each (``depth 3/10: IMG_5``), for the log file where no progress bar shows.
     """
 
     def __init__(self, output_dir: str | Path, png: bool = True, producer: str = "",
@@ -132,17 +138,24 @@ class PredictionWriter(Callback):
         self.producer = producer
         self.thresholds = tuple(thresholds)
         self.written: dict[str, set[int]] = {}
+        self.seconds: float | None = None
+        self._start = 0.0
 
     def scan_dir(self, scan: str) -> Path:
         return self.output_dir / scan
 
     def on_test_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self.written = {}
+        self.written, self._start = {}, time.perf_counter()
+
+    def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.seconds = time.perf_counter() - self._start
 
     def on_test_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: dict,
                           batch_idx: int, dataloader_idx: int = 0) -> None:
         depth = outputs["depth"].detach().float().cpu()
         stages = outputs["confidence_stages"].detach().float().cpu().numpy()
+        ranking = outputs.get("ranking_confidence")
+        ranking = ranking.detach().float().cpu().numpy() if ranking is not None else None
         extrinsics = batch["proj_matrices"]["stage4"][:, 0, 0].double().cpu().numpy()
         intrinsics = batch["proj_matrices"]["stage4"][:, 0, 1, :3, :3].double().cpu().numpy()
         ranges = batch["depth_values"].double().cpu().numpy()
@@ -151,12 +164,18 @@ class PredictionWriter(Callback):
             scan_dir, ref = self.scan_dir(scan), int(ref)
             if "image_name" in batch:  # named after the photo, before any of its files is written
                 write_view_stems(scan_dir, {ref: photo_stem(batch["image_name"][i])})
+                done = sum(map(len, self.written.values())) + 1
+                total = int(sum(trainer.num_test_batches)) * len(batch["scan"])
+                log.info("depth %d/%d: %s (%.1f s)", done, total, batch["image_name"][i],
+                         time.perf_counter() - self._start)
             h, w = (int(v) for v in batch["image_size"][i]) if "image_size" in batch else depth.shape[1:]
             view_depth, view_stages = depth[i, :h, :w].numpy(), stages[i, :, :h, :w]
             paths = view_paths(scan_dir, ref)
             write_pfm(paths["depth"], view_depth)
             for suffix, confidence in zip(STAGE_SUFFIXES, view_stages):
                 write_pfm(confidence_path(scan_dir, ref, suffix), confidence)
+            if ranking is not None:  # what the photo data sets' fusion reads (CONFIDENCE_FILES["ranking"])
+                write_pfm(paths["ranking_confidence"], ranking[i, :h, :w])
             lo, hi = float(ranges[i, 0]), float(ranges[i, -1])
             write_cam_file(paths["cam"], Camera(extrinsics[i], intrinsics[i], lo, (hi - lo) / 192, 192, hi))
             write_image(paths["image"], images[i, :h, :w])
