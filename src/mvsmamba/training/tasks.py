@@ -19,13 +19,13 @@ import lightning as L
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
 from lightning.pytorch.utilities.exceptions import SIGTERMException
-from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
 from rich.table import Table
 
 from mvsmamba.checkpoints import CheckpointError, find_resume_checkpoint
-from mvsmamba.checkpoints.records import (RECORD_KEY, apply_recorded_options, apply_to_config, describe_network,
-                                          make_record, network_config, network_of, recorded_data)
+from mvsmamba.checkpoints.records import (RECORD_KEY, apply_to_config, describe_network, make_record, network_config,
+                                          network_of)
 from mvsmamba.data import MVSDataError
 from mvsmamba.runs import launch_mode, run_record
 from mvsmamba.training import extras
@@ -232,16 +232,9 @@ def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dic
               "seed": cfg.get("seed"), "params": n_params, "metrics": results, "efficiency": efficiency or {},
               "cpu_threads": torch.get_num_threads(), **extra}
     path = Path(cfg.paths.output_dir) / "results.json"
-    _write_json(path, record)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2, default=str))
     return path
-
-
-def _write_json(path: Path, record: dict) -> None:
-    """Atomically (the report never reads half a file), and a full disk's error names ``path``."""
-    from mvsmamba.utils.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(record, indent=2, default=str))
 
 
 def _start_run(cfg: DictConfig) -> dict:
@@ -249,7 +242,7 @@ def _start_run(cfg: DictConfig) -> dict:
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     record = run_record(cfg)
-    _write_json(output_dir / "run_info.json", record)
+    (output_dir / "run_info.json").write_text(json.dumps(record, indent=2, default=str))
     return record
 
 
@@ -275,17 +268,16 @@ def shipped_checkpoint(path: Any) -> Any:
 def starting_point(cfg: DictConfig, model: L.LightningModule, ckpt_path: str | None) -> None:
     """Check the checkpoint a run resumes (``ckpt_path``), or load the weights it starts from (``init_from``),
     against the run's own network, and record which in the module's record."""
-    from mvsmamba.checkpoints import check_resumable, load_checkpoint_weights, read_checkpoint
+    from mvsmamba.checkpoints import check_resumable, load_checkpoint_weights
 
-    if ckpt_path is not None:  # checked here (digest included); Lightning reads the file again to resume it
+    if ckpt_path is not None:
         theirs = check_resumable(ckpt_path, model.net, network_config(cfg))
         model.record["run"]["resumed_from"] = str(ckpt_path)
         log.info("resuming %s (written by %s)", ckpt_path, (theirs.get("run") or {}).get("output_dir", "an older run"))
     elif cfg.get("init_from"):
         init_from = shipped_checkpoint(cfg.init_from)
-        checkpoint = read_checkpoint(init_from, allow_pickle=True)  # read (and its digest checked) once
-        check_resumable(init_from, model.net, network_config(cfg), needs_training_state=False, checkpoint=checkpoint)
-        load_checkpoint_weights(model, checkpoint, origin=str(init_from))
+        check_resumable(init_from, model.net, network_config(cfg), needs_training_state=False)
+        load_checkpoint_weights(model, init_from)
         model.record["run"]["initialised_from"] = str(init_from)
         log.info("starting from the weights of %s (fresh optimizer and schedule)", init_from)
 
@@ -326,10 +318,7 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
         print_metrics(results, f"depth metrics ({n_params:,} parameters)")
         write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
                       scenes={split: values for split, values in scenes.items() if values},
-                      skipped_steps=model.skipped_steps,
-                      # training samples left out: by the file check before the first step, and while training
-                      bad_samples=datamodule.file_check.get("left_out", {}).get("train", 0) + model.bad_samples,
-                      data_check=datamodule.file_check or None,
+                      skipped_steps=model.skipped_steps, bad_samples=model.bad_samples,
                       input=(model.record or {}).get("input"),
                       run={"git_commit": run.get("git_commit"), "git_dirty": run.get("git_dirty"),
                            "devices": run.get("devices"), "epochs": trainer.current_epoch,
@@ -433,93 +422,26 @@ def point_cloud_metrics(cfg: DictConfig, points: Path, scans: list[str]) -> dict
     return results
 
 
-def _override_keys(overrides: list[str]) -> list[str]:
-    """The config keys command-line overrides set or delete ('data', 'data.root', 'fusion.min_sources')."""
-    return [o.lstrip("+~").split("=", 1)[0].split("@", 1)[0] for o in overrides]
-
-
-def _default_choice(group: str) -> str | None:
-    """The option of ``group`` the entry point's own config file chooses (eval.yaml: ``data: synthetic``)."""
-    hydra_cfg = HydraConfig.get()
-    source = next((s for s in hydra_cfg.runtime.config_sources if s.provider == "main" and s.schema == "file"), None)
-    path = Path(source.path) / f"{hydra_cfg.job.config_name}.yaml" if source is not None else None
-    if path is None or not path.is_file():
-        return None
-    defaults = OmegaConf.load(path).get("defaults") or []
-    return next((entry[group] for entry in defaults if OmegaConf.is_dict(entry) and group in entry), None)
-
-
-def _compose(overrides: list[str]) -> DictConfig:
-    """The entry point's config composed again with ``overrides`` (its hydra node included)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    name = HydraConfig.get().job.config_name
-    if GlobalHydra.instance().is_initialized():
-        return compose(config_name=name, overrides=overrides, return_hydra_config=True)
-    source = next(s for s in HydraConfig.get().runtime.config_sources if s.provider == "main")
-    with initialize_config_dir(config_dir=source.path, version_base="1.3"):  # a config composed outside an app
-        return compose(config_name=name, overrides=overrides, return_hydra_config=True)
-
-
-def choose_data(cfg: DictConfig, record: dict, origin: str) -> str:
-    """Evaluate on the data ``origin`` was trained on (its data group, and the data options it ran with) unless
-    this run chose one (``data=``, or a config that sets it: ``debug=tiny``, ``experiment=...``); the keys given
-    on the command line (``data.root=...``) apply to the recorded data. Returns where the data comes from, for the
-    log line and results.json."""
-    choice, options = recorded_data(record)
-    chosen = HydraConfig.get().runtime.choices.get("data") if HydraConfig.initialized() else None
-    overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
-    keys = _override_keys(overrides)
-    if choice is None or chosen is None or "data" in keys or chosen != _default_choice("data"):
-        source = (f"given; {origin} was trained on {choice}" if choice not in (None, chosen)
-                  else "given, as the checkpoint records" if choice is not None else f"{origin} records no data")
-        log.info("data: %s (%s)", chosen, source)
-        return f"{chosen} ({source})"
-    try:
-        composed = _compose([*overrides, f"data={choice}"])
-    except Exception as error:  # noqa: BLE001 - Hydra raises several kinds for a group option it cannot find
-        raise CheckpointError(f"{origin} was trained on data={choice}, which this version cannot compose "
-                              f"({str(error).splitlines()[0]}): choose the data with data=...") from None
-    with open_dict(cfg):
-        cfg.data, cfg.fusion = composed.data, composed.fusion
-    kept = [k[len("data."):] for k in keys if k.startswith("data.")]
-    changed = apply_recorded_options(cfg.data, options, kept)
-    choices = HydraConfig.get().runtime.choices
-    with read_write(choices):  # results.json, run_info.json and messages name the data evaluated
-        choices.data, choices.fusion = choice, composed.hydra.runtime.choices.fusion
-    source = "recorded in the checkpoint" + (f", with its {', '.join(changed)}" if changed else "")
-    log.info("data: %s (%s; data=... to choose another)", choice, source)
-    missing = sorted(OmegaConf.missing_keys(cfg.data))  # the recorded data may need a folder named (data.root)
-    if missing:
-        raise MVSDataError(_missing_value_message(cfg, f"data.{missing[0]}"))
-    return f"{choice} ({source})"
-
-
-def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None, str | None]:
-    """The checkpoint to evaluate (path, its contents when native, and where the data comes from: see
-    :func:`choose_data`); a native checkpoint's recorded network replaces the configured one in ``cfg`` (explicit
-    overrides that contradict it are an error), and its recorded data the default data."""
+def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None]:
+    """The checkpoint to evaluate (path, and its contents when native); a native checkpoint's recorded network
+    replaces the configured one in ``cfg`` (explicit overrides that contradict it are an error)."""
     from mvsmamba.checkpoints import read_checkpoint
 
     ckpt_path = cfg.get("ckpt_path")
     if ckpt_path == "last":
         raise CheckpointError("ckpt_path=last resumes a training run of the same experiment; eval.py takes the "
                               "checkpoint file to evaluate (e.g. logs/train/runs/<run>/checkpoints/last.ckpt)")
-    if ckpt_path is None:
-        return None, None, None
-    if cfg.get("ckpt_format", "native") != "native":
-        return ckpt_path, None, choose_data(cfg, {}, str(ckpt_path))
+    if ckpt_path is None or cfg.get("ckpt_format", "native") != "native":
+        return ckpt_path, None
     ckpt_path = shipped_checkpoint(ckpt_path)
     checkpoint = read_checkpoint(ckpt_path, allow_pickle=True)
-    record = dict(checkpoint.get(RECORD_KEY) or {})
     network = network_of(checkpoint)
     if network is None:
         log.warning("%s records no network (an older checkpoint): building the configured one", ckpt_path)
-        return ckpt_path, checkpoint, choose_data(cfg, record, str(ckpt_path))
+        return ckpt_path, checkpoint
     overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    record = dict(checkpoint.get(RECORD_KEY) or {})
     apply_to_config(cfg, network, overrides, str(ckpt_path), record.get("choices"))
-    data = choose_data(cfg, record, str(ckpt_path))
     trained = record.get("input") or {}
     eval_views = cfg.data.get("eval_n_views") or cfg.data.get("n_views")
     log.info("built the network %s records: %s%s", ckpt_path, describe_network(network, record.get("choices")),
@@ -527,7 +449,7 @@ def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None, str 
     if trained and eval_views and int(eval_views) != int(trained["n_views"]):
         log.warning("evaluating with %d views; %s was trained with %d", int(eval_views), ckpt_path,
                     int(trained["n_views"]))
-    return ckpt_path, checkpoint, data
+    return ckpt_path, checkpoint
 
 
 def _producer(cfg: DictConfig, model: L.LightningModule) -> dict[str, Any]:
@@ -537,7 +459,7 @@ def _producer(cfg: DictConfig, model: L.LightningModule) -> dict[str, Any]:
     data = OmegaConf.to_container(cfg.data, resolve=True)
     # what only training reads (the data seed drives training draws: test samples are deterministic)
     for key in ("batch_size", "eval_batch_size", "num_workers", "train_scans", "val_scans", "train_options",
-                "train_samples_per_epoch", "skip_bad_samples", "check_files", "seed"):
+                "train_samples_per_epoch", "skip_bad_samples", "seed"):
         data.pop(key, None)
     return {"weights": weights_digest(model.net), "network": network_config(cfg), "data": data,
             "checkpoint_format": cfg.get("ckpt_format", "native")}
@@ -597,8 +519,8 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     from mvsmamba.checkpoints import load_checkpoint_weights
     from mvsmamba.utils.locks import FolderBusyError, acquire
 
-    ckpt_path, checkpoint, data = _load_for_evaluation(cfg)
-    run = _start_run(cfg)  # after the checkpoint chose the network and the data: run_info.json records those
+    run = _start_run(cfg)
+    ckpt_path, checkpoint = _load_for_evaluation(cfg)
     datamodule, model, trainer = build(cfg, run)
     if ckpt_path is not None:
         load_checkpoint_weights(model, checkpoint if checkpoint is not None else ckpt_path,
@@ -606,8 +528,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     else:
         log.warning("ckpt_path=null: evaluating an untrained network")
     output_dir = Path(cfg.eval.get("output_dir") or cfg.paths.output_dir)
-    record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native"),
-                              "data": data}
+    record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native")}
     thresholds = next((c.thresholds for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), (1, 2, 4))
     if not cfg.eval.get("outputs", True):
         trainer.test(model, datamodule=datamodule, verbose=False)
