@@ -1,5 +1,6 @@
 """The transfer generator (data=synthetic_transfer): geometry through the BlendedMVS reader, view consistency,
 what each setting draws from, determinism and caching, and its data set's one-sample batches."""
+import hashlib
 import json
 
 import numpy as np
@@ -13,7 +14,9 @@ from mvsmamba.data.synthetic.transfer import (
     HELDOUT_PHOTOS,
     SETTINGS,
     TRAIN_PHOTOS,
+    ShadowMap,
     SyntheticTransfer,
+    _depth_span,
     generate_transfer,
     make_transfer_scene,
     photo_files,
@@ -197,3 +200,74 @@ def test_data_module_refuses_batches_of_mixed_sizes(compose_config):
     datamodule.prepare_data()
     with pytest.raises(MVSDataError, match="data.batch_size=1"):
         datamodule.setup("fit")
+
+
+# ------------------------------------------------------------------ cameras clear of objects (camera_clearance)
+
+#: the sizes of conf/data/synthetic_transfer.yaml, which the shipped checkpoint's data was generated with
+RECIPE_SIZES = ((128, 192), (192, 128), (128, 256), (128, 128))
+#: SHA-256 over heldout_0027's files (relative path, then bytes, in sorted order) as the generator wrote them before
+#: camera_clearance existed (commit 8139649; equal to the files of the shipped network's test data)
+HELDOUT_0027_DIGEST = "0f0d9638196c423eb8b1180da85b1dd864e2b744460880b47a70e41a14abecd3"
+
+
+def _folder_digest(root, scene):
+    digest = hashlib.sha256()
+    for path in sorted((root / scene).rglob("*")):
+        if path.is_file():
+            digest.update(path.relative_to(root).as_posix().encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _view_spans(world):
+    """(nearest, farthest) depth of each view of ``world`` at its image size."""
+    return [_depth_span(world.scene, cam, *world.image_size) for cam in world.cameras]
+
+
+def test_without_clearance_the_scenes_are_those_of_the_shipped_data(tmp_path):
+    root = generate_transfer(tmp_path, ["heldout_0027"], RECIPE_SIZES, workers=1)
+    assert _folder_digest(root, "heldout_0027") == HELDOUT_0027_DIGEST
+    manifest = json.loads((root / "synthetic_transfer.json").read_text())
+    assert "camera_clearance" not in manifest  # version-1 manifests and folder names are unchanged
+    assert SyntheticTransfer(SIZES, camera_clearance=0.5).folder(tmp_path, SCENES) != \
+        SyntheticTransfer(SIZES).folder(tmp_path, SCENES)
+
+
+def _check_clearance(names, clearance=0.5, sizes=((64, 96), (96, 64), (64, 128))):
+    """Every source view of each scene: nearest surface at least ``clearance`` times the reference's, far/near at
+    most the reference's / ``clearance``; returns the rigs seen and the largest far/near of any view."""
+    rigs, worst = set(), 0.0
+    for name in names:
+        world = make_transfer_scene(name, 0, sizes, 8, camera_clearance=clearance)
+        (near0, far0), *sources = spans = _view_spans(world)
+        rigs.add(world.rig)
+        for near, far in sources:
+            assert near >= clearance * near0 and far / near <= far0 / near0 / clearance, name
+        worst = max(worst, max(far / near for near, far in spans))
+    return rigs, worst
+
+
+def test_clearance_keeps_cameras_clear_of_objects(monkeypatch):
+    """Without clearance heldout_0027's stereo rig stands a camera next to a surface (a view spanning about
+    3,000x); with it every view's depth range is bounded by the reference's, deterministically."""
+    monkeypatch.setattr(ShadowMap, "render", classmethod(lambda cls, *args: None))  # lighting: not needed here
+    old = make_transfer_scene("heldout_0027", 0, RECIPE_SIZES, 8)
+    assert max(far / near for near, far in _view_spans(old)) > 1000
+    new = make_transfer_scene("heldout_0027", 0, RECIPE_SIZES, 8, camera_clearance=0.5)
+    assert max(far / near for near, far in _view_spans(new)) < 60
+    again = make_transfer_scene("heldout_0027", 0, RECIPE_SIZES, 8, camera_clearance=0.5)
+    assert all(np.array_equal(a.extrinsic, b.extrinsic) for a, b in zip(new.cameras, again.cameras))
+    # at the recipe's sizes without clearance: heldout_0021 (stereo) has a view at 65x, 0023 (free) 39x; 0012: orbit
+    rigs, worst = _check_clearance(["heldout_0021", "heldout_0023", "heldout_0012"])
+    assert rigs == {"stereo", "orbit", "free"} and worst < 60
+    with pytest.raises(MVSDataError, match="camera_clearance"):
+        make_transfer_scene("heldout_0027", 0, RECIPE_SIZES, 8, camera_clearance=1.5)
+
+
+@pytest.mark.slow
+def test_clearance_bounds_every_views_depth_range_over_40_scenes(monkeypatch):
+    """The 24 held-out test scenes (all three rigs) and 16 training scenes (about 45 s)."""
+    monkeypatch.setattr(ShadowMap, "render", classmethod(lambda cls, *args: None))
+    rigs, worst = _check_clearance(scene_names("heldout", 24, 12) + scene_names("train", 16))
+    assert rigs == {"stereo", "orbit", "free"} and worst < 60

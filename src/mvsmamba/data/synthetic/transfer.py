@@ -267,6 +267,7 @@ class TransferScene:
     cameras: list[ViewCamera]
     image_size: tuple[int, int]
     shadow: ShadowMap
+    rig: str = ""                   # the rig the cameras stand in (RIGS: "stereo", "orbit", "free")
 
 
 def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
@@ -314,20 +315,57 @@ def _free_pose(rng, i, n_views, baseline, target):
 RIGS = {"stereo": _stereo_pose, "orbit": _orbit_pose, "free": _free_pose}
 
 
-def _cameras(rng: np.random.Generator, setting: Setting, n_views: int, K: np.ndarray, z_median: float
-             ) -> list[ViewCamera]:
-    """View 0 at the origin looking down +z (y down); the others by the rig, at the drawn baseline."""
+def _depth_span(scene: Scene, cam: ViewCamera, height: int, width: int) -> tuple[float, float] | None:
+    """(nearest, farthest) z-depth that ``cam`` sees at full resolution, None when it sees no surface."""
+    depth = scene.raycast(cam.K, cam.extrinsic, height, width)[0]
+    seen = depth[np.isfinite(depth) & (depth > 0)]
+    return (float(seen.min()), float(seen.max())) if seen.size else None
+
+
+class ClearView:
+    """Accepts a source camera that keeps clear of the surfaces: its nearest surface at least ``clearance`` times
+    the reference's nearest and its far/near at most the reference's far/near divided by ``clearance``, so every
+    view's depth range stays within a bound of the reference's (a camera next to an object spans 1000s x)."""
+
+    def __init__(self, scene: Scene, reference: ViewCamera, image_size: tuple[int, int], clearance: float):
+        self.scene, self.image_size, self.clearance = scene, image_size, float(clearance)
+        near, far = _depth_span(scene, reference, *image_size)
+        self.min_near, self.max_ratio = self.clearance * near, far / near / self.clearance
+
+    def __call__(self, cam: ViewCamera) -> bool:
+        span = _depth_span(self.scene, cam, *self.image_size)
+        return span is not None and span[0] >= self.min_near and span[1] / span[0] <= self.max_ratio
+
+
+#: a rejected pose is redrawn at this fraction of the previous baseline (towards the reference's clear position)
+CLEARANCE_SHRINK = 0.8
+CLEARANCE_TRIES = 16
+
+
+def _cameras(rng: np.random.Generator, setting: Setting, n_views: int, K: np.ndarray, z_median: float,
+             clear: Callable[[ViewCamera], bool] | None = None) -> tuple[str, list[ViewCamera]]:
+    """The rig's name and its cameras: view 0 at the origin looking down +z (y down); the others by the rig, at the
+    drawn baseline. ``clear``: a test a source camera must pass, else its pose is redrawn (from the same rng) at a
+    shrinking baseline; None draws each pose once (the scenes of the shipped checkpoint's data)."""
     low, high = setting.baselines[int(rng.integers(len(setting.baselines)))]
     baseline = _log_uniform(rng, low, high) * z_median
-    pose = RIGS[setting.rigs[int(rng.integers(len(setting.rigs)))]]
+    rig = setting.rigs[int(rng.integers(len(setting.rigs)))]
+    pose = RIGS[rig]
     target = np.array([0.0, 0.0, z_median])
     cams = [ViewCamera(K.copy(), np.eye(4))]
     for i in range(1, n_views):
-        E = pose(rng, i, n_views, baseline, target)
-        Kv = K.copy()
-        Kv[:2, :2] *= 1.0 + rng.uniform(-0.01, 0.01)  # slight zoom differences
-        cams.append(ViewCamera(Kv, E))
-    return cams
+        for attempt in range(CLEARANCE_TRIES if clear is not None else 1):
+            E = pose(rng, i, n_views, baseline * CLEARANCE_SHRINK ** attempt, target)
+            Kv = K.copy()
+            Kv[:2, :2] *= 1.0 + rng.uniform(-0.01, 0.01)  # slight zoom differences
+            cam = ViewCamera(Kv, E)
+            if clear is None or clear(cam):
+                break
+        else:
+            raise MVSDataError(f"no pose of view {i} of the {rig} rig keeps clear of the surfaces in "
+                               f"{CLEARANCE_TRIES} draws")
+        cams.append(cam)
+    return rig, cams
 
 
 def _material(rng: np.random.Generator) -> Material:
@@ -379,8 +417,15 @@ def _unproject(K: np.ndarray, u: float, v: float, z: float) -> np.ndarray:
     return z * np.linalg.solve(K, np.array([u, v, 1.0]))
 
 
-def make_transfer_scene(name: str, seed: int, image_sizes: Sequence[Sequence[int]], n_views: int) -> TransferScene:
-    """The scene ``name`` (``<setting>_<index>``) of data set ``seed``: geometry, light and cameras."""
+def make_transfer_scene(name: str, seed: int, image_sizes: Sequence[Sequence[int]], n_views: int,
+                        camera_clearance: float = 0.0) -> TransferScene:
+    """The scene ``name`` (``<setting>_<index>``) of data set ``seed``: geometry, light and cameras.
+
+    ``camera_clearance`` in (0, 1] keeps every source camera clear of the surfaces (:class:`ClearView`: each view's
+    depth range within a bound of the reference's); 0 draws the poses as version 1 did, the same scenes bit for bit
+    (the data the shipped checkpoint was trained on)."""
+    if not 0.0 <= camera_clearance <= 1.0:
+        raise MVSDataError(f"camera_clearance must be within [0, 1] (0 = off), got {camera_clearance}")
     setting = SETTINGS[setting_name(name)]
     rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(name.encode()), 0x5CE]))
     height, width = (int(s) for s in image_sizes[int(rng.integers(len(image_sizes)))])
@@ -429,12 +474,13 @@ def make_transfer_scene(name: str, seed: int, image_sizes: Sequence[Sequence[int
 
     scene = Scene(prims, seed, np.zeros((1, 3)), np.ones(1), np.zeros(1), 1.0,
                   transfer_textures(setting_name(name), seed))
-    cameras = _cameras(rng, setting, n_views, K, z_median)
+    clear = ClearView(scene, ViewCamera(K, np.eye(4)), (height, width), camera_clearance) if camera_clearance else None
+    rig, cameras = _cameras(rng, setting, n_views, K, z_median, clear)
     light = np.array([rng.uniform(-1, 1), rng.uniform(-1.0, 0.2), rng.uniform(-0.4, 0.6)]) * z_median
     colour = rng.uniform(0.85, 1.15, 3)
     shadow = ShadowMap.render(scene, light, np.array([0.0, 0.0, z_median]))
     return TransferScene(scene, materials, light, colour / colour.mean(), float(rng.uniform(0.1, 0.5)), cameras,
-                         (height, width), shadow)
+                         (height, width), shadow, rig)
 
 
 # ------------------------------------------------------------------------------------------- shading
@@ -529,12 +575,15 @@ def apply_sensor(radiance: np.ndarray, rng: np.random.Generator) -> tuple[np.nda
 # ----------------------------------------------------------------------------------------- generation
 
 
-def _params(scenes, image_sizes, n_views, n_sources, seed, specular, sensor) -> dict:
+def _params(scenes, image_sizes, n_views, n_sources, seed, specular, sensor, camera_clearance=0.0) -> dict:
     settings = sorted({setting_name(s) for s in scenes})
-    return {"version": TRANSFER_VERSION, "scenes": [str(s) for s in scenes],
-            "image_sizes": [[int(h), int(w)] for h, w in image_sizes], "n_views": int(n_views),
-            "n_sources": int(n_sources), "seed": int(seed), "specular": bool(specular), "sensor": bool(sensor),
-            "photos": {name: list(SETTINGS[name].photos) for name in settings}}
+    params = {"version": TRANSFER_VERSION, "scenes": [str(s) for s in scenes],
+              "image_sizes": [[int(h), int(w)] for h, w in image_sizes], "n_views": int(n_views),
+              "n_sources": int(n_sources), "seed": int(seed), "specular": bool(specular), "sensor": bool(sensor),
+              "photos": {name: list(SETTINGS[name].photos) for name in settings}}
+    if camera_clearance:  # recorded only when on: version-1 folders keep their manifests and names
+        params["camera_clearance"] = float(camera_clearance)
+    return params
 
 
 def _holds(manifest: dict | None, params: dict) -> bool:
@@ -554,9 +603,9 @@ def _depth_line(rng: np.random.Generator, depth: np.ndarray, path: Path) -> tupl
 
 
 def write_scene(root: Path, name: str, seed: int, image_sizes, n_views: int, n_sources: int, specular: bool,
-                sensor: bool) -> None:
+                sensor: bool, camera_clearance: float = 0.0) -> None:
     """Render scene ``name`` into ``root/name`` in the BlendedMVS layout."""
-    world = make_transfer_scene(name, seed, image_sizes, n_views)
+    world = make_transfer_scene(name, seed, image_sizes, n_views, camera_clearance)
     rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(name.encode()), 0x5E5]))
     depths = []
     for vid, cam in enumerate(world.cameras):
@@ -575,11 +624,12 @@ def write_scene(root: Path, name: str, seed: int, image_sizes, n_views: int, n_s
 
 def generate_transfer(root: str | Path, scenes: Sequence[str], image_sizes=((128, 192),), n_views: int = 8,
                       n_sources: int = 7, seed: int = 0, specular: bool = True, sensor: bool = True,
-                      workers: int | None = None) -> Path:
+                      workers: int | None = None, camera_clearance: float = 0.0) -> Path:
     """Write ``scenes`` under ``root`` (skipping scenes already complete) and the manifest last; returns ``root``.
 
     A folder whose manifest records other parameters is an error (:class:`SyntheticTransfer` keys folders by
     parameters, so that does not happen through it). ``workers``: threads (default: every core).
+    ``camera_clearance``: see :func:`make_transfer_scene` (0: version-1 scenes).
     """
     root = Path(root)
     for h, w in image_sizes:
@@ -587,7 +637,7 @@ def generate_transfer(root: str | Path, scenes: Sequence[str], image_sizes=((128
             raise ValueError(f"image size {w}x{h} (WxH) is not a multiple of {SIZE_MULTIPLE}")
     if n_views < 2 or n_sources < 1:
         raise ValueError(f"need n_views >= 2 and n_sources >= 1, got {n_views}, {n_sources}")
-    params = _params(scenes, image_sizes, n_views, n_sources, seed, specular, sensor)
+    params = _params(scenes, image_sizes, n_views, n_sources, seed, specular, sensor, camera_clearance)
     manifest = root / MANIFEST
     if manifest.is_file():
         if json.loads(manifest.read_text()) == params:
@@ -598,7 +648,7 @@ def generate_transfer(root: str | Path, scenes: Sequence[str], image_sizes=((128
     def one(name: str) -> None:
         done = root / name / "cams" / "pair.txt"  # written last: the scene is complete
         if not done.is_file():
-            write_scene(root, name, seed, image_sizes, n_views, n_sources, specular, sensor)
+            write_scene(root, name, seed, image_sizes, n_views, n_sources, specular, sensor, camera_clearance)
 
     if workers is None:
         workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -614,13 +664,15 @@ class SyntheticTransfer:
     parameters and scenes (``transfer-8v-seed0-<hash>``), :meth:`__call__` generates what is missing there."""
 
     def __init__(self, image_sizes=((128, 192),), n_views: int = 8, n_sources: int = 7, seed: int = 0,
-                 specular: bool = True, sensor: bool = True):
+                 specular: bool = True, sensor: bool = True, camera_clearance: float = 0.0):
         self.image_sizes = [(int(h), int(w)) for h, w in image_sizes]
         self.n_views, self.n_sources, self.seed = int(n_views), int(n_sources), int(seed)
         self.specular, self.sensor = bool(specular), bool(sensor)
+        self.camera_clearance = float(camera_clearance)
 
     def params(self, scenes) -> dict:
-        return _params(scenes, self.image_sizes, self.n_views, self.n_sources, self.seed, self.specular, self.sensor)
+        return _params(scenes, self.image_sizes, self.n_views, self.n_sources, self.seed, self.specular, self.sensor,
+                       self.camera_clearance)
 
     def folder(self, parent: str | Path, scenes) -> Path:
         """The folder of these parameters and scenes; a complete folder of the same parameters that holds every
@@ -641,4 +693,4 @@ class SyntheticTransfer:
 
     def __call__(self, parent: str | Path, scans) -> Path:
         return generate_transfer(self.folder(parent, scans), scans, self.image_sizes, self.n_views, self.n_sources,
-                                 self.seed, self.specular, self.sensor)
+                                 self.seed, self.specular, self.sensor, camera_clearance=self.camera_clearance)
