@@ -224,8 +224,8 @@ def test_auto_backend_on_cpu_is_the_kernel_and_backends_are_listed():
 
 
 def test_unknown_backend_lists_the_valid_ones():
-    with pytest.raises(ValueError, match="unknown backend 'triton'.*reference.*chunked.*cpu.*cuda"):
-        selective_scan(**make_inputs(length=5), backend="triton")
+    with pytest.raises(ValueError, match="unknown backend 'pallas'.*reference.*chunked.*cpu.*triton.*cuda"):
+        selective_scan(**make_inputs(length=5), backend="pallas")
 
 
 def test_cuda_backend_refuses_cpu_tensors_or_missing_kernel():

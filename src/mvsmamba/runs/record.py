@@ -34,16 +34,20 @@ def _cpu_model() -> str:
 
 
 def environment() -> dict[str, Any]:
-    """What produced a run: git commit (and whether the tree was dirty), versions, device, CPU threads."""
+    """What produced a run: git commit (and whether the tree was dirty), versions, device, CPU threads, and the
+    selective-scan backend that ``scan_backend=auto`` takes on each device here (``auto_backend_choices``)."""
     import lightning
     import torch
+
+    from mvsmamba.ssm.selective_scan import auto_backend_choices
 
     status = _git("status", "--porcelain")
     return {"git_commit": _git("rev-parse", "HEAD"), "git_dirty": bool(status) if status is not None else None,
             "python": platform.python_version(), "platform": platform.platform(), "torch": str(torch.__version__),
             "lightning": lightning.__version__, "cuda": torch.version.cuda if torch.cuda.is_available() else None,
             "devices": torch.cuda.get_device_name(0) if torch.cuda.is_available() else _cpu_model(),
-            "cpu_threads": torch.get_num_threads(), "cpu_count": os.cpu_count()}
+            "cpu_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+            "scan_backend": auto_backend_choices()}
 
 
 def launch_mode() -> str:

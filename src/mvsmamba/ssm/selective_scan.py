@@ -13,33 +13,45 @@ With ``delta = softplus(delta + delta_bias)`` (bias and softplus optional), for 
     y_t = sum_n C_t[n] * h_t[n] + D[d] * u_t,                            y *= silu(z) if z is given
 
 Backends: ``"reference"`` (a sequential loop over L, the test oracle), ``"chunked"`` (fast pure PyTorch, any
-device), ``"cpu"`` (a fused C++ kernel for CPU tensors, compiled on first use; see :mod:`mvsmamba.ssm.cpu_kernel`)
-and ``"cuda"`` (mamba-ssm's fused kernel); ``"auto"`` takes ``"cuda"`` for CUDA tensors when mamba-ssm imports,
-``"cpu"`` for CPU tensors when the C++ kernel builds, and ``"chunked"`` otherwise.
+device), ``"cpu"`` (a fused C++ kernel for CPU tensors, compiled on first use; see :mod:`mvsmamba.ssm.cpu_kernel`),
+``"triton"`` (Triton programs for CUDA tensors, interpreted on the CPU where no GPU is; see
+:mod:`mvsmamba.ssm.triton_kernel`) and ``"cuda"`` (mamba-ssm's fused kernel). ``"auto"`` takes, for CUDA tensors,
+``"cuda"`` when mamba-ssm imports, else ``"triton"``, else ``"chunked"``; for CPU tensors ``"cpu"`` (which falls back
+to ``"chunked"`` without its compiler). ``MVSMAMBA_SCAN_BACKEND=<backend>`` makes ``"auto"`` take that one; each
+choice is logged once per process (:func:`auto_backend_choices` says what it is, for the run's record).
 """
 from __future__ import annotations
 
+import logging
 import math
+import os
 from typing import Optional, Union
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from mvsmamba.ssm import _external, cpu_kernel
+from mvsmamba.ssm import _external, cpu_kernel, triton_kernel
 from mvsmamba.ssm.cpu_kernel import ops as kernel_ops
 
 __all__ = [
     "BACKENDS",
+    "FORCE_BACKEND_VARIABLE",
+    "auto_backend_choices",
     "available_backends",
     "default_chunk_length",
     "selective_scan",
     "selective_scan_chunked",
     "selective_scan_cpu",
     "selective_scan_reference",
+    "selective_scan_triton",
 ]
 
-BACKENDS = ("auto", "reference", "chunked", "cpu", "cuda")
+BACKENDS = ("auto", "reference", "chunked", "cpu", "triton", "cuda")
+#: the environment variable that makes "auto" take one backend
+FORCE_BACKEND_VARIABLE = "MVSMAMBA_SCAN_BACKEND"
+
+_log = logging.getLogger(__name__)
 
 ScanOutput = Union[Tensor, tuple[Tensor, Tensor]]
 
@@ -51,15 +63,17 @@ _BACKWARD_BUFFER_ELEMENTS_ACCELERATOR = 1 << 28
 
 
 def available_backends() -> list[str]:
-    """The concrete backends usable in this process ("cpu" when the C++ kernel builds, "cuda" only with mamba-ssm
-    and a CUDA device).
+    """The concrete backends usable in this process ("cpu" when the C++ kernel builds, "triton" when Triton imports
+    (compiled for CUDA tensors, or interpreted on CPU tensors where no GPU is: ``triton_kernel.interpreted()``),
+    "cuda" only with mamba-ssm and a CUDA device).
 
-    "auto" is always accepted too; it picks "cuda" for CUDA tensors and "cpu" for CPU tensors when listed here, and
-    "chunked" otherwise.
+    "auto" is always accepted too (module docstring).
     """
     backends = ["reference", "chunked"]
     if cpu_kernel.load() is not None:
         backends.append("cpu")
+    if triton_kernel.available():
+        backends.append("triton")
     if torch.cuda.is_available() and _external.cuda_selective_scan() is not None:
         backends.append("cuda")
     return backends
@@ -470,15 +484,68 @@ def selective_scan_cpu(
     if u.shape[-1] == 0 or not _kernel_applies(u, A, dtype):
         return selective_scan_chunked(u, delta, A, B, C, D, z, delta_bias, delta_softplus, return_last_state)
 
+    return _fused(kernel_ops.selective_scan, dtype, u, delta, A, B, C, D, z, delta_bias, delta_softplus,
+                  return_last_state)
+
+
+def _fused(kernel, dtype: torch.dtype, u, delta, A, B, C, D, z, delta_bias, delta_softplus, return_last_state,
+           *options) -> ScanOutput:
+    """A fused kernel's call: every argument contiguous in the compute dtype, B and C (batch, G, N, L) with one
+    group count; y back in u's dtype. ``options`` follow ``delta_softplus``."""
     def ready(x: Optional[Tensor]) -> Optional[Tensor]:
         return None if x is None else x.to(dtype).contiguous()
 
     groups = _shared_groups(B, C)
-    y, last_state = kernel_ops.selective_scan(ready(u), ready(delta), ready(A), ready(_grouped(B, groups)),
-                                              ready(_grouped(C, groups)), ready(D), ready(z), ready(delta_bias),
-                                              delta_softplus)
+    y, last_state = kernel(ready(u), ready(delta), ready(A), ready(_grouped(B, groups)), ready(_grouped(C, groups)),
+                           ready(D), ready(z), ready(delta_bias), delta_softplus, *options)
     y = y.to(u.dtype)
     return (y, last_state) if return_last_state else y
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# triton backend
+# --------------------------------------------------------------------------------------------------------------------
+#
+# The chunked algorithm as Triton programs, everything fused (bias, softplus, D, the silu(z) gate; the backward's
+# gradients of all eight inputs): chunks of 16 steps scanned in parallel, the state carried across chunks by one
+# pass, (batch, dim, L / 16, N) kept for the backward (triton_kernel/kernels.py).
+
+
+def selective_scan_triton(
+    u: Tensor,
+    delta: Tensor,
+    A: Tensor,
+    B: Tensor,
+    C: Tensor,
+    D: Optional[Tensor] = None,
+    z: Optional[Tensor] = None,
+    delta_bias: Optional[Tensor] = None,
+    delta_softplus: bool = False,
+    return_last_state: bool = False,
+    *,
+    chunk_length: Optional[int] = None,
+    rows: int = 0,
+) -> ScanOutput:
+    """The Triton backend; same contract as :func:`selective_scan_reference`.
+
+    CUDA tensors run compiled programs; CPU tensors run them in Triton's interpreter where this process has no
+    CUDA device (slow: for tests), else they are refused. ``chunk_length`` (a power of two, default 16) and ``rows``
+    (rows of a program, 0: chosen) change only the tiling, never the result beyond rounding. An empty sequence or
+    more than 256 states go to :func:`selective_scan_chunked`.
+    """
+    if triton_kernel.load() is None:
+        raise RuntimeError(f"selective_scan: backend 'triton' needs Triton ({triton_kernel.unavailable_reason()}); "
+                           "use backend 'chunked' or 'auto'")
+    from mvsmamba.ssm.triton_kernel import ops as triton_ops
+
+    _check_inputs(u, delta, A, B, C, D, z, delta_bias)
+    dtype = _compute_dtype(u, delta, A, B, C, D, z, delta_bias)
+    if u.shape[-1] == 0 or A.shape[1] > triton_ops.MAX_STATE:
+        return selective_scan_chunked(u, delta, A, B, C, D, z, delta_bias, delta_softplus, return_last_state)
+
+    chunk = triton_ops.DEFAULT_CHUNK if chunk_length is None else int(chunk_length)
+    return _fused(triton_ops.selective_scan, dtype, u, delta, A, B, C, D, z, delta_bias, delta_softplus,
+                  return_last_state, chunk, rows)
 
 
 # --------------------------------------------------------------------------------------------------------------------
@@ -521,8 +588,8 @@ def selective_scan(
 
     Returns y (batch, dim, L) in u's dtype, or (y, last_state (batch, dim, N)) with ``return_last_state``.
     ``backend`` is one of :data:`BACKENDS`; "auto" uses mamba-ssm's kernel for CUDA tensors of a dtype it
-    supports when mamba-ssm imports, "cpu" (which itself falls back to "chunked" where its kernel does not apply)
-    for CPU tensors, and "chunked" otherwise.
+    supports when mamba-ssm imports, else the Triton programs, else "chunked"; "cpu" (which itself falls back to
+    "chunked" where its kernel does not apply) for CPU tensors; ``MVSMAMBA_SCAN_BACKEND`` overrides it.
     """
     if backend == "auto":
         backend = _auto_backend(u)
@@ -535,15 +602,54 @@ def selective_scan(
 def _auto_backend(u) -> str:
     if not isinstance(u, Tensor):
         return "chunked"
-    if u.is_cuda:
-        use_cuda = u.dtype in _CUDA_KERNEL_DTYPES and _external.cuda_selective_scan() is not None
-        return "cuda" if use_cuda else "chunked"
-    return "cpu" if u.device.type == "cpu" else "chunked"
+    return _auto_choice(u.device.type, u.dtype)
+
+
+def _auto_choice(device_type: str, dtype: torch.dtype) -> str:
+    """The backend "auto" takes for tensors of this device type and dtype; logged the first time."""
+    forced = os.environ.get(FORCE_BACKEND_VARIABLE, "").strip()
+    if forced:
+        if forced not in _BACKEND_FUNCTIONS:
+            raise ValueError(f"{FORCE_BACKEND_VARIABLE}={forced!r} is no scan backend; valid backends are "
+                             f"{', '.join(_BACKEND_FUNCTIONS)}")
+        choice, why = forced, f"{FORCE_BACKEND_VARIABLE} asks for it"
+    elif device_type == "cuda":
+        choice, why = _auto_cuda(dtype)
+    elif device_type == "cpu":
+        choice, why = "cpu", "CPU tensors (the C++ kernel, or chunked without a compiler)"
+    else:
+        choice, why = "chunked", f"{device_type} tensors"
+    if (device_type, choice) not in _LOGGED_CHOICES:
+        _LOGGED_CHOICES.add((device_type, choice))
+        _log.info("selective scan: backend 'auto' takes %r for %s tensors: %s", choice, device_type, why)
+    return choice
+
+
+def _auto_cuda(dtype: torch.dtype) -> tuple[str, str]:
+    if dtype in _CUDA_KERNEL_DTYPES and _external.cuda_selective_scan() is not None:
+        return "cuda", "mamba-ssm is installed"
+    missing = ("mamba-ssm has no float64 kernel" if _external.cuda_selective_scan() is not None
+               else f"no mamba-ssm ({_external.cuda_unavailable_reason()})")
+    if triton_kernel.available() and not triton_kernel.interpreted():
+        return "triton", missing
+    return "chunked", f"{missing}; no compiled Triton ({triton_kernel.unavailable_reason() or 'interpreter mode'})"
+
+
+_LOGGED_CHOICES: set[tuple[str, str]] = set()
+
+
+def auto_backend_choices() -> dict[str, Optional[str]]:
+    """What "auto" takes here, for the run's record: {"cpu": ..., "cuda": ... (None without a CUDA device),
+    "forced": the value of MVSMAMBA_SCAN_BACKEND or None}."""
+    return {"cpu": _auto_choice("cpu", torch.float32),
+            "cuda": _auto_choice("cuda", torch.float32) if torch.cuda.is_available() else None,
+            "forced": os.environ.get(FORCE_BACKEND_VARIABLE, "").strip() or None}
 
 
 _BACKEND_FUNCTIONS = {
     "reference": selective_scan_reference,
     "chunked": selective_scan_chunked,
     "cpu": selective_scan_cpu,
+    "triton": selective_scan_triton,
     "cuda": _scan_cuda,
 }

@@ -46,11 +46,18 @@ def _check_scan(op: str, u: Tensor, delta: Tensor, A: Tensor, B: Tensor, C: Tens
                 z: Optional[Tensor], delta_bias: Optional[Tensor]) -> tuple[int, int, int, int, int]:
     """(batch, dim, L, N, G) of a valid call, else ValueError."""
     _check_tensors(op, u.dtype, u=u, delta=delta, A=A, B=B, C=C, D=D, z=z, delta_bias=delta_bias)
+    return check_scan_shapes(op, u, delta, A, B, C, D, z, delta_bias, MAX_STATE)
+
+
+def check_scan_shapes(op: str, u: Tensor, delta: Tensor, A: Tensor, B: Tensor, C: Tensor, D: Optional[Tensor],
+                      z: Optional[Tensor], delta_bias: Optional[Tensor],
+                      max_state: int) -> tuple[int, int, int, int, int]:
+    """(batch, dim, L, N, G) of the operators' layout (B, C (batch, G, N, L)), else ValueError naming ``op``."""
     _require(u.dim() == 3, op, f"u must be (batch, dim, L), got {tuple(u.shape)}")
     batch, dim, length = u.shape
     _require(A.dim() == 2 and A.shape[0] == dim, op, f"A must be (dim={dim}, N), got {tuple(A.shape)}")
     d_state = A.shape[1]
-    _require(0 < d_state <= MAX_STATE, op, f"N must be 1..{MAX_STATE}, got {d_state}")
+    _require(0 < d_state <= max_state, op, f"N must be 1..{max_state}, got {d_state}")
     _require(B.dim() == 4 and B.shape[0] == batch and B.shape[2:] == (d_state, length) and B.shape[1] > 0
              and dim % B.shape[1] == 0, op, f"B must be (batch, G, N, L) with G dividing dim, got {tuple(B.shape)}")
     _require(C.shape == B.shape, op, f"C must have B's shape {tuple(B.shape)}, got {tuple(C.shape)}")
