@@ -15,8 +15,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 ABLATIONS = sorted(p.stem for p in (ROOT / "conf" / "experiment" / "ablation").glob("*.yaml"))
 # the shared tiny configuration, with 24 views so that the views table can test at 21
-TINY = ["debug=tiny", "data.train_samples_per_epoch=1", "data.batch_size=1", "+trainer.limit_val_batches=1",
-        "+trainer.limit_test_batches=2", "data.generator.n_views=24", "+data.options.n_candidates=20"]
+TINY = ["debug=tiny", "data.train_samples_per_epoch=1", "data.batch_size=1", "trainer.limit_val_batches=1",
+        "trainer.limit_test_batches=2", "data.generator.n_views=24", "+data.options.n_candidates=20"]
 
 
 def sweep_rows(name):
@@ -129,8 +129,9 @@ def test_launcher_configs_compose(compose_config, launcher, target):
     assert cfg.hydra.sweeper.params.aggregation == "dm_sdm,sdm,dm,dm_sdm_nomlp"
 
 
-def fake_run(folder, choice, mae, seed=0, pointcloud=None, failed=False):
-    record = {"task": "ablation_components", "overrides": [f"aggregation={choice}", f"seed={seed}"],
+def fake_run(folder, choice, mae, seed=0, pointcloud=None, failed=False, overrides=()):
+    """A results.json as older runs wrote it: no run_info.json beside it."""
+    record = {"task": "ablation_components", "overrides": [f"aggregation={choice}", f"seed={seed}", *overrides],
               "choices": {"aggregation": choice, "data": "synthetic"}, "seed": seed}
     if failed:
         record.update(failed=True, error="MVSDataError: a broken file")
@@ -194,3 +195,92 @@ def test_report_help_names_the_command():
     done = subprocess.run([sys.executable, "-m", "mvsmamba.tools.report", "--help"], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.startswith("usage: python -m mvsmamba.tools.report")
     assert "(default: test)" in done.stdout
+
+
+def trained_run(compose_config, folder, overrides, mae):
+    """A job folder with run_info.json and results.json written by the training's own writers for the config
+    ``overrides`` compose to (what ``python src/train.py -m <overrides>`` leaves in a job), measuring ``mae``."""
+    from omegaconf import open_dict
+
+    from mvsmamba.runs.record import run_record
+    from mvsmamba.training.tasks import write_results
+
+    cfg = compose_config("train", overrides)
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(folder)
+    folder.mkdir(parents=True)
+    (folder / "run_info.json").write_text(json.dumps(run_record(cfg), indent=2, default=str))
+    write_results(cfg, {"test": {"mae": mae, "rmse": 2 * mae}}, 1_310_652, {"time_per_sample_s": 0.1},
+                  input={"n_views": 3, "height": 64, "width": 64}, run={"epochs": 1, "git_commit": "abc"})
+
+
+def test_runs_that_differ_in_a_learning_rate_are_two_rows_labelled_by_it(compose_config, tmp_path):
+    # the issue's sweep: -m debug=tiny model.optimizer.lr=1e-3,5e-4, both at seed 0 (and Hydra's non-experiment keys)
+    for job, (lr, mae) in enumerate([("0.001", 155.0), ("0.0005", 156.0)]):
+        trained_run(compose_config, tmp_path / "sweep" / str(job),
+                    ["debug=tiny", f"model.optimizer.lr={lr}", "cpu_threads=1", f"paths.root_dir={tmp_path}"], mae)
+    records = report.main([str(tmp_path / "sweep")])
+    assert [(r["label"], r["runs"], r["ours_mae"], r["ours_mae_std"]) for r in records] == [
+        ("dm_sdm, lr=0.001", 1, 155.0, None), ("dm_sdm, lr=0.0005", 1, 156.0, None)]
+    markdown = (tmp_path / "sweep" / "report.md").read_text()
+    assert "| dm_sdm, lr=0.001 | 1.31 | 155 | 310 |" in markdown and "| dm_sdm, lr=0.0005 | 1.31 | 156 | 312 |" in markdown
+
+
+def test_a_table_row_pools_its_seeds_over_sweeps_and_not_its_other_settings(compose_config, tmp_path):
+    # README's `report <sweep1> <sweep2>`: seeds 0,1 in one sweep, seed 2 in another run with other threads and
+    # launcher (not the experiment); and the same variant once more at another learning rate
+    table = ["experiment=ablation/components", "debug=tiny"]
+    for job, (seed, mae) in enumerate([(0, 10.0), (1, 12.0)]):
+        for variant, offset in (("dm", 0.0), ("dm_sdm", -5.0)):
+            trained_run(compose_config, tmp_path / "seeds01" / f"{variant}{job}",
+                        [*table, f"aggregation={variant}", f"seed={seed}"], mae + offset)
+    trained_run(compose_config, tmp_path / "seed2" / "0",
+                [*table, "aggregation=dm", "seed=2", "cpu_threads=1", "hydra/launcher=parallel"], 17.0)
+    trained_run(compose_config, tmp_path / "lr" / "0", [*table, "aggregation=dm", "model.optimizer.lr=5e-4"], 30.0)
+    folders = [str(tmp_path / name) for name in ("seeds01", "seed2", "lr")]
+    for extra in ([], ["--table", "components"]):
+        records = report.main([*folders, *extra, "--output", str(tmp_path)])
+        assert [(r["row"], r["label"], r["runs"]) for r in records] == [
+            ("dm_sdm", "full", 2), ("dm", "w/o SDM, lr=0.001", 3), ("dm", "w/o SDM, lr=0.0005", 1)]
+        pooled, other = records[1], records[2]
+        assert pooled["ours_mae"] == 13.0 and pooled["ours_mae_std"] == pytest.approx(13 ** 0.5)  # 10, 12, 17
+        assert other["ours_mae"] == 30.0 and other["ours_mae_std"] is None
+        assert pooled["paper_mae"] == other["paper_mae"] == 10.63  # both are the paper's w/o SDM row
+    assert "seeds 0,1,2" in (tmp_path / "report.md").read_text()
+
+
+def test_optuna_trials_are_one_row_each_labelled_by_their_sampled_values(compose_config, tmp_path):
+    trials = [("0.00123456", "0.0", "100"), ("0.00123999", "0.0", "500"), ("0.0042", "0.0001", "100")]
+    for trial, (lr, decay, warmup) in enumerate(trials):
+        trained_run(compose_config, tmp_path / "optuna" / str(trial),
+                    ["hparams_search=optuna", "debug=tiny", f"model.optimizer.lr={lr}",
+                     f"model.optimizer.weight_decay={decay}", f"model.scheduler.warmup_iters={warmup}"], 150.0 + trial)
+    records = report.main([str(tmp_path / "optuna")])
+    assert [(r["label"], r["runs"], r["ours_mae"]) for r in records] == [
+        ("dm_sdm, lr=0.00123, weight_decay=0, warmup_iters=100", 1, 150.0),
+        ("dm_sdm, lr=0.00124, weight_decay=0, warmup_iters=500", 1, 151.0),
+        ("dm_sdm, lr=0.0042, weight_decay=0.0001, warmup_iters=100", 1, 152.0)]
+
+
+def test_runs_without_run_info_are_told_apart_by_their_overrides(compose_config, tmp_path):
+    # older results.json: the overrides but the seed (and what is not the experiment) say which row
+    fake_run(tmp_path / "old" / "0", "dm", 7.0, seed=0, overrides=["model.optimizer.lr=0.001", "cpu_threads=1"])
+    fake_run(tmp_path / "old" / "1", "dm", 9.0, seed=1, overrides=["model.optimizer.lr=0.001"])
+    fake_run(tmp_path / "old" / "2", "dm", 20.0, seed=0, overrides=["model.optimizer.lr=0.0005"])
+    # a job that died before writing run_info.json is a failed run of the row with its overrides
+    trained_run(compose_config, tmp_path / "new" / "0", ["debug=tiny", "aggregation=sdm", "seed=0"], 5.0)
+    (tmp_path / "new" / "1" / ".hydra").mkdir(parents=True)
+    (tmp_path / "new" / "1" / ".hydra" / "overrides.yaml").write_text("- debug=tiny\n- aggregation=sdm\n- seed=1\n")
+    records = report.main([str(tmp_path / "old"), str(tmp_path / "new"), "--output", str(tmp_path)])
+    assert [(r["label"], r["runs"], r["failed"], r.get("ours_mae")) for r in records] == [
+        ("w/o DM", 2, 1, 5.0), ("w/o SDM, lr=0.001", 2, 0, 8.0), ("w/o SDM, lr=0.0005", 1, 0, 20.0)]
+
+
+def test_rows_of_one_key_are_labelled_by_the_shortest_unambiguous_names():
+    rows = [report.Row("dm", "w/o SDM", experiment={"model.optimizer.lr": 1e-3, "other.lr": 1.0, "n": [0], "k": 1}),
+            report.Row("dm", "w/o SDM", experiment={"model.optimizer.lr": 1e-3, "other.lr": 2.0, "n": [0, 1]}),
+            report.Row("dm", "w/o SDM", experiment={"model.optimizer.lr": 1.0000001e-3, "other.lr": 2.0, "n": [0]})]
+    report.label_what_differs(rows)
+    assert [r.label for r in rows] == ["w/o SDM, k=1, optimizer.lr=0.001, n=[0], other.lr=1",
+                                       "w/o SDM, k=–, optimizer.lr=0.001, n=[0, 1], other.lr=2",
+                                       "w/o SDM, k=–, optimizer.lr=0.0010000001, n=[0], other.lr=2"]

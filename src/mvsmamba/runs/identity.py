@@ -19,7 +19,7 @@ NOT_THE_EXPERIMENT: tuple[str, ...] = (
     "logger", "callbacks", "extras", "tags",         # what it reports
     "test", "test_views", "eval", "retain_freed_memory",  # what it does after training, memory policy
     "cpu_threads", "optimized_metric",               # how many threads, what a search optimises
-    "data.root", "data.num_workers",                 # where the data lies, how it is read
+    "data.root", "data.num_workers", "data.check_files",  # where the data lies, how it is read
     "data.eval_n_views", "data.eval_batch_size",     # evaluation only
     "trainer.devices", "trainer.accelerator", "trainer.num_nodes", "trainer.strategy", "trainer.default_root_dir",
     "trainer.enable_progress_bar", "trainer.log_every_n_steps", "trainer.plugins",
@@ -27,16 +27,17 @@ NOT_THE_EXPERIMENT: tuple[str, ...] = (
 )
 
 
-def _excluded(key: str) -> bool:
-    return any(key == skip or key.startswith(skip + ".") for skip in NOT_THE_EXPERIMENT)
+def _excluded(key: str, skip: tuple[str, ...] = NOT_THE_EXPERIMENT) -> bool:
+    return any(key == left_out or key.startswith(left_out + ".") for left_out in skip)
 
 
-def _prune(node: Any, prefix: str) -> Any:
-    """``node`` without the excluded keys below ``prefix`` (a dotted path ending in '.')."""
+def _prune(node: Any, prefix: str, skip: tuple[str, ...] = NOT_THE_EXPERIMENT) -> Any:
+    """``node`` without the ``skip`` keys below ``prefix`` (a dotted path ending in '.', or '')."""
     if isinstance(node, Mapping):
-        return {str(k): _prune(v, f"{prefix}{k}.") for k, v in node.items() if not _excluded(f"{prefix}{k}")}
+        return {str(k): _prune(v, f"{prefix}{k}.", skip) for k, v in node.items()
+                if not _excluded(f"{prefix}{k}", skip)}
     if isinstance(node, list):
-        return [_prune(v, prefix) for v in node]
+        return [_prune(v, prefix, skip) for v in node]
     return node
 
 
@@ -80,8 +81,11 @@ def experiment_config(cfg: DictConfig) -> dict[str, Any]:
     return record
 
 
-def fingerprint(experiment: Mapping[str, Any]) -> str:
-    """16 hex digits of SHA-256 over the experiment config (key order does not matter)."""
+def fingerprint(experiment: Mapping[str, Any], without: tuple[str, ...] = ()) -> str:
+    """16 hex digits of SHA-256 over the experiment config (key order does not matter); ``without``: dotted keys
+    left out first (``("seed",)``: what runs of one experiment at several seeds share)."""
+    if without:
+        experiment = _prune(experiment, "", skip=without)
     text = json.dumps(experiment, sort_keys=True, default=str, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -94,9 +98,21 @@ def _flatten(node: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
         yield prefix[:-1], node
 
 
+def leaves(config: Mapping[str, Any], without: tuple[str, ...] = ()) -> dict[str, Any]:
+    """{dotted key: value} of every leaf of ``config`` (lists and empty mappings are leaves), the ``without`` keys
+    left out."""
+    return dict(_flatten(_prune(config, "", skip=without) if without else config))
+
+
+def in_experiment(key: str) -> bool:
+    """Whether the dotted ``key`` (an override's: ``model.optimizer.lr``, ``hydra/launcher``) is part of the
+    experiment, i.e. not under :data:`NOT_THE_EXPERIMENT`."""
+    return not _excluded(key.lstrip("+~").replace("/", "."))
+
+
 def differences(ours: Mapping[str, Any], theirs: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
     """{dotted key: (our value, their value)} for every leaf that differs (missing leaves are None)."""
-    a, b = dict(_flatten(ours)), dict(_flatten(theirs))
+    a, b = leaves(ours), leaves(theirs)
     return {key: (a.get(key), b.get(key)) for key in sorted(a.keys() | b.keys()) if a.get(key) != b.get(key)}
 
 

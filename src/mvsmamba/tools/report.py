@@ -3,10 +3,11 @@
 ``python -m mvsmamba.tools.report <sweep dir> [<sweep dir> ...] [--split test]`` reads every job's
 ``results.json`` (a job without one, or one that failed, is a failed row) and writes, per table, into the first
 folder: ``report.md`` (markdown), ``report.tex`` (LaTeX, booktabs) and ``report.csv`` (one line per row, means,
-spreads and the paper's values). Runs of the same row (seeds, or further sweeps given as more folders) are one row:
-mean ± standard deviation over its runs. Each cell is ``ours (paper)`` where both measured the same quantity, the
-row labels are the paper's, and a caption line says what we ran (data, resolution, views, epochs, seeds, commit)
-and what the paper ran.
+spreads and the paper's values). Runs of one experiment that differ only in the seed (in one sweep or in several
+folders) are one row: mean ± standard deviation over its runs; runs that differ in anything else of the experiment
+(``mvsmamba.runs.identity``: a learning rate, an Optuna trial's values) are rows of their own, labelled by what
+differs. Each cell is ``ours (paper)`` where both measured the same quantity, the row labels are the paper's, and a
+caption line says what we ran (data, resolution, views, epochs, seeds, commit) and what the paper ran.
 """
 from __future__ import annotations
 
@@ -20,12 +21,15 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from mvsmamba.evaluation.paper_tables import COLUMNS, DEPTH_COLUMNS, MAIN_COLUMNS, TABLES, PaperTable
+from mvsmamba.runs.identity import fingerprint, in_experiment, leaves
 
 #: our efficiency columns: not the paper's GPU figures at 832x1152, so never beside them
 EFFICIENCY = {"time_per_sample_s": ("time / sample", "s"), "peak_memory_gb": ("peak memory", "GB")}
 POINT_CLOUD_COLUMNS = ("overall", "acc", "comp")
 #: the data sets on which our depth metrics are the paper's kind of measurement (DTU's evaluation set)
 PAPER_DATA = {"dtu_test", "dtu_test_highres"}
+#: what the runs of one row may differ in, besides what is not the experiment (runs.identity.NOT_THE_EXPERIMENT)
+POOLED = ("seed",)
 
 
 # ------------------------------------------------------------------------------------------------ reading runs
@@ -46,6 +50,11 @@ def _run_info(folder: Path) -> dict:
         return {}
 
 
+def _job_order(job: Path) -> list:
+    """Sweep jobs in their numbers' order (2 before 10)."""
+    return [(0, int(part), "") if part.isdigit() else (1, 0, part) for part in job.parts]
+
+
 def load_runs(folders: Iterable[Path]) -> list[dict]:
     """Every run under ``folders`` (sweep folders with numbered jobs, or single run folders): its results.json
     with ``folder`` and ``info`` (run_info.json) added; a job folder without results.json is a failed run."""
@@ -54,7 +63,7 @@ def load_runs(folders: Iterable[Path]) -> list[dict]:
         if not folder.is_dir():
             raise FileNotFoundError(f"{folder} is not a folder (give a multirun folder of src/train.py)")
         jobs = sorted({p.parent for p in folder.rglob("results.json")} |
-                      {p.parent.parent for p in folder.rglob(".hydra/overrides.yaml")})
+                      {p.parent.parent for p in folder.rglob(".hydra/overrides.yaml")}, key=_job_order)
         for job in jobs:
             try:
                 record = json.loads((job / "results.json").read_text())
@@ -70,6 +79,28 @@ def load_runs(folders: Iterable[Path]) -> list[dict]:
 
 def _overrides(run: dict) -> dict[str, str]:
     return dict(o.lstrip("+~").split("=", 1) for o in run.get("overrides", []) if "=" in o)
+
+
+def _settings(run: dict) -> dict[str, str]:
+    """The run's overrides that are part of its experiment, but for the seed: an experiment's identity when the run
+    has no run_info.json (an older results.json, a job that died before writing it)."""
+    return {key: value for key, value in _overrides(run).items() if in_experiment(key) and key not in POOLED}
+
+
+def _experiment(run: dict) -> dict | None:
+    return (run.get("info") or {}).get("experiment")
+
+
+def experiment_identities(runs: Sequence[dict]) -> list[str]:
+    """Per run, what its row pools over: the fingerprint of its experiment config (run_info.json) without the seed;
+    for a run without one, that of a run with the same experiment overrides, else the fingerprint of its
+    overrides (minus the seed and what is not the experiment)."""
+    known: dict[str, str] = {}
+    for run in runs:
+        if _experiment(run) is not None:
+            known.setdefault(fingerprint(_settings(run)), fingerprint(_experiment(run), without=POOLED))
+    return [fingerprint(_experiment(run), without=POOLED) if _experiment(run) is not None else
+            known.get(fingerprint(_settings(run)), "overrides " + fingerprint(_settings(run))) for run in runs]
 
 
 def _axis_value(run: dict, key: str) -> str | None:
@@ -112,6 +143,10 @@ class Row:
     runs: int = 0
     failed: list[str] = field(default_factory=list)
     seeds: list[Any] = field(default_factory=list)
+    #: the experiment without the seed, as config leaves (from run_info.json) and as overrides: what sets it
+    #: apart from another row of the same key
+    experiment: dict[str, Any] | None = None
+    settings: dict[str, str] = field(default_factory=dict)
 
     def add(self, column: str, value: Any) -> None:
         if value is not None and isinstance(value, (int, float)) and math.isfinite(value):
@@ -147,12 +182,15 @@ def report_rows(runs: Sequence[dict], split: str = "test", table_name: str | Non
     """(table name or None, its rows in the paper's order, then rows the paper does not have). ``table_name``: that
     table's rows only, from runs of any sweep (the full model's runs of one table are the full row of another)."""
     name, table = table_of(runs, table_name)
-    rows: dict[str, Row] = {}
-    for run in runs:
+    rows: dict[tuple[str, str], Row] = {}
+    for run, identity in zip(runs, experiment_identities(runs)):
         for key, metrics in measurements(run, table, split):
             if table_name is not None and key not in table.labels:
                 continue
-            row = rows.setdefault(key, Row(key, table.labels.get(key, key.replace(",", ", "))))
+            row = rows.setdefault((key, identity), Row(key, table.labels.get(key, key.replace(",", ", ")),
+                                                       settings=_settings(run)))
+            if row.experiment is None and _experiment(run) is not None:
+                row.experiment = leaves(_experiment(run), without=POOLED)
             row.runs += 1
             row.seeds.append(run.get("seed"))
             if run.get("failed"):
@@ -166,8 +204,64 @@ def report_rows(runs: Sequence[dict], split: str = "test", table_name: str | Non
             cloud = run.get("pointcloud") or {}
             for column in POINT_CLOUD_COLUMNS:
                 row.add(column, cloud.get(column))
+    for key in {key for key, _ in rows}:
+        label_what_differs([row for (k, _), row in rows.items() if k == key])
     order = {key: i for i, key in enumerate(table.rows())}
     return name, sorted(rows.values(), key=lambda r: (order.get(r.key, len(order)), r.key))
+
+
+_UNSET = object()
+
+
+def _canonical(value: Any) -> str:
+    return "\0unset" if value is _UNSET else json.dumps(value, sort_keys=True, default=str)
+
+
+def _text(value: Any, digits: int) -> str:
+    if value is _UNSET:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return value if isinstance(value, str) else json.dumps(value, default=str)
+
+
+def _texts(values: Sequence[Any]) -> list[str]:
+    """``values`` as short text that still tells them apart: floats at the fewest significant digits (3 or more)
+    that keep distinct values distinct."""
+    distinct = len(set(map(_canonical, values)))
+    for digits in range(3, 18):
+        texts = [_text(v, digits) for v in values]
+        if len(set(texts)) == distinct:
+            break
+    return texts
+
+
+def _short_names(keys: Sequence[str]) -> dict[str, str]:
+    """Each dotted key by its shortest ending that no other key ends in (``lr`` for ``model.optimizer.lr``)."""
+    def clashes(key: str, end: str) -> bool:
+        return any(other != key and (other == end or other.endswith("." + end)) for other in keys)
+
+    names = {}
+    for key in keys:
+        endings = [".".join(key.split(".")[-n:]) for n in range(1, key.count(".") + 1)]
+        names[key] = next((end for end in endings if not clashes(key, end)), key)
+    return names
+
+
+def label_what_differs(rows: Sequence[Row]) -> None:
+    """Rows of one key (one table row run with other settings: learning rates, Optuna's trials) each get what sets
+    them apart added to their label: ``full, lr=0.0005``. The config leaves that differ where every row has
+    run_info.json, else the overrides."""
+    if len(rows) < 2:
+        return
+    settings = [r.experiment for r in rows] if all(r.experiment is not None for r in rows) else \
+        [r.settings for r in rows]
+    varying = sorted(k for k in set().union(*settings) if len({_canonical(s.get(k, _UNSET)) for s in settings}) > 1)
+    names = _short_names(varying)
+    texts = {k: _texts([s.get(k, _UNSET) for s in settings]) for k in varying}
+    for i, row in enumerate(rows):
+        what = ", ".join(f"{names[k]}={texts[k][i]}" for k in varying) or "another experiment"
+        row.label = f"{row.label}, {what}"
 
 
 # ------------------------------------------------------------------------------------------------ cells
