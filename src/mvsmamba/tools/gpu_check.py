@@ -273,11 +273,16 @@ def check_pytest_gpu(run: bool) -> dict[str, Any]:
         return {"status": "not run (pytest is not installed)"}
     if not _TESTS.is_dir():
         return {"status": f"not run (no tests at {_TESTS})"}
+    # only the modules that hold GPU tests: collecting the whole suite would import Lightning and the data readers,
+    # which a bare GPU machine lacks (a module that cannot be imported there is reported, the others run)
+    modules = sorted(str(p) for p in _TESTS.rglob("test_*.py") if "mark.gpu" in p.read_text(encoding="utf-8"))
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "pytest", "-m", "gpu", "-q", "-p", "no:cacheprovider", str(_TESTS)],
+    done = subprocess.run([sys.executable, "-m", "pytest", "-m", "gpu", "-q", "-p", "no:cacheprovider",
+                           "--continue-on-collection-errors", *modules],
                           cwd=_TESTS.parent, capture_output=True, text=True, timeout=240)
     lines = done.stdout.strip().splitlines()
     return {"status": "passed" if done.returncode in (0, 5) else "failed", "returncode": done.returncode,
+            "modules": [str(Path(m).relative_to(_TESTS.parent)) for m in modules],
             "summary": lines[-1] if lines else "", "seconds": time.perf_counter() - start,
             "output_tail": done.stdout[-3000:] if done.returncode not in (0, 5) else ""}
 
@@ -305,8 +310,9 @@ def device_record(device: torch.device) -> dict[str, Any]:
     return record
 
 
-def run_check(tiny: bool | None = None, pytest_gpu: bool = True) -> dict[str, Any]:
-    """Every step; ``tiny`` None: tiny exactly when there is no CUDA device."""
+def run_check(tiny: bool | None = None, pytest_gpu: bool = True, budget_s: float = 420.0) -> dict[str, Any]:
+    """Every step; ``tiny`` None: tiny exactly when there is no CUDA device. A step that would start after
+    ``budget_s`` seconds is skipped (and says so), so that the check ends within a lent machine's minutes."""
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     tiny = device.type != "cuda" if tiny is None else tiny
     settings = SETTINGS["tiny" if tiny else "gpu"]
@@ -325,6 +331,9 @@ def run_check(tiny: bool | None = None, pytest_gpu: bool = True) -> dict[str, An
              "pytest_gpu": lambda: check_pytest_gpu(pytest_gpu)}
     for name, step in steps.items():
         step_start = time.perf_counter()
+        if step_start - started > budget_s:
+            report[name] = {"status": f"skipped (the time budget of {budget_s:.0f} s was spent)"}
+            continue
         try:
             report[name] = step()
         except Exception as error:  # noqa: BLE001 - one failing step must not lose the others' figures
@@ -341,8 +350,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--output", default="gpu.json", help="where the JSON goes (default: gpu.json)")
     parser.add_argument("--tiny", action="store_true", help="tiny shapes also on a GPU (default: tiny without CUDA)")
     parser.add_argument("--no-pytest", action="store_true", help="skip `pytest -m gpu`")
+    parser.add_argument("--budget-s", type=float, default=420.0,
+                        help="no step starts after this many seconds (default 420: the check ends within 8 min)")
     args = parser.parse_args(argv)
-    report = run_check(tiny=True if args.tiny else None, pytest_gpu=not args.no_pytest)
+    report = run_check(tiny=True if args.tiny else None, pytest_gpu=not args.no_pytest, budget_s=args.budget_s)
     with atomic_path(args.output) as path:
         path.write_text(json.dumps(report, indent=2) + "\n")
     print(f"{report['device'].get('name')}: {len(report['errors'])} failed steps, {report['seconds']:.0f} s "
