@@ -276,6 +276,18 @@ def test_runs_without_run_info_are_told_apart_by_their_overrides(compose_config,
         ("w/o DM", 2, 1, 5.0), ("w/o SDM, lr=0.001", 2, 0, 8.0), ("w/o SDM, lr=0.0005", 1, 0, 20.0)]
 
 
+def test_a_row_that_ran_one_seed_twice_says_its_spread_is_not_over_seeds(tmp_path):
+    fake_run(tmp_path / "a" / "0", "dm", 7.0, seed=0)
+    fake_run(tmp_path / "b" / "0", "dm", 9.0, seed=0)  # the same experiment again, in another folder
+    fake_run(tmp_path / "b" / "1", "sdm", 5.0, seed=0)
+    fake_run(tmp_path / "b" / "2", "sdm", 6.0, seed=1)
+    fake_run(tmp_path / "b" / "3", "sdm", 6.0, seed=1, failed=True)  # a failed rerun measured nothing
+    markdown = report.report([tmp_path / "a", tmp_path / "b"])["markdown"]
+    assert "> Row 'w/o SDM': 2 runs at seeds 0,0 (the same experiment run again), so its ± is not a spread over " \
+           "seeds." in markdown
+    assert "Row 'w/o DM'" not in markdown
+
+
 def test_rows_of_one_key_are_labelled_by_the_shortest_unambiguous_names():
     rows = [report.Row("dm", "w/o SDM", experiment={"model.optimizer.lr": 1e-3, "other.lr": 1.0, "n": [0], "k": 1}),
             report.Row("dm", "w/o SDM", experiment={"model.optimizer.lr": 1e-3, "other.lr": 2.0, "n": [0, 1]}),
@@ -284,3 +296,6 @@ def test_rows_of_one_key_are_labelled_by_the_shortest_unambiguous_names():
     assert [r.label for r in rows] == ["w/o SDM, k=1, optimizer.lr=0.001, n=[0], other.lr=1",
                                        "w/o SDM, k=–, optimizer.lr=0.001, n=[0, 1], other.lr=2",
                                        "w/o SDM, k=–, optimizer.lr=0.0010000001, n=[0], other.lr=2"]
+    many = [report.Row("dm", "w/o SDM", experiment={key: i for key in "abcdefg"}) for i in range(2)]
+    report.label_what_differs(many)
+    assert many[1].label == "w/o SDM, a=1, b=1, c=1, d=1, e=1, 2 more"

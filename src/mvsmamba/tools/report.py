@@ -95,12 +95,13 @@ def experiment_identities(runs: Sequence[dict]) -> list[str]:
     """Per run, what its row pools over: the fingerprint of its experiment config (run_info.json) without the seed;
     for a run without one, that of a run with the same experiment overrides, else the fingerprint of its
     overrides (minus the seed and what is not the experiment)."""
+    recorded = [fingerprint(_experiment(r), without=POOLED) if _experiment(r) is not None else None for r in runs]
+    overridden = [fingerprint(_settings(run)) for run in runs]
     known: dict[str, str] = {}
-    for run in runs:
-        if _experiment(run) is not None:
-            known.setdefault(fingerprint(_settings(run)), fingerprint(_experiment(run), without=POOLED))
-    return [fingerprint(_experiment(run), without=POOLED) if _experiment(run) is not None else
-            known.get(fingerprint(_settings(run)), "overrides " + fingerprint(_settings(run))) for run in runs]
+    for mine, settings in zip(recorded, overridden):
+        if mine is not None:
+            known.setdefault(settings, mine)
+    return [mine or known.get(settings, f"overrides {settings}") for mine, settings in zip(recorded, overridden)]
 
 
 def _axis_value(run: dict, key: str) -> str | None:
@@ -142,7 +143,7 @@ class Row:
     values: dict[str, list[float]] = field(default_factory=dict)
     runs: int = 0
     failed: list[str] = field(default_factory=list)
-    seeds: list[Any] = field(default_factory=list)
+    seeds: list[Any] = field(default_factory=list)  # of the runs that measured it
     #: the experiment without the seed, as config leaves (from run_info.json) and as overrides: what sets it
     #: apart from another row of the same key
     experiment: dict[str, Any] | None = None
@@ -179,8 +180,10 @@ def table_of(runs: Sequence[dict], name: str | None = None) -> tuple[str | None,
 
 def report_rows(runs: Sequence[dict], split: str = "test", table_name: str | None = None
                 ) -> tuple[str | None, list[Row]]:
-    """(table name or None, its rows in the paper's order, then rows the paper does not have). ``table_name``: that
-    table's rows only, from runs of any sweep (the full model's runs of one table are the full row of another)."""
+    """(table name or None, its rows in the paper's order, then rows the paper does not have): one row per key and
+    experiment without the seed (:func:`experiment_identities`), rows of one key told apart in their labels.
+    ``table_name``: that table's rows only, from runs of any sweep (the full model's runs of one table are the full
+    row of another)."""
     name, table = table_of(runs, table_name)
     rows: dict[tuple[str, str], Row] = {}
     for run, identity in zip(runs, experiment_identities(runs)):
@@ -192,10 +195,10 @@ def report_rows(runs: Sequence[dict], split: str = "test", table_name: str | Non
             if row.experiment is None and _experiment(run) is not None:
                 row.experiment = leaves(_experiment(run), without=POOLED)
             row.runs += 1
-            row.seeds.append(run.get("seed"))
             if run.get("failed"):
                 row.failed.append(str(run.get("error") or "failed"))
                 continue
+            row.seeds.append(run.get("seed"))
             row.add("params_m", (run.get("params") or 0) / 1e6 or None)
             for column in DEPTH_COLUMNS:
                 row.add(column, metrics.get(column))
@@ -211,6 +214,8 @@ def report_rows(runs: Sequence[dict], split: str = "test", table_name: str | Non
 
 
 _UNSET = object()
+#: at most this many differing settings in a row's label
+SHOWN = 5
 
 
 def _canonical(value: Any) -> str:
@@ -260,8 +265,8 @@ def label_what_differs(rows: Sequence[Row]) -> None:
     names = _short_names(varying)
     texts = {k: _texts([s.get(k, _UNSET) for s in settings]) for k in varying}
     for i, row in enumerate(rows):
-        what = ", ".join(f"{names[k]}={texts[k][i]}" for k in varying) or "another experiment"
-        row.label = f"{row.label}, {what}"
+        what = [f"{names[k]}={texts[k][i]}" for k in varying[:SHOWN]] or ["another experiment"]
+        row.label = ", ".join([row.label, *what] + ([f"{len(varying) - SHOWN} more"] if len(varying) > SHOWN else []))
 
 
 # ------------------------------------------------------------------------------------------------ cells
@@ -361,6 +366,17 @@ def caption(name: str | None, table: PaperTable, runs: Sequence[dict], split: st
     return f"{text}{ours}. Paper: {table.setting}.", caveats
 
 
+def repeated_seeds(rows: Sequence[Row]) -> list[str]:
+    """A caveat per row that measured one seed more than once (the same experiment run again): its spread is not
+    over seeds."""
+    out = []
+    for row in rows:
+        if len(set(map(str, row.seeds))) < len(row.seeds):
+            out.append(f"Row {row.label!r}: {len(row.seeds)} runs at seeds {','.join(map(str, row.seeds))} (the same "
+                       "experiment run again), so its ± is not a spread over seeds.")
+    return out
+
+
 # ------------------------------------------------------------------------------------------------ writers
 
 def to_markdown(name: str | None, title: str, caveats: list[str], parts: list[Block]) -> str:
@@ -434,6 +450,7 @@ def report(folders: Sequence[Path], split: str = "test", output: Path | None = N
     if table_name is not None:
         runs = [r for r in runs if any(key in table.labels for key, _ in measurements(r, table, split))]
     title, caveats = caption(name, table, runs, split)
+    caveats += repeated_seeds(rows)
     parts = blocks(table, rows)
     markdown = to_markdown(name, title, caveats, parts)
     failed = [(r["folder"], r.get("error")) for r in runs if r.get("failed")]
