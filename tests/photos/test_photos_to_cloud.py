@@ -4,11 +4,13 @@ import json
 
 import numpy as np
 import pytest
+from PIL import Image
 from scipy.spatial import cKDTree
 
 from helpers.photo_scene import camera_in_truth, similarity, write_photo_scene
 from mvsmamba.data.io import read_cam_file, read_pfm
 from mvsmamba.fusion.ply import read_ply
+from mvsmamba.photos.folder import EXIF_ORIENTATION
 from mvsmamba.training.tasks import evaluate
 
 pytest.importorskip("pycolmap")
@@ -25,29 +27,47 @@ def run(tmp_path_factory):
     from conftest import _compose
 
     root = tmp_path_factory.mktemp("photos")
-    truth = write_photo_scene(root / "my photos", n_views=6, size=(192, 256))
-    (root / "my photos" / "notes.txt").write_text("not a photo")
-    (root / "my photos" / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 truncated")
-    cfg = _compose("eval", ["data=photos", f"data.root={root / 'my photos'}", "ckpt_path=pretrained",
-                            "data.options.max_size=256", "eval.n_views=3", "data.options.sfm.num_threads=1", "cpu_threads=1",
-                            *QUIET], root)
-    evaluate(cfg)
-    GlobalHydra.instance().clear()
+    folder = root / "my photos"
+    truth = write_photo_scene(folder, n_views=6, size=(192, 256))
+    (folder / "notes.txt").write_text("not a photo")
+    (folder / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 truncated")
+    noise = np.random.default_rng(0).integers(0, 256, (192, 256, 3), dtype=np.uint8)
+    Image.fromarray(noise).save(folder / "stranger.jpg", quality=92)  # nothing in common with the others
+    # stored turned by 90 degrees, with the EXIF tag that turns it back, as phones do
+    with Image.open(folder / truth.names[4]) as upright:
+        turned = upright.transpose(Image.Transpose.ROTATE_90)
+    exif = Image.Exif()
+    exif[EXIF_ORIENTATION] = 6
+    turned.save(folder / truth.names[4], quality=95, exif=exif)
+    overrides = ["data=photos", f"data.root={folder}", "ckpt_path=pretrained", "data.options.max_size=256",
+                 "eval.n_views=3", "data.options.sfm.num_threads=1", "cpu_threads=1", *QUIET]
+    evaluate(_compose("eval", overrides, root))
     out = root / "out"
-    return truth, out, json.loads((out / "index.json").read_text())
+    first = json.loads((out / "index.json").read_text())
+    evaluate(_compose("eval", overrides, root))  # a rerun: SfM from the cache, the depth maps reused
+    GlobalHydra.instance().clear()
+    return truth, out, first, json.loads((out / "index.json").read_text())
 
 
 def test_every_photo_is_registered_and_named_in_the_index(run):
-    truth, out, index = run
+    truth, out, index, _ = run
     photos = {p["name"]: p for p in index["photos"]}
     assert [p["status"] for p in photos.values()].count("registered") == len(truth.names) == index["registered"]
     assert photos["notes.txt"]["status"] == "not an image" and photos["broken.jpg"]["status"] == "unreadable"
+    assert photos["stranger.jpg"]["status"] == "unregistered" and "SfM could not place it" in photos["stranger.jpg"]["reason"]
+    assert photos[truth.names[4]]["rotated"] and photos[truth.names[4]]["size"] == [256, 192]  # as the user sees it
     for name in truth.names:
         files = photos[name]["files"]
         assert files["depth"] == f"predictions/my photos/depth_est/{name[:-4]}.pfm"
         assert (out / files["cam"]).is_file() and (out / files["confidence_png"]).is_file()
     assert index["reprojection_error_px"] < 1.0 and index["points"] > 1000
     assert (out / "pictures" / "cloud.png").is_file() and (out / "pictures" / "contact_sheet.png").is_file()
+
+
+def test_a_rerun_reuses_the_sfm_model_and_the_depth_maps(run):
+    _, _, first, again = run
+    assert not first["sfm"]["reused"] and again["sfm"]["reused"] and "depth" not in again["seconds"]
+    assert again["points"] == first["points"] and again["sfm"]["key"] == first["sfm"]["key"]
 
 
 def _alignment(truth, index):
@@ -58,7 +78,7 @@ def _alignment(truth, index):
 
 
 def test_depth_maps_cover_the_whole_photo_and_match_the_truth(run):
-    truth, out, index = run
+    truth, out, index, _ = run
     (s, R, t), E = _alignment(truth, index)
     errors = []
     for p in index["photos"]:
@@ -80,7 +100,7 @@ def test_depth_maps_cover_the_whole_photo_and_match_the_truth(run):
 
 
 def test_the_cloud_lies_on_the_surface_and_covers_it(run):
-    truth, out, index = run
+    truth, out, index, _ = run
     (s, R, t), _ = _alignment(truth, index)
     cloud = read_ply(out / "points" / "my photos.ply")
     points = s * cloud.points.astype(np.float64) @ R.T + t

@@ -24,10 +24,9 @@ INDEX = "index.json"
 SHEET_ROWS = 24
 
 
-def _photos_dataset(trainer) -> Any:
+def _photos_dataset(datamodule) -> Any:
     from mvsmamba.photos.dataset import PhotosDataset
 
-    datamodule = getattr(trainer, "datamodule", None)
     dataset = getattr(datamodule, "datasets", {}).get("test")
     dataset = getattr(dataset, "dataset", dataset)  # the Subset of the views a rerun still had to write
     return dataset if isinstance(dataset, PhotosDataset) else None
@@ -76,10 +75,10 @@ def _pictures(dataset, scan_dir: Path, ply: str | None, pictures: Path) -> dict[
     return out
 
 
-def after_evaluation(trainer, output_dir: str | Path, record: dict) -> dict:
+def after_evaluation(datamodule, trainer, output_dir: str | Path, record: dict) -> dict:
     """For a ``data=photos`` evaluation (nothing otherwise): write the index and pictures, log the summary and
     return what goes into results.json (``photos``: counts, SfM, points, seconds per stage, where things are)."""
-    dataset = _photos_dataset(trainer)
+    dataset = _photos_dataset(datamodule)
     if dataset is None:
         return {}
     from mvsmamba.training.callbacks.predictions import PredictionWriter

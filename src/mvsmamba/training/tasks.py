@@ -557,7 +557,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
             record["point_clouds"] = point_cloud_metrics(cfg, output_dir / "points",
                                                          [s for s, r in fused.items() if r["points"]])
     from mvsmamba.photos.report import after_evaluation  # data=photos: index, pictures, summary (else nothing)
-    record.update(after_evaluation(trainer, output_dir, record))
+    record.update(after_evaluation(datamodule, trainer, output_dir, record))
     print_scene_metrics(scenes)
     n_params = sum(p.numel() for p in model.net.parameters())
     write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
