@@ -23,6 +23,8 @@ train_options:
   n_candidates: 7
   depth_scale_range: [0.5, 2.0]
   color_jitter: true
+  # source_views: {min: 1, max: 4} draws each training batch's number of source views (experiment=
+  # pretrain_transfer_v2); absent: always n_views - 1, as the shipped network was trained
 eval_options: {}
 # 400 scenes x 8 views = 3,200 training samples; an epoch draws this many of them afresh
 train_samples_per_epoch: 400
@@ -35,3 +37,5 @@ generator:
   seed: 0
   specular: true
   sensor: true
+  # camera_clearance: 0.5 keeps every view's depth range within a bound of the reference's (experiment=
+  # pretrain_transfer_v2); absent or 0: the version-1 scenes the shipped network was trained and tested on

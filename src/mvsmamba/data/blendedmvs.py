@@ -24,6 +24,7 @@ from torch.utils.data import Dataset
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
 from mvsmamba.data.sample import check_image_size, make_sample
+from mvsmamba.data.sampling import source_view_range
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours
 
 __all__ = ["BlendedMVSDataset", "blendedmvs_paths", "NORMALISED_DEPTH_MIN"]
@@ -51,7 +52,9 @@ class BlendedMVSDataset(Dataset):
     contrast jitter (0.5, 0.5) per view. ``image_size`` (H, W): if given, the files must have it; null: every scene
     has the first scene's size; ``per_scene``: each scene has its own (e.g. portrait and landscape), so a batch holds
     one sample (``sizes_vary`` is true; the data module refuses a larger batch). Randomness is seeded exactly as in
-    :class:`DTUTrainDataset`.
+    :class:`DTUTrainDataset`. ``source_views`` ``{min, max}`` (train only): each training batch has its own number
+    of sources, min..max of at most ``n_views - 1``, drawn by the data module's sampler (one count per batch; see
+    :class:`~mvsmamba.data.sampling.EpochSampler`), so one network learns stereo pairs and multi-view sets.
     """
 
     #: the folder ``root`` must be, for messages
@@ -70,6 +73,7 @@ class BlendedMVSDataset(Dataset):
         color_jitter: bool = False,
         image_size: tuple[int, int] | None = None,
         seed: int = 0,
+        source_views: dict[str, int] | None = None,
     ) -> None:
         self.root = Path(root)
         self.scans = list(scans)
@@ -96,6 +100,9 @@ class BlendedMVSDataset(Dataset):
         if self.robust_training and self.n_candidates < needed:
             raise MVSDataError(f"BlendedMVS n_candidates={self.n_candidates} is fewer than the n_views-1={needed} "
                                f"sources")
+        #: (low, high) sources per training batch, which the sampler draws; None: always n_views - 1
+        self.source_views = source_view_range(source_views, needed) if self.train else None
+        self._source_count = needed
 
         self.cameras: dict[str, dict] = {}
         self.factors: dict[str, float] = {}
@@ -162,13 +169,20 @@ class BlendedMVSDataset(Dataset):
         """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""
         self._rng.set_epoch(epoch)
 
+    def set_source_count(self, sources: int) -> None:
+        """The number of source views of the next samples (the sampler's draw from ``source_views``)."""
+        low, high = self.source_views or (self.n_views - 1, self.n_views - 1)
+        if not low <= sources <= high:
+            raise MVSDataError(f"{sources} source views is outside this data set's {low}..{high}")
+        self._source_count = int(sources)
+
     def __len__(self) -> int:
         return len(self.samples)
 
     def __getitem__(self, idx: int) -> dict:
         scan, ref, sources = self.samples[idx]
         rng = self._rng(idx)
-        src_views, extra = choose_sources(sources, self._ranked[(scan, ref)], self.n_views - 1, rng,
+        src_views, extra = choose_sources(sources, self._ranked[(scan, ref)], self._source_count, rng,
                                           robust=self.robust_training, n_candidates=self.n_candidates,
                                           scale_range=self.depth_scale_range)
         scale = self.factors[scan] * extra

@@ -5,6 +5,10 @@ would have seen next: :class:`EpochSampler` draws the order from (seed, epoch) a
 keys, :class:`EpochKeyed` hands the epoch to the data set's randomness before each draw (so this also holds in
 persistent DataLoader workers), and :class:`ResumableDataLoader` stores (epoch, batches done) in Lightning's
 checkpoint and skips those batches when it is restored.
+
+With ``view_counts`` the sampler also draws each batch's number of source views (one network for a stereo pair and
+a multi-view set): one count per batch, so every sample of a batch has the same V, a function of (seed, epoch,
+batch) like the order, so a resumed run draws the counts the uninterrupted one drew.
 """
 from __future__ import annotations
 
@@ -13,18 +17,42 @@ from typing import Any, Callable, Iterator
 import numpy as np
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from mvsmamba.data.io import MVSDataError
+
+
+def source_view_range(option: Any, most: int) -> tuple[int, int] | None:
+    """The data option ``source_views`` (``{min: 1, max: 4}``, or None) as (low, high) within 1..``most``."""
+    if option is None:
+        return None
+    try:
+        low, high = int(option["min"]), int(option["max"])
+    except (KeyError, TypeError, ValueError):
+        raise MVSDataError(f"source_views must be {{min: <int>, max: <int>}}, got {option!r}") from None
+    if not 1 <= low <= high <= most:
+        raise MVSDataError(f"source_views {{min: {low}, max: {high}}} must satisfy 1 <= min <= max <= n_views-1 "
+                           f"= {most}")
+    return low, high
+
 
 class EpochSampler(Sampler):
     """``num_samples`` indices of ``range(size)`` per epoch (all of them when None), shuffled by (seed, epoch) or in
-    order, yielded as ``(epoch, index)``. Lightning calls :meth:`set_epoch` at the start of every epoch."""
+    order, yielded as ``(epoch, index)``. Lightning calls :meth:`set_epoch` at the start of every epoch.
 
-    def __init__(self, size: int, num_samples: int | None = None, shuffle: bool = True, seed: int = 0):
+    ``view_counts`` (low, high): keys are ``(epoch, index, sources)`` instead, ``sources`` drawn uniformly from
+    low..high once per ``batch_size`` consecutive samples (:meth:`source_counts`)."""
+
+    def __init__(self, size: int, num_samples: int | None = None, shuffle: bool = True, seed: int = 0,
+                 view_counts: tuple[int, int] | None = None, batch_size: int = 1):
         if size <= 0:
             raise ValueError("EpochSampler needs a non-empty data set")
         self.size = int(size)
         self.num_samples = self.size if num_samples is None else int(num_samples)
         self.shuffle = bool(shuffle)
         self.seed = int(seed)
+        self.view_counts = None if view_counts is None else (int(view_counts[0]), int(view_counts[1]))
+        if self.view_counts is not None and not 1 <= self.view_counts[0] <= self.view_counts[1]:
+            raise ValueError(f"view_counts must be 1 <= low <= high, got {view_counts}")
+        self.batch_size = int(batch_size)
         self.epoch = 0
         self._skip = 0
 
@@ -43,11 +71,23 @@ class EpochSampler(Sampler):
         rounds = -(-self.num_samples // self.size)
         return np.concatenate([rng.permutation(self.size) for _ in range(rounds)])[:self.num_samples]
 
-    def __iter__(self) -> Iterator[tuple[int, int]]:
+    def source_counts(self, epoch: int) -> np.ndarray:
+        """(num_samples,) source views of each sample of ``epoch``: one draw from ``view_counts`` per batch."""
+        low, high = self.view_counts
+        batches = -(-self.num_samples // self.batch_size)
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, epoch, 0x71E5]))
+        return np.repeat(rng.integers(low, high + 1, size=batches), self.batch_size)[:self.num_samples]
+
+    def __iter__(self) -> Iterator[tuple[int, ...]]:
         epoch, skip = self.epoch, self._skip
         self._skip = 0
-        for index in self.order(epoch)[skip:]:
-            yield epoch, int(index)
+        order = self.order(epoch)[skip:]
+        if self.view_counts is None:
+            for index in order:
+                yield epoch, int(index)
+            return
+        for index, sources in zip(order, self.source_counts(epoch)[skip:]):
+            yield epoch, int(index), int(sources)
 
     def __len__(self) -> int:
         return self.num_samples
@@ -69,15 +109,18 @@ class DatasetWrapper(Dataset):
 
 
 class EpochKeyed(DatasetWrapper):
-    """Takes the ``(epoch, index)`` keys of :class:`EpochSampler`: sets the wrapped data set's epoch (if it has
-    ``set_epoch``) and returns its sample ``index``; a plain integer key reads the sample as it is."""
+    """Takes the ``(epoch, index)`` or ``(epoch, index, sources)`` keys of :class:`EpochSampler`: sets the wrapped
+    data set's epoch (if it has ``set_epoch``) and its number of source views (``set_source_count``, which a data
+    set with ``source_views`` has) and returns its sample ``index``; a plain integer key reads the sample as it is."""
 
-    def __getitem__(self, key: int | tuple[int, int]) -> dict:
+    def __getitem__(self, key: int | tuple[int, ...]) -> dict:
         if isinstance(key, tuple):
-            epoch, key = key
+            epoch, key, *sources = key
             set_epoch = getattr(self.dataset, "set_epoch", None)
             if set_epoch is not None:
                 set_epoch(epoch)
+            if sources:
+                self.dataset.set_source_count(sources[0])
         return self.dataset[key]
 
 

@@ -1,0 +1,82 @@
+"""One network for two to many views: the sampler draws each training batch's number of source views
+(``data.train_options.source_views``), deterministic in (seed, epoch, batch), resume-safe, one V per batch."""
+import numpy as np
+import pytest
+from hydra.utils import instantiate
+
+from mvsmamba.data.blendedmvs import BlendedMVSDataset
+from mvsmamba.data.io import MVSDataError
+from mvsmamba.data.sampling import EpochKeyed, EpochSampler
+from mvsmamba.testing.blendedmvs_layout import write_blendedmvs_layout
+
+SCANS = ["scene_a"]
+SIZE = (64, 128)
+
+
+@pytest.fixture(scope="module")
+def layout(tmp_path_factory):
+    return write_blendedmvs_layout(tmp_path_factory.mktemp("bmvs"), SCANS, SIZE, n_views=6, seed=2)
+
+
+def _keys(sampler, epoch):
+    sampler.set_epoch(epoch)
+    return list(sampler)
+
+
+def test_counts_are_drawn_per_batch_deterministically_and_cover_the_range():
+    sampler = EpochSampler(50, 400, seed=3, view_counts=(1, 4), batch_size=4)
+    keys = _keys(sampler, 2)
+    assert keys == _keys(EpochSampler(50, 400, seed=3, view_counts=(1, 4), batch_size=4), 2)
+    assert [(e, i) for e, i, _ in keys] == [(2, int(i)) for i in sampler.order(2)]  # the order is unchanged
+    counts = np.array([s for _, _, s in keys]).reshape(100, 4)
+    assert (counts == counts[:, :1]).all()  # one count per batch
+    assert set(counts[:, 0]) == {1, 2, 3, 4}
+    share = np.bincount(counts[:, 0], minlength=5)[1:] / 100
+    assert np.all(np.abs(share - 0.25) < 0.12)
+    assert [s for *_, s in _keys(sampler, 3)] != [s for *_, s in keys]  # another epoch, other counts
+    assert [s for *_, s in _keys(EpochSampler(50, 400, seed=4, view_counts=(1, 4), batch_size=4), 2)] != \
+        [s for *_, s in keys]
+    assert all(len(key) == 2 for key in _keys(EpochSampler(50, 400, seed=3), 2))  # off: the keys of before
+
+
+def test_a_resumed_epoch_draws_the_counts_of_the_uninterrupted_one():
+    whole = _keys(EpochSampler(30, 60, seed=1, view_counts=(2, 3), batch_size=3), 5)
+    resumed = EpochSampler(30, 60, seed=1, view_counts=(2, 3), batch_size=3)
+    resumed.resume(5, 7 * 3)  # 7 batches done
+    assert list(resumed) == whole[21:]
+
+
+def test_the_reader_reads_the_drawn_number_of_sources(layout):
+    dataset = BlendedMVSDataset(layout, SCANS, "train", n_views=5, robust_training=True, n_candidates=5,
+                                image_size=SIZE, source_views={"min": 1, "max": 4})
+    assert dataset.source_views == (1, 4)
+    keyed = EpochKeyed(dataset)
+    for sources in (1, 2, 4):
+        sample = keyed[(0, 3, sources)]
+        assert sample["imgs"].shape[0] == sources + 1
+        assert sample["proj_matrices"]["stage4"].shape[0] == sources + 1
+    again = keyed[(0, 3, 2)]
+    assert np.array_equal(again["imgs"].numpy(), keyed[(0, 3, 2)]["imgs"].numpy())  # (seed, epoch, index)
+    assert keyed[3]["imgs"].shape[0] == 3  # a plain key keeps the last count (the sampler sets one per sample)
+    evaluation = BlendedMVSDataset(layout, SCANS, "val", n_views=5, image_size=SIZE, source_views={"min": 1, "max": 4})
+    assert evaluation.source_views is None and evaluation[0]["imgs"].shape[0] == 5  # training only
+    with pytest.raises(MVSDataError, match="n_views-1 = 4"):
+        BlendedMVSDataset(layout, SCANS, "train", n_views=5, image_size=SIZE, source_views={"min": 1, "max": 5})
+    with pytest.raises(MVSDataError, match="source_views must be"):
+        BlendedMVSDataset(layout, SCANS, "train", n_views=5, image_size=SIZE, source_views={"low": 1})
+    with pytest.raises(MVSDataError, match="outside"):
+        dataset.set_source_count(5)
+
+
+def test_every_training_batch_has_one_number_of_views(compose_config, layout):
+    cfg = compose_config("train", ["data=blendedmvs", f"data.root={layout}", f"data.train_scans=[{SCANS[0]}]",
+                                   f"data.val_scans=[{SCANS[0]}]", f"data.test_scans=[{SCANS[0]}]",
+                                   "data.options.image_size=[64,128]", "data.n_views=5", "data.num_workers=0",
+                                   "data.train_options.n_candidates=5", "data.batch_size=2",
+                                   "+data.train_options.source_views={min:1,max:4}"])
+    datamodule = instantiate(cfg.data)
+    datamodule.setup("fit")
+    views = [batch["imgs"].shape[1] for batch in datamodule.train_dataloader()]
+    assert len(views) == 3 and all(2 <= v <= 5 for v in views)  # 6 samples, batches of 2 of one V each
+    sampler = datamodule._train_loader.sampler
+    assert views == [int(s) + 1 for s in sampler.source_counts(sampler.epoch)[::2]]
