@@ -6,6 +6,9 @@ from __future__ import annotations
 import functools
 import importlib
 import logging
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -16,7 +19,8 @@ from mvsmamba.ssm.selective_scan import selective_scan_chunked, selective_scan_t
 
 scan_module = importlib.import_module("mvsmamba.ssm.selective_scan")
 
-needs_triton = pytest.mark.skipif(not triton_kernel.available(), reason=f"no triton: {triton_kernel.unavailable_reason()}")
+needs_triton = pytest.mark.skipif(not triton_kernel.available(),
+                                  reason=f"no triton: {triton_kernel.unavailable_reason()}")
 # CPU tensors run the programs only in the interpreter (a process without CUDA)
 interpreted = pytest.mark.skipif(not (triton_kernel.available() and triton_kernel.interpreted()),
                                  reason="the Triton programs are compiled for CUDA in this process")
@@ -194,6 +198,18 @@ def test_triton_across_options_slow(options, delta_softplus):
 def test_triton_on_a_long_sequence_slow():
     inputs = make_inputs(batch=1, dim=3, length=3000, d_state=4, delta_scale=0.05, a_scale=0.5)
     assert_triton_matches_reference(inputs)
+
+
+@pytest.mark.slow
+@needs_triton
+def test_every_program_compiles_for_an_h100_without_spills():
+    # no GPU needed: Triton compiles for the architecture and its bundled ptxas reports registers and spills
+    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
+    done = subprocess.run([sys.executable, "-m", "mvsmamba.ssm.triton_kernel", "--arch", "90"], capture_output=True,
+                          text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert len(lines) == 22 and all("0 bytes spill stores" in line for line in lines), done.stdout
 
 
 @pytest.mark.gpu
