@@ -48,6 +48,15 @@ def test_sgbm_finds_a_plane_at_its_depth_on_a_rectified_pair(side):
     assert valid[inner].mean() > 0.9
     assert abs(np.median(est[valid & inner]) / depth - 1) < 0.02  # the plain reference z = f * b / d
     assert np.percentile(np.abs(est[valid & inner] / depth - 1), 90) < 0.05
+    # a range whose near end's disparity (320 px) exceeds the image: half the width is searched (the left half of
+    # the reference then has no match), the plane still found
+    est, valid = sgbm_depth(ref, src, K, K, np.eye(4), E_src, (0.5, 40.0))
+    right = inner.copy()
+    right[:, :W // 2 + 4] = False
+    mirrored = right[:, ::-1] if side < 0 else right
+    assert valid[mirrored].mean() > 0.9 and abs(np.median(est[valid & mirrored]) / depth - 1) < 0.02
+    _, valid = sgbm_depth(ref, src, K, K, np.eye(4), E_src, (0.1, 0.15))  # even the far end beyond it: nothing
+    assert not valid.any()
 
 
 def test_a_nearly_parallel_pair_is_rectified_and_its_depth_mapped_back_to_the_reference():
@@ -81,7 +90,7 @@ def test_metrics_at_sgbm_coverage_are_those_of_the_covered_pixels():
     # covered and true: pixels 0, 1, 2, 4 with errors 0.5, 1.5, 10, 100 % of the depth
     figures = coverage_metrics(depth, gt, gt_mask & sgbm_valid)
     assert figures["pixels"] == 4
-    assert figures["rel_mae"] == pytest.approx(28.0)
+    assert figures["rel_mae"] == pytest.approx(28.0) and figures["mae"] == pytest.approx(2.8)  # 0.05 .15 1 10
     assert figures["median_rel"] == pytest.approx(5.75)
     assert figures["prec_1pct"] == pytest.approx(25.0) and figures["prec_2pct"] == pytest.approx(50.0)
     everywhere = coverage_metrics(depth, gt, gt_mask)  # without the restriction pixel 3 (5 %) counts too

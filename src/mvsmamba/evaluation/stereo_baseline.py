@@ -73,9 +73,16 @@ def sgbm_depth(ref_image: np.ndarray, src_image: np.ndarray, K_ref: np.ndarray, 
     near, far = (float(v) for v in depth_range)
     width = left.shape[1]
     d_low = max(0, int(np.floor(focal * abs(baseline) / far)) - 1)
-    d_high = min(int(np.ceil(focal * abs(baseline) / near)) + 1, d_low + width - 16)
-    count = max(16, -(-(d_high - d_low) // 16) * 16)
-    disparity = sgbm_matcher(width, d_low, count).compute(left, right).astype(np.float32) / 16.0
+    d_high = int(np.ceil(focal * abs(baseline) / near)) + 1
+    matcher = sgbm_matcher(width, d_low, 16)
+    # OpenCV needs width - (minDisparity + numDisparities) > block / 2, and leaves the image's left
+    # minDisparity + numDisparities columns unmatched: search at most half the width (nearer depths are not found)
+    room = (min(width - matcher.getBlockSize() // 2 - 1, width // 2) - d_low) // 16 * 16
+    count = min(max(16, -(-(d_high - d_low) // 16) * 16), room)
+    if count < 16:  # even the far end's disparity leaves no room in the image: nothing to match
+        return np.zeros(left.shape, np.float32), np.zeros(left.shape, bool)
+    matcher.setNumDisparities(int(count))
+    disparity = matcher.compute(left, right).astype(np.float32) / 16.0
     valid = disparity >= max(d_low, 1e-3)
     if baseline < 0:
         disparity, valid = disparity[:, ::-1], valid[:, ::-1]
@@ -154,13 +161,16 @@ def stereo_depth(ref_image, src_image, K_ref, K_src, E_ref, E_src, depth_range) 
 
 
 def coverage_metrics(depth: np.ndarray, depth_gt: np.ndarray, mask: np.ndarray) -> dict[str, float]:
-    """Scale-free errors over the pixels of ``mask`` (any shape, bool): ``rel_mae`` (mean |error| / true depth, %),
+    """Errors over the pixels of ``mask`` (any shape, bool): ``mae`` (mean |error|, the depth's unit), the scale-free
+    ``rel_mae`` (mean |error| / true depth, %),
     ``median_rel`` (its median, %), ``prec_<k>pct`` (% of the pixels within k % of the true depth) and ``pixels``.
     Passing the ground-truth mask AND SGBM's validity gives a method's figures "at SGBM's coverage"."""
     mask = np.asarray(mask, bool)
-    relative = 100.0 * np.abs(np.asarray(depth, np.float64)[mask] - depth_gt[mask]) / depth_gt[mask]
+    error = np.abs(np.asarray(depth, np.float64)[mask] - depth_gt[mask])
+    relative = 100.0 * error / depth_gt[mask]
     if relative.size == 0:
-        return {"rel_mae": float("nan"), "median_rel": float("nan"), "pixels": 0,
+        return {"mae": float("nan"), "rel_mae": float("nan"), "median_rel": float("nan"), "pixels": 0,
                 **{f"prec_{k:g}pct": float("nan") for k in PRECISION_PCT}}
-    return {"rel_mae": float(relative.mean()), "median_rel": float(np.median(relative)), "pixels": int(relative.size),
+    return {"mae": float(error.mean()), "rel_mae": float(relative.mean()), "median_rel": float(np.median(relative)),
+            "pixels": int(relative.size),
             **{f"prec_{k:g}pct": float(100.0 * (relative <= k).mean()) for k in PRECISION_PCT}}

@@ -124,12 +124,12 @@ def _scene_folders(parent: Path, scenes: Sequence[str], clearance: float, rig: s
 def table(figures: dict[str, Any]) -> str:
     """The pooled figures as a markdown table."""
     pooled = figures["pooled"]
-    rows = ["| method | pixels | rel. MAE (%) | median rel. error (%) | prec 1 % | prec 2 % |",
-            "|---|---:|---:|---:|---:|---:|"]
+    rows = ["| method | pixels | MAE | rel. MAE (%) | median rel. error (%) | prec 1 % | prec 2 % |",
+            "|---|---:|---:|---:|---:|---:|---:|"]
     names = {"sgbm": "StereoSGBM", "network": "network, at SGBM's coverage", "network_all": "network, all pixels"}
     for method in ("sgbm", "network", "network_all"):
         m = pooled[method]
-        rows.append(f"| {names[method]} | {m['pixels']:,} | {m['rel_mae']:.2f} | {m['median_rel']:.2f} | "
+        rows.append(f"| {names[method]} | {m['pixels']:,} | {m['mae']:.2f} | {m['rel_mae']:.2f} | {m['median_rel']:.2f} | "
                     f"{m['prec_1pct']:.2f} | {m['prec_2pct']:.2f} |")
     return "\n".join(rows) + f"\n\nSGBM's coverage: {pooled['sgbm_coverage_pct']:.1f} % of the ground truth's pixels"
 
