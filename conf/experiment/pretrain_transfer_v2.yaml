@@ -5,8 +5,9 @@
 #    weights serve a stereo pair and a multi-view set (one count per batch, from (seed, epoch, batch));
 #  * scenes whose cameras keep clear of objects (camera_clearance: each view's depth range bounded by the
 #    reference's; 0 would be the shipped network's version-1 scenes);
-#  * 40 epochs of 400 samples (16,000 steps), sized for at most 6 hours of fitting on 2 CPU cores (measured step
-#    times in docs/pretrained.md), the learning rate halved at the same fractions of the run (65, 80, 95 %).
+#  * 64 epochs of 400 samples (25,600 steps), sized for at most 6 hours of fitting on 2 CPU cores: about 3.8 h at
+#    the 0.54 s a step of 2-5 views costs on average, 5.2 h even if every step cost a 5-view step's 0.73 s
+#    (docs/pretrained.md, "The next recipe"); the learning rate halved at 65, 80 and 95 % of the run, as before.
 defaults:
   - pretrain_synthetic
   - _self_
@@ -18,8 +19,8 @@ data:
   generator:
     camera_clearance: 0.5
 trainer:
-  max_epochs: 40
+  max_epochs: 64
   check_val_every_n_epoch: 8
 model:
   scheduler:
-    milestone_epochs: [26, 32, 38]
+    milestone_epochs: [42, 51, 61]
