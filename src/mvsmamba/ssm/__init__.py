@@ -1,8 +1,8 @@
 """Selective state-space layers: the selective scan and the causal convolution (several backends each) and a
 pure-PyTorch Mamba block.
 
-The Mamba modules keep mamba-ssm's parameter names and shapes, so the MVSMamba authors' checkpoints load; the CUDA
-kernel of mamba-ssm is used when it is installed and the tensors are on a GPU.
+The Mamba modules keep mamba-ssm's parameter names and shapes, so the MVSMamba authors' checkpoints load. On a GPU
+the scan runs mamba-ssm's CUDA kernel when it is installed, else the Triton programs of :mod:`.triton_kernel`.
 """
 from mvsmamba.ssm.causal_conv1d import causal_conv1d
 from mvsmamba.ssm.mamba import Mamba, MambaBlock, RMSNorm, parallel_blocks, rescale_prenorm_residual_
