@@ -8,10 +8,13 @@ import cv2
 import numpy as np
 
 from mvsmamba.visualization.colormaps import colorize, confidence_to_rgb, depth_to_rgb, value_range
+from mvsmamba.visualization.pointcloud import subsample_points
 
 __all__ = ["render_points", "cloud_picture", "contact_sheet"]
 
 BACKGROUND = 245  # light grey: where no point falls
+#: points drawn at most (a fixed random subset): a picture of 640 px shows no more, and millions take a minute
+PICTURE_POINTS = 300_000
 
 
 def render_points(points: np.ndarray, colours: np.ndarray | None, K: np.ndarray, extrinsic: np.ndarray,
@@ -59,12 +62,14 @@ def cloud_picture(points: np.ndarray, colours: np.ndarray | None,
                   views: Sequence[tuple[str, np.ndarray, np.ndarray, tuple[int, int]]], unit: str) -> np.ndarray:
     """(H', W', 3) uint8: the cloud from each of ``views`` = (title, K, world->camera, (H, W)) side by side, each
     backed off along its axis by a quarter of the cloud's median depth so the whole reconstruction shows."""
+    total = len(points)
+    points, colours = subsample_points(points, colours, PICTURE_POINTS)
     tiles = []
     for title, K, extrinsic, size in views:
         depth = (points @ extrinsic[:3, :3].T + extrinsic[:3, 3])[:, 2]
         back = extrinsic.copy()
         back[2, 3] += 0.25 * float(np.median(depth[depth > 0])) if (depth > 0).any() else 0.0
-        tiles.append(_titled(render_points(points, colours, K, back, size), f"{title} ({len(points):,} points, {unit})"))
+        tiles.append(_titled(render_points(points, colours, K, back, size), f"{title} ({total:,} points, {unit})"))
     return _row(tiles)
 
 
