@@ -201,6 +201,19 @@ def test_triton_on_a_long_sequence_slow():
 
 
 @pytest.mark.slow
+@interpreted
+def test_opcheck_the_operators_slow():
+    from mvsmamba.ssm.triton_kernel import ops
+
+    inputs = make_inputs(batch=1, dim=2, length=6, d_state=2, groups=2)
+    args = [inputs[k].contiguous() for k in ("u", "delta", "A", "B", "C", "D", "z", "delta_bias")]
+    torch.library.opcheck(ops.scan_forward, (*[a.clone().requires_grad_() for a in args], True, 4, 0))
+    y, last, starts, dsum = ops.scan_forward(*args, True, 4, 0)
+    torch.library.opcheck(ops.scan_backward, (*args, starts, dsum, torch.randn_like(y), torch.randn_like(last), True,
+                                              4, 0))
+
+
+@pytest.mark.slow
 @needs_triton
 def test_every_program_compiles_for_an_h100_without_spills():
     # no GPU needed: Triton compiles for the architecture and its bundled ptxas reports registers and spills
