@@ -4,6 +4,7 @@ Layout read (``scan_dir``)::
 
     depth_est/{ref:08d}.pfm          float32 (H, W) depth in scene units (mm on DTU)
     confidence/{ref:08d}.pfm         final-stage confidence (H, W); {ref:08d}_stage1..3.pfm for "stage_product"
+    confidence/{ref:08d}_ranking.pfm the network's ranking confidence (H, W), for "ranking"
     cams/{ref:08d}_cam.txt           MVSNet camera, K at the depth map's resolution
     images/{ref:08d}.jpg             the network-size input image (resized to the depth map if it differs)
     pair.txt                         MVSNet pair file (all listed sources are checked)
@@ -16,6 +17,7 @@ From the command line: ``python -m mvsmamba.tools.fuse`` (any ``fusion=`` config
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -34,11 +36,13 @@ __all__ = ["fuse_scan", "load_view", "view_paths", "view_stem", "view_stems", "w
            "VIEW_STEMS_FILE"]
 
 PathLike = str | Path
+log = logging.getLogger(__name__)
 
 # confidence kind -> file suffixes multiplied together
 CONFIDENCE_FILES = {
     "final": ("",),
     "stage_product": ("_stage1", "_stage2", "_stage3", ""),
+    "ranking": ("_ranking",),  # the network's ranking confidence (mvsmamba.models.confidence), photo data sets'
 }
 
 
@@ -84,6 +88,7 @@ def view_paths(scan_dir: PathLike, view: int) -> dict[str, Path]:
     name = view_stem(scan_dir, view)
     return {"depth": scan_dir / "depth_est" / f"{name}.pfm", "depth_png": scan_dir / "depth_est" / f"{name}.png",
             "confidence": confidence_path(scan_dir, view), "confidence_png": scan_dir / "confidence" / f"{name}.png",
+            "ranking_confidence": confidence_path(scan_dir, view, "_ranking"),
             "cam": scan_dir / "cams" / f"{name}_cam.txt", "image": scan_dir / "images" / f"{name}.jpg"}
 
 
@@ -183,6 +188,7 @@ def fuse_scan(scan_dir: PathLike, fusion: ConsistencyFusion, output_ply: PathLik
         wanted = {int(v) for v in views}
         pairs = [p for p in pairs if p[0] in wanted]
     needed = sorted({ref for ref, _ in pairs} | {s for _, sources in pairs for s in sources})
+    log.info("fusion of %s: %d reference views, %d views read", scan_dir.name, len(pairs), len(needed))
     # views named after photos may differ in size (one camera per photo size): padded to the largest
     shapes = {_pfm_shape(view_paths(scan_dir, v)["depth"]) for v in needed} if view_stems(scan_dir) else set()
     pad_to = tuple(map(max, zip(*shapes))) if len(shapes) > 1 else None

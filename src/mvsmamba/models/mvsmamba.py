@@ -8,6 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mvsmamba.models.aggregation.base import FeatureAggregation
+from mvsmamba.models.confidence import RANKING_CONFIDENCES
 from mvsmamba.models.cost_volume import fused_cost_volume, projection
 from mvsmamba.models.depth_hypotheses import initial_inverse_hypotheses, inverse_range_around, refined_inverse_hypotheses
 from mvsmamba.models.fpn import FeatureNet
@@ -26,12 +27,15 @@ class MVSMambaNet(nn.Module):
     clamp_to_range: keep every stage's range inside the given depth range. Off, as in the authors' code, a stage
     whose estimate is near the far end searches beyond it: harmless at DTU's 2.2x range, up to 6x the far depth at
     a 14x range (the synthetic transfer scenes, sparse-point ranges of real photographs).
+    ranking_confidence: which per-pixel confidence the network emits beside the paper's ``photometric_confidence``
+    (:data:`mvsmamba.models.confidence.RANKING_CONFIDENCES`; a record without the key emits "deviation_flatness").
     """
 
     def __init__(self, aggregation: FeatureAggregation | Callable[..., FeatureAggregation] | None = None,
                  base_channels: int = 8, num_hypotheses: Sequence[int] = (32, 16, 8, 4),
                  interval_ratios: Sequence[float] = (2.0, 1.0, 1.0, 0.5), groups: Sequence[int] = (4, 4, 4, 4),
-                 regularizer_channels: int = 8, attention_temperature: float = 2.0, clamp_to_range: bool = False):
+                 regularizer_channels: int = 8, attention_temperature: float = 2.0, clamp_to_range: bool = False,
+                 ranking_confidence: str = "deviation_flatness"):
         super().__init__()
         if not (len(num_hypotheses) == len(interval_ratios) == len(groups) == len(STAGES)):
             raise ValueError("num_hypotheses, interval_ratios and groups need one entry per stage (4)")
@@ -44,6 +48,10 @@ class MVSMambaNet(nn.Module):
         self.groups = tuple(int(g) for g in groups)
         self.attention_temperature = float(attention_temperature)
         self.clamp_to_range = bool(clamp_to_range)
+        if ranking_confidence not in RANKING_CONFIDENCES:
+            raise ValueError(f"ranking_confidence must be one of {sorted(RANKING_CONFIDENCES)}, "
+                             f"got {ranking_confidence!r}")
+        self.ranking_confidence = ranking_confidence
         self.reg = nn.ModuleList(CostRegularizer(g, regularizer_channels) for g in self.groups)
 
     @staticmethod
@@ -77,7 +85,9 @@ class MVSMambaNet(nn.Module):
         """imgs (B, V, 3, H, W) in [0, 1], view 0 the reference; proj_matrices stage1..4 (B, V, 2, 4, 4) with K scaled
         to each stage; depth_values (B, D) whose first and last entries bound the depth (mm).
 
-        Returns ``depth`` and ``photometric_confidence`` (B, H, W) of the last stage, and per stage a dict with
+        Returns ``depth`` and ``photometric_confidence`` (B, H, W) of the last stage (the paper's confidence, which
+        its DTU and Tanks fusion read), ``ranking_confidence`` (B, H, W) in [0, 1] (higher = the depth more likely
+        right; :mod:`mvsmamba.models.confidence`, no gradient), and per stage a dict with
         ``depth`` (B, H_s, W_s), ``hypo_depth`` and ``attn_weight`` (B, D_s, H_s, W_s), ``photometric_confidence``
         (B, H, W) upsampled to full size, and the next range ``inverse_min_depth``/``inverse_max_depth``.
         """
@@ -112,4 +122,6 @@ class MVSMambaNet(nn.Module):
             outputs[stage] = previous
         outputs["depth"] = previous["depth"]
         outputs["photometric_confidence"] = previous["photometric_confidence"]
+        with torch.no_grad():
+            outputs["ranking_confidence"] = RANKING_CONFIDENCES[self.ranking_confidence](outputs).detach()
         return outputs

@@ -1,6 +1,12 @@
 """Fuse one scan folder of depth maps (the layout eval.py writes) into a coloured PLY with a JSON sidecar, with any
-``fusion=`` config of conf/fusion/: ``python -m mvsmamba.tools.fuse --scan-dir <predictions>/scan1 --fusion
-dynamic_dtu --output scan1.ply``."""
+``fusion=`` config of conf/fusion/ and any of its settings changed: ``python -m mvsmamba.tools.fuse --scan-dir
+<predictions>/scan1 --fusion colmap --override confidence_threshold=0.3 --override min_sources=3 --output scan1.ply``.
+
+Every setting of a fusion config is an ``--override`` key, as ``fusion.<key>=`` is for eval.py: for the standard
+filter ``confidence_threshold``, ``min_sources``, ``max_dist``, ``max_relative_diff``; for the dynamic ones
+``confidence_threshold``, ``first_level``, ``end_level``, ``dist_base``, ``diff_base``, ``diff_growth``,
+``relative_diff``, ``keep_reference_above``; for both ``confidence`` (which confidence maps the filter reads:
+``final``, ``stage_product``, ``ranking``) and ``source_chunk``. An unknown key is an error that names it."""
 from __future__ import annotations
 
 import argparse
@@ -16,17 +22,28 @@ def fusion_options(conf_dir: Path = CONF_DIR) -> list[str]:
     return sorted(p.stem for p in (Path(conf_dir) / "fusion").glob("*.yaml"))
 
 
-def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = None, conf_dir: Path = CONF_DIR) -> Any:
-    """The fusion ``fusion=<name>`` builds (by its ``_target_``), exactly as eval.py builds it; a per-scene config
-    takes ``scene`` (``scene: auto``: the scan folder's name)."""
+def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = None, conf_dir: Path = CONF_DIR,
+                 overrides: Sequence[str] = ()) -> Any:
+    """The fusion ``fusion=<name>`` builds (by its ``_target_``), exactly as eval.py builds it, with ``overrides``
+    (``KEY=VALUE`` of the config's settings; ValueError for an unknown key); a per-scene config takes ``scene``
+    (``scene: auto``: the scan folder's name)."""
+    from hydra.errors import ConfigCompositionException
     import hydra
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
     GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(Path(conf_dir).resolve()), version_base="1.3"):
-        node = compose(config_name=f"fusion/{name}").fusion
-    GlobalHydra.instance().clear()
+    for override in overrides:
+        if "=" not in override or override.startswith(("+", "~", "fusion.")):
+            raise ValueError(f"--override {override!r}: give KEY=VALUE with KEY a setting of fusion={name}")
+    try:
+        with initialize_config_dir(config_dir=str(Path(conf_dir).resolve()), version_base="1.3"):
+            node = compose(config_name=f"fusion/{name}", overrides=[f"fusion.{o}" for o in overrides]).fusion
+    except ConfigCompositionException as error:
+        keys = sorted(k for k in _settings(name, conf_dir) if k != "_target_")
+        raise ValueError(f"{error} (fusion={name} has the settings {', '.join(keys)})") from None
+    finally:
+        GlobalHydra.instance().clear()
     if "scene" not in node:
         if scene is not None:
             raise ValueError(f"fusion={name} has no per-scene settings; --scene is for dynamic_tanks and tanks")
@@ -36,13 +53,27 @@ def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = No
     return hydra.utils.instantiate(node, scene=scene) if scene is not None else hydra.utils.instantiate(node)
 
 
+def _settings(name: str, conf_dir: Path) -> dict:
+    """The settings of ``fusion=<name>`` as composed, without overrides."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(Path(conf_dir).resolve()), version_base="1.3"):
+            return OmegaConf.to_container(compose(config_name=f"fusion/{name}").fusion)
+    finally:
+        GlobalHydra.instance().clear()
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     import torch
 
     from mvsmamba.fusion import fuse_scan
 
     options = fusion_options()
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.fuse", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.fuse", description=__doc__,
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--scan-dir", required=True, type=Path,
                         help="folder with depth_est/ confidence/ cams/ images/ pair.txt (eval.py's predictions/<scan>)")
@@ -51,6 +82,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
                         help=f"a fusion= option: {', '.join(options)}")
     parser.add_argument("--scene", default=None,
                         help="Tanks-and-Temples scene for --fusion dynamic_tanks (tanks: the scan folder's name)")
+    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                        help="change a setting of the fusion config (repeatable), e.g. confidence_threshold=0.3, "
+                             "min_sources=3, confidence=ranking; the settings are listed above")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
                         help="where the geometric checks run")
     args = parser.parse_args(argv)
@@ -59,7 +93,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     from hydra.errors import InstantiationException
 
     try:
-        fusion = build_fusion(args.fusion, args.scene, args.scan_dir)
+        fusion = build_fusion(args.fusion, args.scene, args.scan_dir, overrides=args.override)
     except (ValueError, InstantiationException) as error:
         parser.error(str(error.__cause__ or error))
     record = fuse_scan(args.scan_dir, fusion, args.output, device=args.device)

@@ -151,10 +151,12 @@ class MVSMambaModule(L.LightningModule):
 
     @staticmethod
     def _predictions(outputs: dict) -> dict:
-        """depth, confidence (B, H, W) of the last stage and confidence_stages (B, 4, H, W) of all four."""
+        """depth, confidence (B, H, W) of the last stage, confidence_stages (B, 4, H, W) of all four and, where the
+        network emits it, ranking_confidence (B, H, W)."""
         stages = torch.stack([outputs[s]["photometric_confidence"] for s in STAGES], dim=1)
+        ranking = {"ranking_confidence": outputs["ranking_confidence"]} if "ranking_confidence" in outputs else {}
         return {"depth": outputs["depth"], "confidence": outputs["photometric_confidence"],
-                "confidence_stages": stages}
+                "confidence_stages": stages, **ranking}
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
         return self._evaluation_step(batch, "val")

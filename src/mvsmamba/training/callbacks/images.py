@@ -1,13 +1,17 @@
-"""Validation image panels (reference, prediction, ground truth, |error|, confidence) for loggers that show images."""
+"""Validation image panels (reference, prediction, ground truth, |error|, confidence, ranking confidence and the
+sample's sparsification curves) for loggers that show images."""
 from __future__ import annotations
 
 import lightning as L
 
+from mvsmamba.metrics import sparsification
 from mvsmamba.training.loggers import image_loggers, log_images
 from mvsmamba.visualization import depth_panel
 
 #: what a validation step returns, per sample (B, H, W); depth_gt/mask are absent on sets without ground truth
-PANEL_OUTPUTS = ("depth", "depth_gt", "mask", "confidence")
+PANEL_OUTPUTS = ("depth", "depth_gt", "mask", "confidence", "ranking_confidence")
+#: the confidences whose sparsification curve a panel plots: output key -> name in the legend
+CURVES = {"ranking_confidence": "ranking", "confidence": "paper (last stage)"}
 
 
 class ImagePanelCallback(L.Callback):
@@ -43,10 +47,18 @@ class ImagePanelCallback(L.Callback):
             sample["caption"] = f"{scans[i]} ref {int(refs[i])}" if scans is not None and refs is not None else str(i)
             self.samples.append(sample)
 
+    @staticmethod
+    def _curves(sample: dict) -> dict | None:
+        if "depth_gt" not in sample or not (sample["mask"] > 0.5).any():
+            return None
+        return {name: sparsification(sample["depth"], sample["depth_gt"], sample["mask"], sample[key])
+                for key, name in CURVES.items() if key in sample}
+
     def on_validation_epoch_end(self, trainer, pl_module):
         if not self.samples or not self._active(trainer):
             return
         panels = [depth_panel(s["image"], s["depth"], s.get("depth_gt"), s.get("mask"), s.get("confidence"),
-                              max_error=self.max_error) for s in self.samples]
+                              max_error=self.max_error, ranking_confidence=s.get("ranking_confidence"),
+                              sparsification=self._curves(s)) for s in self.samples]
         log_images(trainer.loggers, self.key, panels, [s["caption"] for s in self.samples], step=trainer.global_step)
         self.samples = []

@@ -1,5 +1,5 @@
-"""Depth metrics on validation and test: MAE, RMSE and precision at 1/2/4 mm over all valid pixels, and on test
-the same metrics per scene."""
+"""Depth metrics on validation and test: MAE, RMSE and precision at 1/2/4 mm over all valid pixels, on test the
+same metrics per scene, and how well each confidence the network emits ranks the errors (sparsification)."""
 from __future__ import annotations
 
 from typing import Sequence
@@ -7,7 +7,11 @@ from typing import Sequence
 import lightning as L
 import torch
 
-from mvsmamba.metrics import DepthMetrics, scene_metrics, view_sums
+from mvsmamba.metrics import DepthMetrics, SparsificationMetric, scene_metrics, view_sums
+
+#: the confidences of a step's outputs whose sparsification is reported: the network's ranking confidence and the
+#: paper's (the last stage's), by output key
+RANKED_CONFIDENCES = ("ranking_confidence", "confidence")
 
 
 class DepthMetricsCallback(L.Callback):
@@ -15,7 +19,9 @@ class DepthMetricsCallback(L.Callback):
 
     ``results``: {split: metrics} of the last validation and test; ``scenes``: {scene: metrics + views, pixels} of
     the last test (over every process), kept when ``per_scene`` (off where the prediction writer's view records
-    hold the same sums).
+    hold the same sums); ``sparsification``: {split: {confidence key: curve, oracle, AUSE, top50_over_all}} of
+    the last validation and test (:class:`~mvsmamba.metrics.sparsification.SparsificationMetric`, over every
+    process), for each of :data:`RANKED_CONFIDENCES` the steps return.
     """
 
     def __init__(self, thresholds: Sequence[float] = (1.0, 2.0, 4.0), per_scene: bool = True):
@@ -25,6 +31,8 @@ class DepthMetricsCallback(L.Callback):
         #: the last computed values per split, as floats (for printing)
         self.results: dict[str, dict[str, float]] = {}
         self.scenes: dict[str, dict[str, float]] = {}
+        self.sparsification: dict[str, dict[str, dict]] = {}
+        self.ranked: dict[str, dict[str, SparsificationMetric]] = {}
         self._scene_records: list[tuple[str, dict]] = []
 
     def setup(self, trainer, pl_module, stage=None) -> None:
@@ -32,6 +40,7 @@ class DepthMetricsCallback(L.Callback):
         for split in ("val", "test"):
             if split not in self.metrics:
                 self.metrics[split] = DepthMetrics(self.thresholds)
+                self.ranked[split] = {key: SparsificationMetric() for key in RANKED_CONFIDENCES}
 
     def _metric(self, split: str, pl_module: L.LightningModule) -> DepthMetrics:
         return self.metrics[split].to(pl_module.device)
@@ -40,6 +49,10 @@ class DepthMetricsCallback(L.Callback):
         if trainer.sanity_checking or not outputs or "depth_gt" not in outputs:
             return
         self._metric(split, pl_module).update(outputs["depth"].detach(), outputs["depth_gt"], outputs["mask"])
+        for key, metric in self.ranked.get(split, {}).items():
+            if key in outputs:
+                metric.to(pl_module.device).update(outputs["depth"].detach(), outputs["depth_gt"], outputs["mask"],
+                                                   outputs[key].detach())
         if split == "test" and self.per_scene and "scan" in batch:
             depth, depth_gt, mask = (outputs[k].detach().cpu() for k in ("depth", "depth_gt", "mask"))
             self._scene_records += [(scan, {"sums": view_sums(depth[i], depth_gt[i], mask[i], self.thresholds)})
@@ -64,6 +77,11 @@ class DepthMetricsCallback(L.Callback):
         # changes nothing (up to rounding) and tells Lightning that they are synchronised
         pl_module.log_dict({f"{split}/{k}": v for k, v in values.items()}, sync_dist=True)
         self.results[split] = {k: float(v) for k, v in values.items()}
+        ranked = {key: metric.compute() for key, metric in self.ranked.get(split, {}).items() if metric.update_called}
+        for metric in self.ranked.get(split, {}).values():
+            metric.reset()
+        if ranked:
+            self.sparsification[split] = ranked
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
         self._update("val", trainer, pl_module, outputs, batch)
