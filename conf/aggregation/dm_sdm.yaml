@@ -12,5 +12,5 @@ dynamic: true
 subgrid_table: released
 # "paper": true (token, channel) sequences in the SDM; "authors": the released code's reinterpreted layout
 sdm_token_layout: paper
-# auto | chunked | reference | cuda (mamba-ssm's kernel, when installed and on a GPU)
+# auto | chunked | reference | cpu (the C++ kernel) | triton | cuda (mamba-ssm's kernel, when installed, on a GPU)
 scan_backend: auto
