@@ -2,12 +2,17 @@
 import hydra
 from omegaconf import DictConfig
 
-import mvsmamba.utils.resolvers  # noqa: F401  (registers the config resolvers)
-from mvsmamba.training.tasks import evaluate, run
+# the config resolvers (the run's folder among them); light, unlike the task, which `--help` never imports
+from mvsmamba.utils import resolvers
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
+    # a sweep job in another process gets this function by value: naming the resolvers here makes that process
+    # import them before Hydra resolves the job's folder
+    resolvers.register()
+    from mvsmamba.training.tasks import evaluate, run
+
     run(evaluate, cfg)
 
 

@@ -1,9 +1,9 @@
 depth_metrics:
   _target_: mvsmamba.training.callbacks.DepthMetricsCallback
   thresholds: [1.0, 2.0, 4.0]
-# the best epoch by validation MAE
+# the best epoch by validation MAE; epoch_003.ckpt is the third epoch's (epochs count from 1, as in the log lines)
 model_checkpoint:
-  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  _target_: mvsmamba.training.callbacks.epochs.EpochCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: "epoch_{epoch:03d}"
   monitor: val/mae
@@ -27,7 +27,7 @@ efficiency:
   _target_: mvsmamba.training.callbacks.EfficiencyCallback
   warmup: 1
 rich_progress_bar:
-  _target_: lightning.pytorch.callbacks.RichProgressBar
+  _target_: mvsmamba.training.callbacks.epochs.EpochProgressBar
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: step

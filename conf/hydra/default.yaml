@@ -1,7 +1,10 @@
+# <date>_<time>_<id>, made at once by an exclusive mkdir (mvsmamba.utils.resolvers.run_folder): the id is the SLURM
+# job (<array job>_<task> in an array) or 4 random hex digits, so two runs started in the same second (a SLURM
+# array, a shell loop) never share a folder, nor do two sweeps
 run:
-  dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d}_${now:%H-%M-%S}
+  dir: ${run_folder:${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d}_${now:%H-%M-%S}}
 sweep:
-  dir: ${paths.log_dir}/${task_name}/multiruns/${now:%Y-%m-%d}_${now:%H-%M-%S}
+  dir: ${run_folder:${paths.log_dir}/${task_name}/multiruns/${now:%Y-%m-%d}_${now:%H-%M-%S}}
   subdir: ${hydra.job.num}
 job:
   chdir: false

@@ -15,7 +15,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[2]
 # 2 epochs of 4 steps; the full network on 64x64, 3 views
 # the shared tiny configuration, 2 epochs of 4 steps with colour jitter (every random draw must repeat)
-RUN = ["debug=tiny", "data.train_samples_per_epoch=8", "trainer.max_epochs=2", "+trainer.limit_val_batches=2",
+RUN = ["debug=tiny", "data.train_samples_per_epoch=8", "trainer.max_epochs=2", "trainer.limit_val_batches=2",
        "test=false", "~logger", "~callbacks.lr_monitor", "data.train_options.color_jitter=true"]
 
 #: the optimizer step after which the killed runs receive their signal: the middle of the second epoch

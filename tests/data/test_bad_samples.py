@@ -11,7 +11,7 @@ from mvsmamba.training.tasks import build
 
 #: the shared tiny configuration, every sample of its training scan in each of 2 epochs
 TINY = ["debug=tiny", "data.train_samples_per_epoch=null", "data.train_options.robust_training=false",
-        "trainer.max_epochs=2", "+trainer.limit_val_batches=1", "~logger.csv", "~callbacks.lr_monitor"]
+        "trainer.max_epochs=2", "trainer.limit_val_batches=1", "~logger.csv", "~callbacks.lr_monitor"]
 
 
 def broken_data(compose_config, *overrides):

@@ -11,11 +11,11 @@ from mvsmamba.testing.colmap_layout import write_colmap_model
 from mvsmamba.testing.eval_layouts import write_eval_layout
 from mvsmamba.training.tasks import evaluate, train
 
-QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
+QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",
          "aggregation=dm_sdm"]
 TRAIN_QUIET = [*QUIET, "~logger.csv", "~callbacks.lr_monitor"]
-SHORT = ["trainer.max_epochs=1", "+trainer.limit_train_batches=2", "+trainer.limit_val_batches=1",
-         "+trainer.limit_test_batches=1", "data.batch_size=1", "data.n_views=3"]
+SHORT = ["trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
+         "trainer.limit_test_batches=1", "data.batch_size=1", "data.n_views=3"]
 BMVS = ["5a0271884e62597cdee0d0eb", "5a3ca9cb270f0e3f14d0eddb"]
 
 
@@ -51,7 +51,7 @@ def test_test_only_sets_predict_through_the_eval_task(compose_config, tmp_path, 
         write_colmap_model(tmp_path / kind, n_views=5, image_size=(128, 192), seed=1)
         data, scan = [f"data.root={tmp_path / kind}", "data.options.max_size=192"], kind  # "." is named after its folder
     cfg = compose_config("eval", [f"data={kind}", *data, "data.n_views=3", "data.eval_n_views=3", "ckpt_path=null",
-                                  "+trainer.limit_test_batches=2", "eval.fuse=false", *QUIET])
+                                  "trainer.limit_test_batches=2", "eval.fuse=false", *QUIET])
     assert evaluate(cfg) == {}  # no ground truth: no depth metrics, and no error
     folder = tmp_path / "out" / "predictions" / scan
     stems = ["00000000", "00000001"] if kind == "eth3d" else ["view_000", "view_001"]  # COLMAP: the photos' stems

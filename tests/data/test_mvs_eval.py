@@ -221,8 +221,8 @@ def test_test_sets_without_ground_truth_run_through_hydra_and_the_network(compos
     write_eval_layout(tmp_path / kind, [scene], (128, 192), n_views=6, kind=kind,
                       camera_set="cams" if kind == "dtu_test" else "cams_1")
     overrides = [f"data={kind}", f"data.root={tmp_path / kind}", f"data.test_scans=[{scene}]", "data.n_views=3",
-                 "data.num_workers=0", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
-                 "+trainer.limit_test_batches=2", "aggregation=none"]
+                 "data.num_workers=0", "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",
+                 "trainer.limit_test_batches=2", "aggregation=none"]
     if kind == "dtu_test":
         overrides.append("data.options.max_size=[128,192]")
     else:

@@ -2,6 +2,9 @@
 Hydra overrides the same way (--override KEY=VALUE), and --help never does the tool's work."""
 import argparse
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -81,3 +84,19 @@ def test_soak_takes_overrides_as_options(monkeypatch):
     assert seen == {"steps": 3, "overrides": ["aggregation=none", "data.batch_size=1"]}
     with pytest.raises(SystemExit):
         soak.main(["aggregation=none"])  # positionals are not overrides any more
+
+
+#: --help composes the config and prints it; what runs the task (torch, Lightning: 8 s of imports) is not needed
+HELP_FREE_OF = ("torch", "lightning", "mvsmamba.training")
+
+
+@pytest.mark.parametrize("script", ["train", "eval"])
+def test_an_entry_points_help_lists_the_config_without_importing_the_task(script):
+    entry = Path(__file__).resolve().parents[2] / "src" / f"{script}.py"
+    code = ("import runpy, sys\nsys.argv = [sys.argv[1], '--help']\ntry:\n"
+            "    runpy.run_path(sys.argv[0], run_name='__main__')\nexcept SystemExit:\n    pass\n"
+            f"print('imported:', sorted(m for m in {HELP_FREE_OF!r} if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code, str(entry)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "== Configuration groups ==" in done.stdout and "max_steps: -1" in done.stdout
+    assert done.stdout.rstrip().endswith("imported: []"), done.stdout[-300:]

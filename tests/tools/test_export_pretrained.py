@@ -15,7 +15,7 @@ TINY = ["experiment=pretrain_synthetic", "data.train_scans=${scene_names:train,2
         "data.val_scans=${scene_names:heldout,1}", "data.test_scans=${scene_names:heldout,1,1}",
         "data.generator.image_sizes=[[64,64],[64,128]]", "data.generator.n_views=5", "data.generator.n_sources=4",
         "data.n_views=3", "data.train_options.n_candidates=4", "data.train_samples_per_epoch=3",
-        "trainer.check_val_every_n_epoch=1", "+trainer.enable_progress_bar=false", "callbacks.rich_progress_bar=null"]
+        "trainer.check_val_every_n_epoch=1", "trainer.enable_progress_bar=false", "callbacks.rich_progress_bar=null"]
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def test_recipe_runs_and_measures_transfer(pretrained_run):
     assert results["run"]["fit_time_s"] > 0
     test = results["metrics"]["test"]
     assert {"rel_mae", "prec_1pct", "prec_2pct"} <= set(test) and 0 <= test["prec_1pct"] <= test["prec_2pct"] <= 100
-    assert (run / "checkpoints" / "epoch_001.ckpt").is_file()  # the kept best, chosen by val/rel_mae
+    assert (run / "checkpoints" / "epoch_002.ckpt").is_file()  # the kept best (the second epoch), by val/rel_mae
 
 
 def test_the_training_clock_survives_a_resume():

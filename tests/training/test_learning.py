@@ -13,7 +13,7 @@ TINY = [
     "data.test_scans=[scan8]", "data.n_views=3", "data.batch_size=2", "data.eval_batch_size=4",
     "data.eval_options.lights=[3]", "data.train_options.robust_training=false", "trainer.max_epochs=3", "data.train_samples_per_epoch=160",
     "trainer.log_every_n_steps=20", "model.scheduler.warmup_iters=20",
-    "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
+    "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",
 ]
 
 
@@ -53,7 +53,7 @@ def test_validation_error_falls_well_below_the_untrained_network(compose_config,
     for name, ckpt in (("trained", best.best_model_path), ("untrained", "null")):
         evaluate(compose_config("eval", [
             f"aggregation={aggregation}", *TINY, f"ckpt_path={ckpt}", f"eval.output_dir={out / name}",
-            f"eval.dtu_gt_dir={gt}", "+trainer.limit_test_batches=4", "data.eval_batch_size=4",
+            f"eval.dtu_gt_dir={gt}", "trainer.limit_test_batches=4", "data.eval_batch_size=4",
             # a lenient filter, so that the untrained network's cloud is not empty
             "fusion=standard", "fusion.min_sources=2", "fusion.confidence_threshold=0.0"]))
         record = json.loads((out / "results.json").read_text())

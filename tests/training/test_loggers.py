@@ -10,7 +10,7 @@ from mvsmamba.training.tasks import build
 
 # aggregation=none: the loggers do not care which network they log, and it is the fastest
 TINY = ["debug=tiny", "aggregation=none", "data.train_samples_per_epoch=2", "data.batch_size=1",
-        "+trainer.limit_val_batches=2", "data.generator.n_views=4", "data.generator.n_sources=3",
+        "trainer.limit_val_batches=2", "data.generator.n_views=4", "data.generator.n_sources=3",
         "~callbacks.efficiency", "~callbacks.model_checkpoint", "callbacks.image_panels.n_samples=2",
         "trainer.log_every_n_steps=1"]
 

@@ -6,7 +6,7 @@ import torch
 from mvsmamba.training.tasks import build
 
 #: the shared tiny configuration, 2 epochs of 3 steps
-TINY = ["debug=tiny", "data.train_samples_per_epoch=6", "trainer.max_epochs=2", "+trainer.limit_val_batches=2",
+TINY = ["debug=tiny", "data.train_samples_per_epoch=6", "trainer.max_epochs=2", "trainer.limit_val_batches=2",
         "~logger.csv", "~callbacks.lr_monitor"]
 
 

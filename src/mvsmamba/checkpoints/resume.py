@@ -53,7 +53,9 @@ def _rank(path: Path, theirs: Mapping[str, Any], run: Mapping[str, Any]) -> tupl
     job, their_job = run.get("job") or {}, theirs.get("job") or {}
     same_job = job.get("sweep_dir") is not None and (their_job.get("sweep_dir"), their_job.get("num")) == (
         job.get("sweep_dir"), job.get("num"))
-    return own, same_job, path.stat().st_mtime
+    # newest: the last written; between files written in the same clock tick, the later folder name (run folders
+    # are named <date>_<time>_<id>, so names sort by their start)
+    return own, same_job, path.stat().st_mtime_ns, str(path)
 
 
 def find_resume_checkpoint(log_dir: str | Path, task_name: str, run: Mapping[str, Any]) -> Path:

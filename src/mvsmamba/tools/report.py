@@ -351,10 +351,14 @@ def caption(name: str | None, table: PaperTable, runs: Sequence[dict], split: st
     def joined(values: Iterable[Any]) -> str:
         return ",".join(map(str, values)) or "?"
 
-    ours = (f"Ours: data={joined(data)}, trained at {joined(sizes)} with {joined(train_views)} views for "
-            f"{joined(epochs)} epochs, tested ({split}) with {joined(test_views)} views; seeds {joined(seeds)} "
+    def counted(values: list[int], noun: str) -> str:
+        """'3 epochs', '1 epoch', '1,2 CPU threads'."""
+        return f"{joined(values)} {noun}" + ("" if values == [1] else "s")
+
+    ours = (f"Ours: data={joined(data)}, trained at {joined(sizes)} with {counted(train_views, 'view')} for "
+            f"{counted(epochs, 'epoch')}, tested ({split}) with {counted(test_views, 'view')}; seeds {joined(seeds)} "
             f"(mean ± std over seeds); commit {joined(commits)}; {'; '.join(devices) or '?'}"
-            + (f", {joined(threads)} CPU threads" if threads else ""))
+            + (f", {counted(threads, 'CPU thread')}" if threads else ""))
     caveats = []
     if name is not None and not set(data) <= PAPER_DATA:
         caveats.append(f"Our depth metrics are on data={','.join(data)}, not the paper's "

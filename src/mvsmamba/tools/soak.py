@@ -23,8 +23,8 @@ from lightning.pytorch.callbacks import Callback
 #: a small, fast setting: the full network at 64x64 with 3 views, batch 2, logging and checkpoints as usual
 DEFAULT_OVERRIDES = ("data.generator.image_size=[64,64]", "data.generator.n_views=12", "data.train_scans=[scan1,scan2]",
                      "data.val_scans=[scan3]", "data.test_scans=[scan3]", "data.n_views=3", "data.batch_size=2",
-                     "+trainer.limit_val_batches=2", "test=false", "~callbacks.rich_progress_bar",
-                     "+trainer.enable_progress_bar=false")
+                     "trainer.limit_val_batches=2", "test=false", "~callbacks.rich_progress_bar",
+                     "trainer.enable_progress_bar=false")
 
 
 def resident_mb() -> float:
@@ -85,7 +85,7 @@ def soak(steps: int = 2000, every: int = 50, overrides: Sequence[str] = (), work
     conf = Path(__file__).resolve().parents[3] / "conf"
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[*DEFAULT_OVERRIDES, f"+trainer.max_steps={steps}",
+        cfg = compose(config_name="train", overrides=[*DEFAULT_OVERRIDES, f"trainer.max_steps={steps}",
                                                       "trainer.max_epochs=-1", *overrides], return_hydra_config=True)
     HydraConfig().set_config(cfg)
     with open_dict(cfg):

@@ -1,6 +1,7 @@
 """What every run does before its task (``extras`` in conf/train.yaml and conf/eval.yaml, as in the
-lightning-hydra-template): silence the warnings that are not the user's business, warn when a sweep has no tags,
-print the resolved config as a tree (and keep it as ``config_tree.log`` in the run's folder)."""
+lightning-hydra-template): silence the warnings that are not the user's business (Lightning's advertisements
+always), warn when a sweep has no tags, print the resolved config as a tree (and keep it as ``config_tree.log`` in
+the run's folder)."""
 from __future__ import annotations
 
 import logging
@@ -18,9 +19,11 @@ KNOWN_WARNINGS: tuple[tuple[str, type[Warning], str], ...] = (
     (r".*smaller than the logging interval", Warning, "short debug epochs; the CSV logger still logs every epoch"),
     (r".*does not have many workers", Warning, "data.num_workers=0 is the CPU default on purpose"),
     (r".*torch.utils._pytree._register_pytree_node", Warning, "a library's use of a deprecated torch API"),
+    (r".*The dirpath has changed from", Warning, "a resumed run saves its checkpoints in its own new folder"),
 )
 
-#: Lightning's info lines that are advertisements or internal steps, not information about the run
+#: Lightning's info lines that are advertisements or internal steps, not information about the run: left out of
+#: every run, extras.ignore_warnings=false (the debug configs) included
 KNOWN_INFO_LINES: tuple[str, ...] = ("💡 Tip:", "Loading `train_dataloader` to estimate number of stepping batches")
 
 _RANK_ZERO_LOGGERS = ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero")
@@ -34,6 +37,11 @@ def ignore_known_warnings() -> None:
     """Filter :data:`KNOWN_WARNINGS` and :data:`KNOWN_INFO_LINES` for the rest of the process."""
     for message, category, _why in KNOWN_WARNINGS:
         warnings.filterwarnings("ignore", message=message, category=category)
+    leave_out_known_info_lines()
+
+
+def leave_out_known_info_lines() -> None:
+    """Filter :data:`KNOWN_INFO_LINES` out of Lightning's messages for the rest of the process."""
     for name in _RANK_ZERO_LOGGERS:
         logger = logging.getLogger(name)
         if _quiet_line not in logger.filters:
@@ -63,6 +71,7 @@ def apply(cfg: DictConfig) -> None:
     """Apply ``cfg.extras``: ``ignore_warnings``, ``enforce_tags`` (a sweep without ``tags`` is warned about),
     ``print_config`` (the resolved config as a tree on the console and in ``<output_dir>/config_tree.log``)."""
     extras = cfg.get("extras") or {}
+    leave_out_known_info_lines()  # advertisements, whatever ignore_warnings says
     if extras.get("ignore_warnings"):
         ignore_known_warnings()
     if extras.get("enforce_tags") and not cfg.get("tags"):

@@ -232,9 +232,16 @@ def write_results(cfg: DictConfig, results: dict, n_params: int, efficiency: dic
               "seed": cfg.get("seed"), "params": n_params, "metrics": results, "efficiency": efficiency or {},
               "cpu_threads": torch.get_num_threads(), **extra}
     path = Path(cfg.paths.output_dir) / "results.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=2, default=str))
+    _write_json(path, record)
     return path
+
+
+def _write_json(path: Path, record: dict) -> None:
+    """Atomically (the report never reads half a file), and a full disk's error names ``path``."""
+    from mvsmamba.utils.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(record, indent=2, default=str))
 
 
 def _start_run(cfg: DictConfig) -> dict:
@@ -242,7 +249,7 @@ def _start_run(cfg: DictConfig) -> dict:
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     record = run_record(cfg)
-    (output_dir / "run_info.json").write_text(json.dumps(record, indent=2, default=str))
+    _write_json(output_dir / "run_info.json", record)
     return record
 
 

@@ -11,6 +11,8 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.trainer.states import TrainerFn
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+from mvsmamba.training.callbacks.epochs import epoch_number
+
 log = logging.getLogger(__name__)
 
 #: the name of the signal that stopped the last training run of this process ("SIGTERM", "SIGUSR1", "SIGINT")
@@ -74,7 +76,9 @@ class PreemptionCheckpoint(Callback):
         if not isinstance(exception, SIGTERMException) or trainer.state.fn != TrainerFn.FITTING:
             return
         path = self._checkpoint_path(trainer)
-        trainer.save_checkpoint(path)  # every rank takes part; rank 0 writes
+        # every rank takes part; rank 0 writes. The whole training state (weights_only=False), said so: Lightning
+        # would otherwise tell that it chose it
+        trainer.save_checkpoint(path, weights_only=False)
         self.saved = path
-        log.warning("stopped by %s at epoch %d, step %d: saved %s (resume with ckpt_path=last)",
-                    stop_signal() or "SIGTERM", trainer.current_epoch, trainer.global_step, path)
+        log.warning("stopped by %s in epoch %d, at step %d: saved %s (resume with ckpt_path=last)",
+                    stop_signal() or "SIGTERM", epoch_number(trainer), trainer.global_step, path)
