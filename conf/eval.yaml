@@ -4,6 +4,7 @@ defaults:
   - model: mvsmamba
   - aggregation: dm_sdm
   - loss: ce
+  # without data=, the data the checkpoint was trained on (its group and options); this one where it records none
   - data: synthetic
   # each data set's fusion (conf/fusion/<data>.yaml): dynamic on DTU-like and Tanks data, standard elsewhere
   - fusion: ${data}

@@ -1,6 +1,7 @@
 """Checkpoints: reading and recognising files (:mod:`.files`), the record of the network every native checkpoint
-carries (:mod:`.records`), loading native ones (:mod:`.native`) and the authors' release (:mod:`.official`), and
-the checkpoint ``ckpt_path=last`` resumes (:mod:`.resume`).
+carries (:mod:`.records`) and the digest of its content checked whenever one is read (:mod:`.digest`), loading
+native ones (:mod:`.native`) and the authors' release (:mod:`.official`), and the checkpoint ``ckpt_path=last``
+resumes (:mod:`.resume`).
 
 Command line::
 

@@ -7,13 +7,16 @@ from typing import Any
 
 from mvsmamba.checkpoints.files import (BUFFER_SUFFIXES, CheckpointError, checkpoint_kind, is_state_dict,
                                         read_checkpoint)
+from mvsmamba.checkpoints.digest import verify
 from mvsmamba.checkpoints.official import convert_official
 from mvsmamba.checkpoints.records import RECORD_KEY, describe_network, network_of
 
 
 def describe(path: str | Path) -> dict[str, Any]:
-    """What ``inspect`` prints: kind, parameter count (BatchNorm statistics left out), epoch, keys."""
-    checkpoint = read_checkpoint(path, allow_pickle=True)
+    """What ``inspect`` prints: kind, parameter count (BatchNorm statistics left out), epoch, keys, and whether its
+    content matches its digest (a damaged file raises :class:`CheckpointError`)."""
+    checkpoint = read_checkpoint(path, allow_pickle=True, verify_digest=False)
+    digest = verify(checkpoint, path)
     kind, description = checkpoint_kind(checkpoint)
     state_of_kind = {"official": lambda c: c["model"], "native": lambda c: c["state_dict"],
                      "lightning-other": lambda c: c["state_dict"]}
@@ -36,6 +39,7 @@ def describe(path: str | Path) -> dict[str, Any]:
         info["official_epoch"] = record.get("official_epoch")
     if "pytorch-lightning_version" in checkpoint:
         info["lightning"] = checkpoint["pytorch-lightning_version"]
+    info["content digest"] = digest
     return info
 
 
@@ -46,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     convert = commands.add_parser("convert", help="official checkpoint -> native Lightning checkpoint")
     convert.add_argument("official", type=Path, help="the authors' released .ckpt/.pth")
     convert.add_argument("native", type=Path, help="the Lightning checkpoint to write")
-    inspect = commands.add_parser("inspect", help="kind, parameter count and epoch of a checkpoint")
+    inspect = commands.add_parser("inspect", help="kind, parameter count, epoch and content digest of a checkpoint")
     inspect.add_argument("checkpoint", type=Path, help="any checkpoint file")
     args = parser.parse_args(argv)
     try:

@@ -117,13 +117,19 @@ def _load_fully(path: Path, map_location: Any) -> Any:
         raise CheckpointError(f"{path}: not a readable PyTorch checkpoint: {type(error).__name__}: {error}") from None
 
 
-def read_checkpoint(path_or_dict: PathOrDict, map_location: Any = "cpu", allow_pickle: bool = False) -> dict:
-    """A checkpoint as a dict; a mapping is returned as it is, a path loaded with tensors-only unpickling.
+def read_checkpoint(path_or_dict: PathOrDict, map_location: Any = "cpu", allow_pickle: bool = False,
+                    verify_digest: bool = True) -> dict:
+    """A checkpoint as a dict; a mapping is returned as it is, a path loaded with tensors-only unpickling and
+    checked against its content digest (:mod:`mvsmamba.checkpoints.digest`; a file without one is read with a
+    one-line note).
 
     allow_pickle: if the tensors-only load refuses the file (a Lightning checkpoint whose hyper-parameters hold
     Hydra partials), unpickle it fully; only for files one trusts (unpickling can run code). Never for official ones.
-    A file that is not a checkpoint raises :class:`CheckpointError` saying what it is.
+    A file that is not a checkpoint, or whose content differs from its digest, raises :class:`CheckpointError`
+    saying what it is. verify_digest=False: the caller checks it (``inspect`` shows the result).
     """
+    from mvsmamba.checkpoints.digest import verify  # here: the digest module imports this one
+
     if isinstance(path_or_dict, Mapping):
         return dict(path_or_dict)
     path = Path(path_or_dict)
@@ -147,6 +153,8 @@ def read_checkpoint(path_or_dict: PathOrDict, map_location: Any = "cpu", allow_p
                               f"{type(error).__name__}: {message}") from None
     if not isinstance(loaded, Mapping):
         raise CheckpointError(f"{path}: holds a {type(loaded).__name__}, not a checkpoint dict")
+    if verify_digest:
+        verify(loaded, path)
     return dict(loaded)
 
 

@@ -85,12 +85,13 @@ def load_network(path: PathOrDict, scan_backend: str | None = None) -> nn.Module
 
 
 def check_resumable(path: str | Path, net: nn.Module, network: Mapping[str, dict],
-                    needs_training_state: bool = True) -> dict:
+                    needs_training_state: bool = True, checkpoint: Mapping[str, Any] | None = None) -> dict:
     """Before a trainer resumes ``path`` (or starts from its weights: ``needs_training_state=False``): it must be
-    a native checkpoint whose weights fit ``net``, whose recorded network (if any) is ``network`` (the run's own,
-    scan backend aside) and, to resume, with loop state. Returns the checkpoint's record (empty for older
-    checkpoints); raises a one-line :class:`CheckpointError` otherwise."""
-    checkpoint = read_checkpoint(path, allow_pickle=True)
+    an undamaged native checkpoint whose weights fit ``net``, whose recorded network (if any) is ``network`` (the
+    run's own, scan backend aside) and, to resume, with loop state. ``checkpoint``: its contents, where the caller
+    has read it already. Returns the checkpoint's record (empty for older checkpoints); raises a one-line
+    :class:`CheckpointError` otherwise."""
+    checkpoint = checkpoint if checkpoint is not None else read_checkpoint(path, allow_pickle=True)
     kind, description = checkpoint_kind(checkpoint)
     what = "ckpt_path" if needs_training_state else "init_from"
     if kind != "native":

@@ -18,6 +18,7 @@ from torch import nn
 
 from mvsmamba.checkpoints.files import (CheckpointError, PathOrDict, check_fits, checkpoint_kind, read_checkpoint,
                                         strip_prefix)
+from mvsmamba.checkpoints.digest import stamp
 from mvsmamba.checkpoints.records import FORMAT_VERSION, RECORD_KEY
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.aggregation import MambaAggregation
@@ -187,7 +188,7 @@ def convert_official(src: PathOrDict, dst: str | Path) -> Path:
     }
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(native, dst)
+    torch.save(stamp(native), dst)
     return dst
 
 

@@ -7,11 +7,14 @@ Format (version 2)::
      "choices": {"aggregation": "sdm", "loss": "ce", "data": "synthetic", ...},
      "data": {"dataset": "mvsmamba.data.dtu.DTUTrainDataset", "n_views": 5},
      "input": {"n_views": 5, "height": 128, "width": 192},             # seen by the first training batch
-     "run": {"fingerprint": ..., "experiment": {...}, "output_dir": ..., "job": {...}, "git_commit": ..., ...}}
+     "run": {"fingerprint": ..., "experiment": {...}, "output_dir": ..., "job": {...}, "git_commit": ..., ...},
+     "content_digest": {"sha256": ..., "written": ...}}                 # added as the file is written
 
 :func:`build_network` rebuilds the network from it alone; :func:`apply_to_config` puts it into an evaluation config
-and refuses explicit command-line overrides that contradict it. Version 1 (converted official checkpoints of older
-versions of this project) recorded only the release settings; :func:`network_of` reads both.
+and refuses explicit command-line overrides that contradict it; :func:`recorded_data` names the data it was trained
+on (``run.experiment.data``: the evaluation's default). Version 1 (converted official checkpoints of older versions
+of this project) recorded only the release settings; :func:`network_of` reads both. The content digest is
+:mod:`mvsmamba.checkpoints.digest`'s.
 """
 from __future__ import annotations
 
@@ -55,6 +58,38 @@ def make_record(cfg: DictConfig, run: Mapping[str, Any], choices: Mapping[str, s
                      "n_views": cfg.data.get("n_views")}, "run": dict(run)}
 
 
+def recorded_data(record: Mapping[str, Any]) -> tuple[str | None, dict]:
+    """The data group a checkpoint's run chose (``choices.data``: "tiny", "dtu", ...) and the data options it ran
+    with (its run's resolved data config, without where the data lay and the evaluation-only keys); (None, {})
+    where the record holds none (converted and older checkpoints)."""
+    choice = (record.get("choices") or {}).get("data")
+    options = ((record.get("run") or {}).get("experiment") or {}).get("data")
+    return choice, dict(options) if isinstance(options, Mapping) else {}
+
+
+def apply_recorded_options(node: DictConfig, options: Mapping[str, Any], kept: Sequence[str],
+                           prefix: str = "") -> list[str]:
+    """Set in ``node`` (a data config of the recorded group) the recorded ``options`` that differ from it; keys in
+    ``kept`` (dotted, given on the command line) and their parts keep their value, keys the config no longer has
+    are left out. Returns the dotted keys set."""
+    changed = []
+    for key, value in options.items():
+        dotted = f"{prefix}{key}"
+        if key not in node or value == "???" or any(dotted == k or dotted.startswith(k + ".") for k in kept):
+            continue
+        if isinstance(value, Mapping) and OmegaConf.is_dict(node._get_node(key)):
+            changed += apply_recorded_options(node[key], value, kept, f"{dotted}.")
+            continue
+        try:
+            current = _container(node[key])
+        except Exception:  # noqa: BLE001 - an unset or unresolvable value: the recorded one replaces it
+            current = None
+        if current != value:
+            node[key] = value
+            changed.append(dotted)
+    return changed
+
+
 def network_of(checkpoint: Mapping[str, Any]) -> dict[str, dict] | None:
     """The network parts a checkpoint records, or None when it records none (older or foreign checkpoints)."""
     record = checkpoint.get(RECORD_KEY)
@@ -90,9 +125,9 @@ def _without(node: Mapping[str, Any], part: str) -> dict:
     return {k: v for k, v in node.items() if k not in INTERCHANGEABLE[part]}
 
 
-def _override_key(override: str) -> str | None:
-    """The config key an override string sets ('aggregation', 'aggregation.dm_scales', 'model.net.groups'), or
-    None for deletions and keys outside the network."""
+def override_key(override: str) -> str | None:
+    """The config key an override string sets ('aggregation', 'aggregation.dm_scales', 'data.root'), or None for
+    deletions (``~key``) and strings that set nothing."""
     text = override.lstrip("+")
     if text.startswith("~") or "=" not in text:
         return None
@@ -122,7 +157,7 @@ def contradictions(cfg: DictConfig, network: Mapping[str, dict], overrides: Sequ
     composed = network_config(cfg)
     found = []
     for override in overrides:
-        key = _override_key(override)
+        key = override_key(override)
         located = _part_of(key) if key else None
         if located is None:
             continue

@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from mvsmamba.checkpoints import CheckpointError, load_network
+from mvsmamba.checkpoints.digest import vouch_for
 from mvsmamba.utils.digest import file_sha256
 
 __all__ = ["FIXED_SAMPLE", "checkpoint_path", "load", "recorded_checkpoint", "sample_figures", "sidecar",
@@ -56,11 +57,13 @@ def sidecar(folder: str | Path = FOLDER) -> dict[str, Any]:
 
 def recorded_checkpoint(folder: str | Path = FOLDER) -> Path:
     """The shipped checkpoint file, after checking that it is the one its sidecar records (size and SHA-256):
-    :class:`CheckpointError` where it is not, FileNotFoundError where either file is missing."""
+    :class:`CheckpointError` where it is not, FileNotFoundError where either file is missing. (The file has no
+    content digest of its own: its sidecar's SHA-256 covers every byte.)"""
     path, record = checkpoint_path(folder), sidecar(folder)
     if path.stat().st_size != record.get("bytes") or file_sha256(path) != record.get("sha256"):
         raise CheckpointError(f"{path} is not the file its sidecar {sidecar_path(folder).name} records (size or "
                               "SHA-256 differ): export the run again with `python -m mvsmamba.tools.export_pretrained`")
+    vouch_for(path, f"the SHA-256 its sidecar {sidecar_path(folder).name} records")  # not "not verified" when read
     return path
 
 

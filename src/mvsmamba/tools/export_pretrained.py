@@ -22,6 +22,7 @@ from mvsmamba.checkpoints import (
     load_network,
     read_checkpoint,
 )
+from mvsmamba.checkpoints.digest import stamp
 from mvsmamba.checkpoints.files import checkpoint_kind
 from mvsmamba.pretrained import FIXED_SAMPLE, FOLDER, NAME, sample_figures, sidecar_path
 from mvsmamba.utils.digest import file_sha256
@@ -82,7 +83,7 @@ def export(run_dir: Path, output: Path = FOLDER, checkpoint: str = "last",
     output.mkdir(parents=True, exist_ok=True)
     target = output / f"{NAME}.ckpt"
     tmp = target.with_suffix(".tmp")
-    torch.save(slim, tmp)
+    torch.save(stamp(slim), tmp)  # its own content digest, not the training checkpoint's it copied
     size = tmp.stat().st_size
     if size > MAX_BYTES:
         tmp.unlink()

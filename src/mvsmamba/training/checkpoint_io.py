@@ -10,11 +10,14 @@ from typing import Any
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from mvsmamba.checkpoints.digest import stamp
 from mvsmamba.utils.atomic import atomic_path
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
     """Writes every checkpoint to a temporary file, fsyncs and renames it: a killed run keeps the previous one.
+    Every checkpoint carries its content digest (:func:`mvsmamba.checkpoints.digest.stamp`), checked wherever it is
+    read: a file damaged later is refused.
 
     A write that fails (torch reports it as ``enforce fail at inline_container.cc``) is an OSError naming the file:
     ENOSPC ("No space left on device") when the folder has less room left than the checkpoint needed.
@@ -24,9 +27,10 @@ class AtomicCheckpointIO(TorchCheckpointIO):
                         storage_options: Any | None = None) -> None:
         if storage_options is not None:
             raise TypeError(f"{type(self).__name__} takes no storage_options, got {storage_options!r}")
+        stamped = stamp(checkpoint)
         with atomic_path(path) as tmp:
             try:
-                torch.save(checkpoint, tmp)
+                torch.save(stamped, tmp)
             except RuntimeError as error:
                 raise _write_error(Path(path), tmp, error) from None
 

@@ -19,13 +19,13 @@ import lightning as L
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
 from lightning.pytorch.utilities.exceptions import SIGTERMException
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 from rich.console import Console
 from rich.table import Table
 
 from mvsmamba.checkpoints import CheckpointError, find_resume_checkpoint
-from mvsmamba.checkpoints.records import (RECORD_KEY, apply_to_config, describe_network, make_record, network_config,
-                                          network_of)
+from mvsmamba.checkpoints.records import (RECORD_KEY, apply_recorded_options, apply_to_config, describe_network,
+                                          make_record, network_config, network_of, override_key, recorded_data)
 from mvsmamba.data import MVSDataError
 from mvsmamba.runs import launch_mode, run_record
 from mvsmamba.training import extras
@@ -275,16 +275,17 @@ def shipped_checkpoint(path: Any) -> Any:
 def starting_point(cfg: DictConfig, model: L.LightningModule, ckpt_path: str | None) -> None:
     """Check the checkpoint a run resumes (``ckpt_path``), or load the weights it starts from (``init_from``),
     against the run's own network, and record which in the module's record."""
-    from mvsmamba.checkpoints import check_resumable, load_checkpoint_weights
+    from mvsmamba.checkpoints import check_resumable, load_checkpoint_weights, read_checkpoint
 
-    if ckpt_path is not None:
+    if ckpt_path is not None:  # checked here (digest included); Lightning reads the file again to resume it
         theirs = check_resumable(ckpt_path, model.net, network_config(cfg))
         model.record["run"]["resumed_from"] = str(ckpt_path)
         log.info("resuming %s (written by %s)", ckpt_path, (theirs.get("run") or {}).get("output_dir", "an older run"))
     elif cfg.get("init_from"):
         init_from = shipped_checkpoint(cfg.init_from)
-        check_resumable(init_from, model.net, network_config(cfg), needs_training_state=False)
-        load_checkpoint_weights(model, init_from)
+        checkpoint = read_checkpoint(init_from, allow_pickle=True)  # read (and its digest checked) once
+        check_resumable(init_from, model.net, network_config(cfg), needs_training_state=False, checkpoint=checkpoint)
+        load_checkpoint_weights(model, checkpoint, origin=str(init_from))
         model.record["run"]["initialised_from"] = str(init_from)
         log.info("starting from the weights of %s (fresh optimizer and schedule)", init_from)
 
@@ -429,26 +430,88 @@ def point_cloud_metrics(cfg: DictConfig, points: Path, scans: list[str]) -> dict
     return results
 
 
-def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None]:
-    """The checkpoint to evaluate (path, and its contents when native); a native checkpoint's recorded network
-    replaces the configured one in ``cfg`` (explicit overrides that contradict it are an error)."""
+def _default_choice(group: str) -> str | None:
+    """The option of ``group`` the entry point's own config file chooses (eval.yaml: ``data: synthetic``)."""
+    hydra_cfg = HydraConfig.get()
+    source = next((s for s in hydra_cfg.runtime.config_sources if s.provider == "main" and s.schema == "file"), None)
+    path = Path(source.path) / f"{hydra_cfg.job.config_name}.yaml" if source is not None else None
+    if path is None or not path.is_file():
+        return None
+    defaults = OmegaConf.load(path).get("defaults") or []
+    return next((entry[group] for entry in defaults if OmegaConf.is_dict(entry) and group in entry), None)
+
+
+def _compose(overrides: list[str]) -> DictConfig:
+    """The entry point's config composed again with ``overrides`` (its hydra node included)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    name = HydraConfig.get().job.config_name
+    if GlobalHydra.instance().is_initialized():
+        return compose(config_name=name, overrides=overrides, return_hydra_config=True)
+    source = next(s for s in HydraConfig.get().runtime.config_sources if s.provider == "main")
+    with initialize_config_dir(config_dir=source.path, version_base="1.3"):  # a config composed outside an app
+        return compose(config_name=name, overrides=overrides, return_hydra_config=True)
+
+
+def choose_data(cfg: DictConfig, record: dict, origin: str) -> str:
+    """Evaluate on the data ``origin`` was trained on (its data group, and the data options it ran with) unless
+    this run chose one (``data=``, or a config that sets it: ``debug=tiny``, ``experiment=...``); the keys given
+    on the command line (``data.root=...``) apply to the recorded data. Returns where the data comes from, for the
+    log line and results.json."""
+    choice, options = recorded_data(record)
+    chosen = HydraConfig.get().runtime.choices.get("data") if HydraConfig.initialized() else None
+    overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+    keys = [key for key in map(override_key, overrides) if key]  # 'data', 'data.root', ...
+    if choice is None or chosen is None or "data" in keys or chosen != _default_choice("data"):
+        source = (f"given; {origin} was trained on {choice}" if choice not in (None, chosen)
+                  else "given, as the checkpoint records" if choice is not None else f"{origin} records no data")
+        log.info("data: %s (%s)", chosen, source)
+        return f"{chosen} ({source})"
+    try:
+        composed = _compose([*overrides, f"data={choice}"])
+    except Exception as error:  # noqa: BLE001 - Hydra raises several kinds for a group option it cannot find
+        raise CheckpointError(f"{origin} was trained on data={choice}, which this version cannot compose "
+                              f"({str(error).splitlines()[0]}): choose the data with data=...") from None
+    with open_dict(cfg):
+        cfg.data, cfg.fusion = composed.data, composed.fusion
+    kept = [k[len("data."):] for k in keys if k.startswith("data.")]
+    changed = apply_recorded_options(cfg.data, options, kept)
+    choices = HydraConfig.get().runtime.choices
+    with read_write(choices):  # results.json, run_info.json and messages name the data evaluated
+        choices.data, choices.fusion = choice, composed.hydra.runtime.choices.fusion
+    source = "recorded in the checkpoint" + (f", with its {', '.join(changed)}" if changed else "")
+    log.info("data: %s (%s; data=... to choose another)", choice, source)
+    missing = sorted(OmegaConf.missing_keys(cfg.data))  # the recorded data may need a folder named: data.root
+    if missing:
+        raise MVSDataError(_missing_value_message(cfg, missing[0]))
+    return f"{choice} ({source})"
+
+
+def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None, str | None]:
+    """The checkpoint to evaluate (path, its contents when native, and where the data comes from: see
+    :func:`choose_data`); a native checkpoint's recorded network replaces the configured one in ``cfg`` (explicit
+    overrides that contradict it are an error), and its recorded data the default data."""
     from mvsmamba.checkpoints import read_checkpoint
 
     ckpt_path = cfg.get("ckpt_path")
     if ckpt_path == "last":
         raise CheckpointError("ckpt_path=last resumes a training run of the same experiment; eval.py takes the "
                               "checkpoint file to evaluate (e.g. logs/train/runs/<run>/checkpoints/last.ckpt)")
-    if ckpt_path is None or cfg.get("ckpt_format", "native") != "native":
-        return ckpt_path, None
+    if ckpt_path is None:
+        return None, None, None
+    if cfg.get("ckpt_format", "native") != "native":
+        return ckpt_path, None, choose_data(cfg, {}, str(ckpt_path))
     ckpt_path = shipped_checkpoint(ckpt_path)
     checkpoint = read_checkpoint(ckpt_path, allow_pickle=True)
+    record = dict(checkpoint.get(RECORD_KEY) or {})
     network = network_of(checkpoint)
     if network is None:
         log.warning("%s records no network (an older checkpoint): building the configured one", ckpt_path)
-        return ckpt_path, checkpoint
+        return ckpt_path, checkpoint, choose_data(cfg, record, str(ckpt_path))
     overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
-    record = dict(checkpoint.get(RECORD_KEY) or {})
     apply_to_config(cfg, network, overrides, str(ckpt_path), record.get("choices"))
+    data = choose_data(cfg, record, str(ckpt_path))
     trained = record.get("input") or {}
     eval_views = cfg.data.get("eval_n_views") or cfg.data.get("n_views")
     log.info("built the network %s records: %s%s", ckpt_path, describe_network(network, record.get("choices")),
@@ -456,7 +519,7 @@ def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None]:
     if trained and eval_views and int(eval_views) != int(trained["n_views"]):
         log.warning("evaluating with %d views; %s was trained with %d", int(eval_views), ckpt_path,
                     int(trained["n_views"]))
-    return ckpt_path, checkpoint
+    return ckpt_path, checkpoint, data
 
 
 def _producer(cfg: DictConfig, model: L.LightningModule) -> dict[str, Any]:
@@ -526,8 +589,8 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     from mvsmamba.checkpoints import load_checkpoint_weights
     from mvsmamba.utils.locks import FolderBusyError, acquire
 
-    run = _start_run(cfg)
-    ckpt_path, checkpoint = _load_for_evaluation(cfg)
+    ckpt_path, checkpoint, data = _load_for_evaluation(cfg)
+    run = _start_run(cfg)  # after the checkpoint chose the network and the data: run_info.json records those
     datamodule, model, trainer = build(cfg, run)
     if ckpt_path is not None:
         load_checkpoint_weights(model, checkpoint if checkpoint is not None else ckpt_path,
@@ -535,7 +598,8 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     else:
         log.warning("ckpt_path=null: evaluating an untrained network")
     output_dir = Path(cfg.eval.get("output_dir") or cfg.paths.output_dir)
-    record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native")}
+    record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native"),
+                              "data": data}
     thresholds = next((c.thresholds for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), (1, 2, 4))
     if not cfg.eval.get("outputs", True):
         trainer.test(model, datamodule=datamodule, verbose=False)
