@@ -80,3 +80,23 @@ def test_every_training_batch_has_one_number_of_views(compose_config, layout):
     assert len(views) == 3 and all(2 <= v <= 5 for v in views)  # 6 samples, batches of 2 of one V each
     sampler = datamodule._train_loader.sampler
     assert views == [int(s) + 1 for s in sampler.source_counts(sampler.epoch)[::2]]
+
+
+def test_the_next_recipe_is_pretrain_synthetic_plus_the_view_draw_and_clear_cameras(compose_config):
+    from omegaconf import OmegaConf
+
+    def flat(cfg, prefix=""):
+        items = {}
+        for key, value in cfg.items():
+            items.update(flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+        return items
+
+    old, new = (flat(OmegaConf.to_container(compose_config("train", [f"experiment={name}"]), resolve=False))
+                for name in ("pretrain_synthetic", "pretrain_transfer_v2"))
+    changed = {key for key in old.keys() | new.keys() if old.get(key) != new.get(key) and not key.startswith("hydra.")}
+    assert changed == {"task_name", "tags", "data.train_options.source_views.min", "data.train_options.source_views.max",
+                       "data.generator.camera_clearance", "trainer.max_epochs", "trainer.check_val_every_n_epoch",
+                       "model.scheduler.milestone_epochs"}
+    assert (new["data.train_options.source_views.min"], new["data.train_options.source_views.max"]) == (1, 4)
+    assert new["data.generator.camera_clearance"] == 0.5 and new["data.n_views"] == 5
+    assert new["trainer.max_epochs"] * new["data.train_samples_per_epoch"] == 25_600
