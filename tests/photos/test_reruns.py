@@ -30,3 +30,30 @@ def test_views_named_after_photos_keep_their_names_across_runs(tmp_path):
     assert view_paths(tmp_path, 7)["depth"].name == "00000007.pfm"  # not named: the MVSNet layout
     write_pfm(view_paths(tmp_path, 3)["depth"], np.ones((2, 2), np.float32))
     assert record_path(tmp_path, 3).name == "IMG_10.json"
+
+
+def test_views_of_several_photo_sizes_fuse_together(tmp_path):
+    """One camera per photo size: a 48x64 and a 32x48 view of one plane, both with their own K, fuse (padded, not
+    stacked as they are, which fails) into points on the plane."""
+    from mvsmamba.data.io import Camera, write_cam_file, write_image, write_pair_file
+    from mvsmamba.fusion import fuse_scan
+    from mvsmamba.fusion.ply import read_ply
+    from mvsmamba.fusion.standard import StandardFusion
+
+    sizes, stems = [(48, 64), (32, 48)], ["big", "small"]
+    write_view_stems(tmp_path, dict(enumerate(stems)))
+    for view, ((h, w), stem) in enumerate(zip(sizes, stems)):
+        K = np.array([[w, 0, (w - 1) / 2], [0, w, (h - 1) / 2], [0, 0, 1.0]])
+        E = np.eye(4)
+        E[0, 3] = -0.05 * view  # a small baseline along x; the plane z = 2 in both
+        paths = view_paths(tmp_path, view)
+        write_pfm(paths["depth"], np.full((h, w), 2.0, np.float32))
+        write_pfm(paths["confidence"], np.ones((h, w), np.float32))
+        write_cam_file(paths["cam"], Camera(E, K, 1.0, 0.01, 192, 3.0))
+        write_image(paths["image"], np.full((h, w, 3), 0.5, np.float32))
+    write_pair_file(tmp_path / "pair.txt", [(0, [(1, 1.0)]), (1, [(0, 1.0)])])
+    fusion = StandardFusion(confidence_threshold=0.5, min_sources=1, max_dist=1.0, max_relative_diff=0.01)
+    record = fuse_scan(tmp_path, fusion, tmp_path / "cloud.ply")
+    points = read_ply(tmp_path / "cloud.ply").points
+    assert record["points"] > 0.5 * (48 * 64 + 32 * 48) * 0.5
+    np.testing.assert_allclose(points[:, 2], 2.0, atol=1e-4)
