@@ -16,7 +16,7 @@ eval_batch_size: 1
 num_workers: 2
 seed: ${seed}
 options:
-  max_size: 1600      # longest image side after resizing (dims floored to multiples of 64); null keeps the size
+  max_size: 1600      # longest image side after resizing (then padded to multiples of 64); null keeps the size
   num_depths: 192     # known-pose cam files with a 2-number depth line: max = min + interval * num_depths
 train_options: {}
 eval_options: {}
