@@ -22,5 +22,9 @@ train_options: {}
 eval_options: {}
 generator: null
 train_samples_per_epoch: null
-# training: leave out samples with broken files, count them and report per epoch (false: stop, naming the file)
+# before the first step, check every file the run will read (cached per file in the data folder; false: no
+# check, a broken file is found when read)
+check_files: true
+# leave out the train/val samples that read a broken file, count them and log them once before the first step
+# (false: a broken file stops the run, naming it)
 skip_bad_samples: false

@@ -28,6 +28,11 @@ train_options:
 eval_options: {}
 # 400 scenes x 8 views = 3,200 training samples; an epoch draws this many of them afresh
 train_samples_per_epoch: 400
+# before the first step, check every file the run will read (cached per file in the data folder; false: no
+# check, a broken file is found when read)
+check_files: true
+# leave out the train/val samples that read a broken file, count them and log them once before the first step
+# (false: a broken file stops the run, naming it)
 skip_bad_samples: false
 generator:
   _target_: mvsmamba.data.synthetic.transfer.SyntheticTransfer

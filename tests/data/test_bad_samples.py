@@ -1,5 +1,6 @@
-"""Broken training samples: an error naming the file by default; with data.skip_bad_samples they are left out,
-counted and reported at the end of every epoch."""
+"""Training samples whose files break while the run reads them (here: with the check before the first step off,
+data.check_files=false; tests/data/test_file_checks.py has the check): an error naming the file by default; with
+data.skip_bad_samples they are left out of their batch, counted and reported at the end of every epoch."""
 import logging
 
 import numpy as np
@@ -10,7 +11,7 @@ from mvsmamba.data.dtu import dtu_paths
 from mvsmamba.training.tasks import build
 
 #: the shared tiny configuration, every sample of its training scan in each of 2 epochs
-TINY = ["debug=tiny", "data.train_samples_per_epoch=null", "data.train_options.robust_training=false",
+TINY = ["debug=tiny", "data.check_files=false", "data.train_samples_per_epoch=null", "data.train_options.robust_training=false",
         "trainer.max_epochs=2", "trainer.limit_val_batches=1", "~logger.csv", "~callbacks.lr_monitor"]
 
 

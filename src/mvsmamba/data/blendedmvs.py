@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from mvsmamba.data.file_checks import NeededFile
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
 from mvsmamba.data.sample import check_image_size, make_sample
 from mvsmamba.data.sampling import source_view_range
@@ -164,6 +165,16 @@ class BlendedMVSDataset(Dataset):
     def scan_pairs(self, scan: str) -> list[tuple[int, list[tuple[int, float]]]]:
         """The scan's whole pair list (every scored source, e.g. the 10 that fusion checks)."""
         return self.pairs[scan]
+
+    def sample_files(self, idx: int) -> list[NeededFile]:
+        """Every file sample ``idx`` may read, in any epoch: the images of the reference and of each source it
+        may draw (the ``n_candidates`` best under robust training), the reference's depth map, the cameras."""
+        scan, ref, sources = self.samples[idx]
+        drawn = self._ranked[(scan, ref)][:self.n_candidates] if self.robust_training else sources[:self.n_views - 1]
+        size = self.scan_sizes[scan]
+        return [*(NeededFile(blendedmvs_paths(self.root, scan, vid)["image"], "image", size) for vid in (ref, *drawn)),
+                NeededFile(blendedmvs_paths(self.root, scan, ref)["depth"], "depth", size),
+                *(NeededFile(blendedmvs_paths(self.root, scan, vid)["cam"], "camera") for vid in (ref, *drawn))]
 
     def set_epoch(self, epoch: int | None) -> None:
         """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from mvsmamba.data.file_checks import NeededFile
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_image, read_pair_file
 from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources, make_sample, resized_intrinsics, view_pair_score
 
@@ -660,6 +661,12 @@ class ColmapDataset(Dataset):
         """(scan name as in the samples' ``scan``, reference view id) of sample ``idx``, without reading it."""
         scan, ref, _ = self.samples[idx]
         return self.scan_name(scan), self.scenes[scan].view_id(ref)
+
+    def sample_files(self, idx: int) -> list[NeededFile]:
+        """The photos sample ``idx`` reads, each of the size its camera was read for (the model: at construction)."""
+        scan, ref, srcs = self.samples[idx]
+        sc = self.scenes[scan]
+        return [NeededFile(sc.paths[v], "image", tuple(sc.file_sizes[v])) for v in (ref, *srcs)]
 
     def scan_name(self, scan: str) -> str:
         """The name outputs use: the folder's own name for the root scene "."."""

@@ -1,18 +1,26 @@
 """LightningDataModule over any data-set layout (a data-set class chosen by ``_target_``); generates the synthetic
-set on first use."""
+set on first use and checks every file a run will read before the first step (:mod:`mvsmamba.data.file_checks`)."""
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import lightning as L
 from torch.utils.data import DataLoader, Dataset, default_collate
 
+from mvsmamba.data.file_checks import check_files, problem_of
 from mvsmamba.data.io import MVSDataError
 from mvsmamba.data.sampling import DatasetWrapper, EpochKeyed, EpochSampler, ResumableDataLoader
 from mvsmamba.utils.locks import acquire, folder_lock
 
+log = logging.getLogger(__name__)
+
 SPLITS = ("train", "val", "test")
+#: the splits whose samples with broken files ``skip_bad_samples`` leaves out (test samples make the results)
+SKIPPABLE_SPLITS = ("train", "val")
+#: broken files named in the data module's record (``file_check``), the rest counted
+RECORDED_PROBLEMS = 20
 
 
 def read_scan_list(scans: Sequence[str] | str | None) -> list[str]:
@@ -55,6 +63,27 @@ def collate_skipping(samples: list[dict]) -> dict:
     return batch
 
 
+class KeptSamples(DatasetWrapper):
+    """The samples ``kept`` (indices into ``dataset``, in order) of a data set whose other samples read broken
+    files; each kept sample is read, and draws its randomness, as the data set's own sample ``kept[i]``."""
+
+    def __init__(self, dataset: Dataset, kept: Sequence[int]):
+        super().__init__(dataset)
+        self.kept = list(kept)
+
+    def __len__(self) -> int:
+        return len(self.kept)
+
+    def __getitem__(self, index: int) -> dict:
+        return self.dataset[self.kept[index]]
+
+    def sample_key(self, index: int) -> Any:
+        return self.dataset.sample_key(self.kept[index])
+
+    def sample_files(self, index: int) -> list:
+        return self.dataset.sample_files(self.kept[index])
+
+
 class MVSDataModule(L.LightningDataModule):
     """Train/val/test data sets of one layout under ``root``.
 
@@ -65,11 +94,14 @@ class MVSDataModule(L.LightningDataModule):
     the parent of its folders, one per set of generator parameters, generated in :meth:`prepare_data` and locked
     (shared) from :meth:`setup` to :meth:`teardown`, so jobs with other settings never touch it.
     train_samples_per_epoch: draw that many training samples per epoch (a fresh random subset each epoch) instead
-    of all of them, for generated data sets whose epochs would otherwise be arbitrary. skip_bad_samples: training
-    samples with broken files (missing, unreadable, malformed, NaN depth) are left out of their batch, counted and
-    reported at the end of each epoch instead of stopping the run (off by default: a broken file is an error naming
-    it). Each sample is a dict as documented in docs/architecture.md (imgs, proj_matrices, depth_values, depth,
-    mask, metadata).
+    of all of them, for generated data sets whose epochs would otherwise be arbitrary.
+
+    check_files: before the first step, every file the run's splits will read (training: train, val and test;
+    evaluation: test) is checked (:func:`~mvsmamba.data.file_checks.check_files`, cached per file); a broken one is
+    an error naming it. skip_bad_samples: the train and val samples that read a broken file are left out instead,
+    counted and logged once (:attr:`file_check`), and a training sample whose files break later is left out of its
+    batch and reported at the end of each epoch (test samples are never left out). Each sample is a dict as
+    documented in docs/architecture.md (imgs, proj_matrices, depth_values, depth, mask, metadata).
     """
 
     def __init__(self, root: str, dataset: Callable[..., Dataset], train_scans: Sequence[str] | str | None = None,
@@ -78,7 +110,7 @@ class MVSDataModule(L.LightningDataModule):
                  num_workers: int = 0, options: dict[str, Any] | None = None,
                  train_options: dict[str, Any] | None = None, eval_options: dict[str, Any] | None = None,
                  generator: Any | None = None, train_samples_per_epoch: int | None = None,
-                 skip_bad_samples: bool = False, seed: int = 0):
+                 skip_bad_samples: bool = False, check_files: bool = True, seed: int = 0):
         super().__init__()
         if not callable(dataset):
             raise MVSDataError(f"data.dataset must be a data-set class (a _target_ with _partial_: true), "
@@ -106,6 +138,10 @@ class MVSDataModule(L.LightningDataModule):
                               "test": dict(eval_options or {})}
         self.train_samples_per_epoch = train_samples_per_epoch
         self.skip_bad_samples = bool(skip_bad_samples)
+        self.check_files = bool(check_files)
+        #: what the file check found: files checked, broken files (the first RECORDED_PROBLEMS), and per split the
+        #: samples left out (``left_out``); empty until a check ran
+        self.file_check: dict[str, Any] = {}
         self.seed = int(seed)
         self.datasets: dict[str, Dataset] = {}
         self._train_loader: ResumableDataLoader | None = None
@@ -125,7 +161,10 @@ class MVSDataModule(L.LightningDataModule):
                     s for split in SPLITS for s in self.scans[split])))
 
     def build(self, split: str) -> Dataset:
-        """The data set of one split (validated at construction)."""
+        """The data set of one split (validated at construction, its files checked)."""
+        return self._build([split])[split]
+
+    def _construct(self, split: str) -> Dataset:
         if not self.root.exists():
             raise FileNotFoundError(f"data root {self.root} does not exist: data.root must be {self.layout}")
         if not self.scans[split]:
@@ -139,18 +178,72 @@ class MVSDataModule(L.LightningDataModule):
             raise MVSDataError(f"the {split} scenes under {self.root} differ in image size, so a batch holds one "
                                f"sample: set data.{'batch_size' if split == 'train' else 'eval_batch_size'}=1 "
                                "(trainer.accumulate_grad_batches for a larger effective batch)")
-        if split != "train":
-            return dataset
-        dataset = EpochKeyed(dataset)
-        return SkipBadSamples(dataset) if self.skip_bad_samples else dataset
+        return dataset
+
+    def _build(self, splits: Sequence[str]) -> dict[str, Dataset]:
+        """The data sets of ``splits``, the files of all of them checked together before any is returned."""
+        datasets = {split: self._construct(split) for split in splits}
+        kept = self._check(datasets) if self.check_files else {}
+        for split, dataset in datasets.items():
+            if split in kept:
+                dataset = KeptSamples(dataset, kept[split])
+            if split == "train":
+                dataset = EpochKeyed(dataset)
+                dataset = SkipBadSamples(dataset) if self.skip_bad_samples else dataset
+            datasets[split] = dataset
+        return datasets
+
+    def _check(self, datasets: dict[str, Dataset]) -> dict[str, list[int]]:
+        """Check every file the samples of ``datasets`` read; returns, per split that has samples with broken
+        files, the indices of those to keep (``skip_bad_samples``), or raises naming the first broken file."""
+        listed = {split: d for split, d in datasets.items() if hasattr(d, "sample_files")}
+        for split in datasets.keys() - listed.keys():
+            log.info("the %s data set (%s) does not list its files (sample_files): they are checked as they are "
+                     "read", split, type(datasets[split]).__name__)
+        needs = {split: [d.sample_files(i) for i in range(len(d))] for split, d in listed.items()}
+        unique = set(need for per in needs.values() for files in per for need in files)
+        verdicts = check_files(self.root, unique)
+        bad = {need: found for need in unique if (found := problem_of(need, verdicts[need.path]))}
+        broken = sorted(set(bad.values()))
+        self.file_check = {"files": len(verdicts), "broken_files": len(broken),
+                           "problems": broken[:RECORDED_PROBLEMS], "left_out": {}}
+        if not broken:
+            return {}
+        problems = {split: {i: next(bad[n] for n in files if n in bad) for i, files in enumerate(per)
+                            if not bad.keys().isdisjoint(files)} for split, per in needs.items()}
+        stopping = [split for split, per in problems.items()
+                    if per and not (self.skip_bad_samples and split in SKIPPABLE_SPLITS)]
+        if stopping:
+            more = f" (and {len(broken) - 1} more broken data file(s))" if len(broken) > 1 else ""
+            hint = ("; data.skip_bad_samples=true leaves out the train and val samples that read them"
+                    if not self.skip_bad_samples else
+                    f"; {stopping[0]} samples are never left out: repair the file or drop its scan")
+            first = next(iter(problems[stopping[0]].values()))
+            raise MVSDataError(f"{first}{more}{hint}")
+        kept = {}
+        for split, per in problems.items():
+            if not per:
+                continue
+            total = len(needs[split])
+            if len(per) == total:
+                raise MVSDataError(f"every {split} sample reads a broken file, e.g. {next(iter(per.values()))}")
+            kept[split] = [i for i in range(total) if i not in per]
+            self.file_check["left_out"][split] = len(per)
+            shown = "; ".join(sorted(set(per.values()))[:3]) + ("; ..." if len(set(per.values())) > 3 else "")
+            log.warning("left out %d of %d %s samples, which read broken files (data.skip_bad_samples): %s",
+                        len(per), total, split, shown)
+        return kept
 
     def setup(self, stage: str | None = None) -> None:
         if self.generator is not None and self._in_use is None:
             self._in_use = acquire(self.root, shared=True)
-        wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
-        for split in wanted.get(stage, SPLITS) if stage else SPLITS:
-            if split not in self.datasets and self.scans[split]:
-                self.datasets[split] = self.build(split)
+        wanted = {"fit": ("train", "val", "test"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        # fitting checks the test split's files too: train.py tests the final weights, and must not find a broken
+        # file only then
+        splits = [split for split in (wanted.get(stage, SPLITS) if stage else SPLITS)
+                  if split not in self.datasets and self.scans[split]]
+        if splits:
+            self.datasets.update(self._build(splits))
 
     def teardown(self, stage: str | None = None) -> None:
         if self._in_use is not None:

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from mvsmamba.data.file_checks import NeededFile
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_mask, read_pair_file, read_pfm
 from mvsmamba.data.sample import check_image_size, make_sample
 from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours
@@ -166,6 +167,7 @@ class DTUTrainDataset(Dataset):
         self.image_size = (height, width)
         #: (H, W) of every raw depth map and mask: one camera rig, one sensor (real DTU: 1200x1600)
         self.raw_size = first_depth.shape[:2]
+        self._files: dict[tuple, tuple[NeededFile, NeededFile]] = {}  # see _view_files, _reference_files
 
     def _raw_sized(self, raw: np.ndarray, path: Path, what: str) -> np.ndarray:
         """``raw`` if it has the data set's raw size; a map of another size would be cropped out of place."""
@@ -183,6 +185,33 @@ class DTUTrainDataset(Dataset):
     def scan_pairs(self, scan: str) -> list[tuple[int, list[tuple[int, float]]]]:
         """The scan's whole pair list (every scored source, e.g. the 10 that fusion checks)."""
         return self.pairs
+
+    def sample_files(self, idx: int) -> list[NeededFile]:
+        """Every file sample ``idx`` may read, in any epoch: the images of the reference and of each source it
+        may draw (the ``n_candidates`` best under robust training), the reference's raw depth map and mask, the
+        cameras."""
+        scan, light, ref, sources = self.samples[idx]
+        drawn = self._ranked[ref][:self.n_candidates] if self.robust_training else sources[:self.n_views - 1]
+        views = [self._view_files(scan, vid, light) for vid in (ref, *drawn)]
+        return [*(image for image, _ in views), *self._reference_files(scan, ref), *(cam for _, cam in views)]
+
+    def _view_files(self, scan: str, vid: int, light: int) -> tuple[NeededFile, NeededFile]:
+        """(image, camera) of one view under one light; memoised: the samples of a scan share their views' files."""
+        key = (scan, vid, light)
+        if key not in self._files:
+            image_key, image_shape = ("raw_image", None) if self.raw else ("image", self.image_size)
+            self._files[key] = (NeededFile(dtu_paths(self.root, scan, vid, light)[image_key], "image", image_shape),
+                                NeededFile(cam_path(self.root, vid), "camera"))
+        return self._files[key]
+
+    def _reference_files(self, scan: str, ref: int) -> tuple[NeededFile, NeededFile]:
+        """(depth map, mask) of a reference view, shared by its samples under every light; memoised."""
+        key = (scan, ref, None)
+        if key not in self._files:
+            paths = dtu_paths(self.root, scan, ref, 0)
+            self._files[key] = (NeededFile(paths["depth"], "depth", self.raw_size),
+                                NeededFile(paths["mask"], "mask", self.raw_size))
+        return self._files[key]
 
     def set_epoch(self, epoch: int | None) -> None:
         """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from mvsmamba.data.file_checks import NeededFile
 from mvsmamba.data.io import Camera, MVSDataError, read_cam_file, read_image, read_pair_file
 from mvsmamba.data.sample import SIZE_MULTIPLE, check_image_size, make_sample, resized_intrinsics
 
@@ -246,6 +247,12 @@ class MVSEvalDataset(Dataset):
     def scan_pairs(self, scan: str) -> list[tuple[int, list[tuple[int, float]]]]:
         """The scan's pair.txt (every scored source, e.g. the 10 that fusion checks)."""
         return self.pairs[scan]
+
+    def sample_files(self, idx: int) -> list[NeededFile]:
+        """The files sample ``idx`` reads: its views' images (any size: each is cropped and resized) and cameras."""
+        scan, ref, src_views = self.samples[idx]
+        return [*(NeededFile(self.image_path(scan, vid), "image") for vid in (ref, *src_views)),
+                *(NeededFile(self.cam_path(scan, vid), "camera") for vid in (ref, *src_views))]
 
     def __len__(self) -> int:
         return len(self.samples)

@@ -326,7 +326,10 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
         print_metrics(results, f"depth metrics ({n_params:,} parameters)")
         write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
                       scenes={split: values for split, values in scenes.items() if values},
-                      skipped_steps=model.skipped_steps, bad_samples=model.bad_samples,
+                      skipped_steps=model.skipped_steps,
+                      # training samples left out: by the file check before the first step, and while training
+                      bad_samples=datamodule.file_check.get("left_out", {}).get("train", 0) + model.bad_samples,
+                      data_check=datamodule.file_check or None,
                       input=(model.record or {}).get("input"),
                       run={"git_commit": run.get("git_commit"), "git_dirty": run.get("git_dirty"),
                            "devices": run.get("devices"), "epochs": trainer.current_epoch,
@@ -529,7 +532,7 @@ def _producer(cfg: DictConfig, model: L.LightningModule) -> dict[str, Any]:
     data = OmegaConf.to_container(cfg.data, resolve=True)
     # what only training reads (the data seed drives training draws: test samples are deterministic)
     for key in ("batch_size", "eval_batch_size", "num_workers", "train_scans", "val_scans", "train_options",
-                "train_samples_per_epoch", "skip_bad_samples", "seed"):
+                "train_samples_per_epoch", "skip_bad_samples", "check_files", "seed"):
         data.pop(key, None)
     return {"weights": weights_digest(model.net), "network": network_config(cfg), "data": data,
             "checkpoint_format": cfg.get("ckpt_format", "native")}
