@@ -80,7 +80,8 @@ class SfmOptions:
 
 
 class Stages:
-    """Seconds per stage, each logged when it starts and ends (the run's log file has the lines)."""
+    """Seconds per stage, each logged when it starts and ends (the run's log file has the lines), with a spinner
+    and the elapsed time on a terminal (COLMAP reports no progress within a stage)."""
 
     def __init__(self) -> None:
         self.seconds: dict[str, float] = {}
@@ -89,9 +90,20 @@ class Stages:
     def __call__(self, name: str, what: str) -> Iterator[None]:
         log.info("%s: %s", name, what)
         start = time.perf_counter()
-        yield
+        with _spinner(f"{name}: {what}"):
+            yield
         self.seconds[name] = round(time.perf_counter() - start, 2)
         log.info("%s: done in %.1f s", name, self.seconds[name])
+
+
+def _spinner(text: str):
+    if not sys.stderr.isatty():
+        return contextlib.nullcontext()
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    progress = Progress(SpinnerColumn(), TextColumn(text), TimeElapsedColumn(), transient=True)
+    progress.add_task(text, total=None)
+    return progress
 
 
 def cache_key(photos: list[Photo], options: SfmOptions, pycolmap_version: str) -> str:
