@@ -15,6 +15,12 @@ def epoch_number(trainer: L.Trainer) -> int:
     return trainer.current_epoch + 1
 
 
+def of_epochs(number: int, max_epochs: int | None) -> str:
+    """'2/15' for the second of 15 epochs; '2' where the run has no number of epochs (max_epochs -1 or None: it
+    ends by trainer.max_steps or max_time)."""
+    return f"{number}/{max_epochs}" if max_epochs is not None and max_epochs > 0 else str(number)
+
+
 class EpochCheckpoint(ModelCheckpoint):
     """A ModelCheckpoint whose ``{epoch}`` in ``filename`` counts from 1: ``epoch_003.ckpt`` after the third."""
 
@@ -29,6 +35,5 @@ class EpochProgressBar(RichProgressBar):
     """Lightning's Rich bar with ``Epoch 1/3`` for the first of three epochs (its own says ``Epoch 0/2``)."""
 
     def _get_train_description(self, current_epoch: int) -> str:
-        description = f"Epoch {current_epoch + 1}" + (f"/{self.trainer.max_epochs}"
-                                                       if self.trainer.max_epochs is not None else "")
+        description = f"Epoch {of_epochs(current_epoch + 1, self.trainer.max_epochs)}"
         return f"{description:{len(self.validation_description)}}"  # as wide as the validation bar's: no flicker

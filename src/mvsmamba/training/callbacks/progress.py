@@ -10,7 +10,7 @@ import time
 import lightning as L
 from lightning.pytorch.callbacks import Callback
 
-from mvsmamba.training.callbacks.epochs import epoch_number
+from mvsmamba.training.callbacks.epochs import epoch_number, of_epochs
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,7 @@ class ProgressLog(Callback):
     def _where(self, trainer: L.Trainer) -> str:
         total = trainer.estimated_stepping_batches
         steps = f"{trainer.global_step}/{int(total)}" if total and total != float("inf") else str(trainer.global_step)
-        return f"epoch {epoch_number(trainer)}/{trainer.max_epochs} step {steps}"
+        return f"epoch {of_epochs(epoch_number(trainer), trainer.max_epochs)} step {steps}"
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx) -> None:
         step = trainer.global_step
