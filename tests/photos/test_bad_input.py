@@ -103,3 +103,19 @@ def test_unknown_sfm_options_and_matchers_are_named(tmp_path):
     with pytest.raises(MVSDataError, match="matcher must be one of auto, exhaustive, sequential, spatial"):
         SfmOptions(matcher="vocab").matcher_for(3)
     assert SfmOptions().matcher_for(40) == "exhaustive" and SfmOptions().matcher_for(41) == "sequential"
+
+
+def test_a_folder_with_a_colmap_model_skips_sfm_and_a_known_distance_sets_the_unit(tmp_path, monkeypatch):
+    from mvsmamba.testing.colmap_layout import write_colmap_model
+
+    info = write_colmap_model(tmp_path, n_views=4, image_size=(64, 96), seed=1, points_per_view=60)
+    monkeypatch.setattr(sfm, "cached_sfm", None)  # SfM must not run
+    plain = PhotosDataset(tmp_path, n_views=3)
+    assert [p.status for p in plain.photos] == ["registered"] * 4 and "existing_model" in plain.sfm
+    a, b = info["cameras"][0].centre, info["cameras"][2].centre
+    scaled = PhotosDataset(tmp_path, n_views=3, known_distance=[info["names"][0], "view_002", 3.0], unit="m")
+    assert scaled.depth_unit == "m" and scaled.scale == pytest.approx(3.0 / np.linalg.norm(a - b))
+    np.testing.assert_allclose(scaled[0]["depth_values"].numpy(), plain[0]["depth_values"].numpy() * scaled.scale,
+                               rtol=1e-5)
+    with pytest.raises(MVSDataError, match="names 'nope.jpg', which is not a registered photo"):
+        PhotosDataset(tmp_path, n_views=3, known_distance=["nope.jpg", "view_002", 3.0])

@@ -81,8 +81,6 @@ def after_evaluation(datamodule, trainer, output_dir: str | Path, record: dict) 
     dataset = _photos_dataset(datamodule)
     if dataset is None:
         return {}
-    from mvsmamba.training.callbacks.predictions import PredictionWriter
-
     output_dir = Path(output_dir)
     scan = dataset.scan_name(".")
     scan_dir = output_dir / "predictions" / scan
@@ -90,7 +88,8 @@ def after_evaluation(datamodule, trainer, output_dir: str | Path, record: dict) 
     ply = fused.get("ply")
     index = photo_index(dataset, scan_dir, output_dir)
     pictures = _pictures(dataset, scan_dir, ply, output_dir / "pictures")
-    writer = next((c for c in trainer.callbacks if isinstance(c, PredictionWriter)), None)
+    # the prediction writer, found by what it exposes (training's callbacks sit above this room)
+    writer = next((c for c in trainer.callbacks if hasattr(c, "written") and hasattr(c, "seconds")), None)
     seconds = dict(dataset.sfm.get("seconds", {})) if not dataset.sfm.get("reused") else {"sfm (cached)": 0.0}
     if writer is not None and writer.seconds is not None:
         seconds["depth"] = round(writer.seconds, 2)
