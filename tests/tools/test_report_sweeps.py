@@ -293,9 +293,10 @@ def test_rows_of_one_key_are_labelled_by_the_shortest_unambiguous_names():
             report.Row("dm", "w/o SDM", experiment={"model.optimizer.lr": 1e-3, "other.lr": 2.0, "n": [0, 1]}),
             report.Row("dm", "w/o SDM", experiment={"model.optimizer.lr": 1.0000001e-3, "other.lr": 2.0, "n": [0]})]
     report.label_what_differs(rows)
-    assert [r.label for r in rows] == ["w/o SDM, k=1, optimizer.lr=0.001, n=[0], other.lr=1",
-                                       "w/o SDM, k=–, optimizer.lr=0.001, n=[0, 1], other.lr=2",
-                                       "w/o SDM, k=–, optimizer.lr=0.0010000001, n=[0], other.lr=2"]
+    # what every row sets first, then what only some rows have (k: as a key a later commit added)
+    assert [r.label for r in rows] == ["w/o SDM, optimizer.lr=0.001, n=[0], other.lr=1, k=1",
+                                       "w/o SDM, optimizer.lr=0.001, n=[0, 1], other.lr=2, k=–",
+                                       "w/o SDM, optimizer.lr=0.0010000001, n=[0], other.lr=2, k=–"]
     many = [report.Row("dm", "w/o SDM", experiment={key: i for key in "abcdefg"}) for i in range(2)]
     report.label_what_differs(many)
     assert many[1].label == "w/o SDM, a=1, b=1, c=1, d=1, e=1, 2 more"

@@ -261,7 +261,9 @@ def label_what_differs(rows: Sequence[Row]) -> None:
         return
     settings = [r.experiment for r in rows] if all(r.experiment is not None for r in rows) else \
         [r.settings for r in rows]
-    varying = sorted(k for k in set().union(*settings) if len({_canonical(s.get(k, _UNSET)) for s in settings}) > 1)
+    varying = [k for k in set().union(*settings) if len({_canonical(s.get(k, _UNSET)) for s in settings}) > 1]
+    # first what every row sets (lr=0.001 / lr=0.0005), then keys only some rows have (a later commit's defaults)
+    varying.sort(key=lambda k: (not all(k in s for s in settings), k))
     names = _short_names(varying)
     texts = {k: _texts([s.get(k, _UNSET) for s in settings]) for k in varying}
     for i, row in enumerate(rows):
