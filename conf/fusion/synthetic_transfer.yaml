@@ -1,4 +1,5 @@
-# data=synthetic_transfer: the MVSNet/CasMVSNet filter (a relative depth test, whatever the scene's units)
+# data=synthetic_transfer: the photo data sets' fusion (fusion/colmap.yaml: the ranking confidence > 0.5, at least
+# 3 sources within 1 px and 1 % of depth)
 defaults:
-  - standard
+  - colmap
   - _self_
