@@ -215,9 +215,9 @@ class MVSDataModule(L.LightningDataModule):
                     if per and not (self.skip_bad_samples and split in SKIPPABLE_SPLITS)]
         if stopping:
             more = f" (and {len(broken) - 1} more broken data file(s))" if len(broken) > 1 else ""
-            hint = ("; data.skip_bad_samples=true leaves out the train and val samples that read them"
-                    if not self.skip_bad_samples else
-                    f"; {stopping[0]} samples are never left out: repair the file or drop its scan")
+            hint = (f"; {stopping[0]} samples are never left out: repair the file or drop its scan"
+                    if stopping[0] not in SKIPPABLE_SPLITS else
+                    "; data.skip_bad_samples=true leaves out the train and val samples that read broken files")
             first = next(iter(problems[stopping[0]].values()))
             raise MVSDataError(f"{first}{more}{hint}")
         kept = {}
