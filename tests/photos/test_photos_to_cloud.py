@@ -15,7 +15,7 @@ from mvsmamba.training.tasks import evaluate
 
 pytest.importorskip("pycolmap")
 
-QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "+trainer.enable_progress_bar=false",
+QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",
          "extras.print_config=false"]
 
 
