@@ -22,6 +22,19 @@ def test_photo_data_sets_read_the_ranking_confidence(name):
     assert fusion.confidence == "ranking" and 0 < fusion.confidence_threshold < 0.9
 
 
+def test_the_fuse_tool_takes_every_setting_and_names_an_unknown_one():
+    fusion = build_fusion("colmap", overrides=["confidence_threshold=0.3", "min_sources=2", "confidence=final",
+                                               "max_dist=0.5", "max_relative_diff=0.005"])
+    assert (fusion.confidence_threshold, fusion.min_sources, fusion.confidence) == (0.3, 2, "final")
+    assert (fusion.max_dist, fusion.max_relative_diff) == (0.5, 0.005)
+    dynamic = build_fusion("dynamic_dtu", overrides=["keep_reference_above=null", "end_level=6"])
+    assert dynamic.keep_reference_above is None and dynamic.end_level == 6
+    with pytest.raises(ValueError, match="fusion=colmap has no setting min_source; its settings: confidence, "):
+        build_fusion("colmap", overrides=["min_source=2"])
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        build_fusion("colmap", overrides=["+foo=1"])
+
+
 @pytest.fixture(scope="module")
 def photographed_plane():
     """The shipped network's depth of 9 views of a photograph on a tilted plane, each fused with its 8 others."""

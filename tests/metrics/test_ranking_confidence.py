@@ -45,8 +45,10 @@ def test_a_checkpoint_record_without_the_key_builds_the_default():
 
 @pytest.mark.slow
 def test_on_held_out_scenes_the_most_confident_half_has_a_third_of_the_error(tmp_path):
-    """The shipped network on 3 held-out transfer scenes (24 samples): its ranking confidence's curve falls with the
-    kept fraction and halves the error by at least 3; the paper's confidence (the last stage's) does not rank."""
+    """The shipped network on the first 12 held-out transfer test scenes (96 samples; docs/confidence.md: 0.247 and
+    AUSE 3.66, the paper's 0.972 and 19.4): its ranking confidence's curve falls with the kept fraction and the most
+    confident half has at most a third of the error of all; the paper's confidence (the last stage's) does not rank.
+    A sample of 3 scenes is not enough: heldout_0012-0014 give 0.355."""
     from mvsmamba.metrics import SparsificationMetric
     from mvsmamba.pretrained import load
     from mvsmamba.tools.confidence import heldout_batches
@@ -54,7 +56,7 @@ def test_on_held_out_scenes_the_most_confident_half_has_a_third_of_the_error(tmp
     torch.set_num_threads(2)
     net = load(check=False)
     ours, paper = SparsificationMetric(), SparsificationMetric()
-    for _, batch in heldout_batches(tmp_path, ["heldout_0012", "heldout_0013", "heldout_0014"]):
+    for _, batch in heldout_batches(tmp_path, [f"heldout_{i:04d}" for i in range(12, 24)]):
         with torch.no_grad():
             out = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
         for metric, key in ((ours, "ranking_confidence"), (paper, "photometric_confidence")):

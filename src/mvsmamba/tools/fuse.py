@@ -41,7 +41,9 @@ def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = No
             node = compose(config_name=f"fusion/{name}", overrides=[f"fusion.{o}" for o in overrides]).fusion
     except ConfigCompositionException as error:
         keys = sorted(k for k in _settings(name, conf_dir) if k != "_target_")
-        raise ValueError(f"{error} (fusion={name} has the settings {', '.join(keys)})") from None
+        unknown = [o.split("=", 1)[0] for o in overrides if o.split("=", 1)[0] not in keys]
+        what = f"no setting {', '.join(unknown)}" if unknown else f"no such value ({str(error).splitlines()[0]})"
+        raise ValueError(f"fusion={name} has {what}; its settings: {', '.join(keys)}") from None
     finally:
         GlobalHydra.instance().clear()
     if "scene" not in node:
