@@ -116,3 +116,18 @@ def test_the_callback_reports_each_confidence_per_split():
     assert set(ranked) == {"ranking_confidence", "confidence"}
     assert ranked["ranking_confidence"]["ause"] < 0.01 < 5 < ranked["confidence"]["ause"]
     assert "test" not in callback.sparsification
+
+
+def test_the_panel_shows_the_ranking_confidence_and_the_curves():
+    from mvsmamba.visualization import depth_panel
+
+    depth, depth_gt, mask, error = scene(96 * 128)
+    shape = (96, 128)
+    depth, depth_gt, mask = (t.reshape(shape).float() for t in (depth, depth_gt, mask))
+    ranking = torch.tensor(distinct_confidence(-error)).reshape(shape).float()
+    curves = {"ranking": sparsification(depth, depth_gt, mask, ranking)}
+    plain = depth_panel(torch.rand(3, *shape), depth, depth_gt, mask, ranking)
+    full = depth_panel(torch.rand(3, *shape), depth, depth_gt, mask, ranking, ranking_confidence=ranking,
+                       sparsification=curves)
+    assert full.shape[0] == plain.shape[0] and full.shape[1] > plain.shape[1] + 2 * shape[1]
+    assert full.dtype == np.uint8
