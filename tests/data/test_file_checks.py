@@ -156,6 +156,18 @@ def test_a_changed_file_is_checked_again(tiny_files, monkeypatch):
     assert sum(v.problem is not None for v in verdicts.values()) == 1
 
 
+def test_a_large_check_without_a_terminal_logs_its_progress(tiny_files, monkeypatch, caplog):
+    root, needed = tiny_files
+    monkeypatch.setattr(file_checks, "PROGRESS_FROM", 10)  # the tiny set is "large"
+    with caplog.at_level(logging.INFO, logger="mvsmamba.data.file_checks"):
+        check_files(root, needed)  # under pytest stdout is no terminal
+    total = len({n.path for n in needed})
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("checked ")]
+    assert len(lines) == 11 and lines[-2].startswith(f"checked {total}/{total} data files")
+    assert lines[0].startswith(f"checked {-(-total // 10)}/{total} data files")  # a line at every tenth
+    assert lines[-1].startswith(f"checked {total} data files in ")
+
+
 def test_a_read_only_data_folder_keeps_its_checks_in_the_user_cache(tiny_files, monkeypatch, tmp_path):
     root, needed = tiny_files
     monkeypatch.setattr(file_checks.os, "access", lambda path, mode: False)

@@ -208,7 +208,7 @@ class _Progress:
     """A bar on a terminal; elsewhere (SLURM, nohup, CI) a log line at every tenth of the files."""
 
     def __init__(self, total: int):
-        self.total, self.done, self._next = total, 0, max(total // 10, 1)
+        self.total, self.done, self._tenths = total, 0, 1  # the next tenth to log
         self._start = time.monotonic()
         self._bar = None
         if total >= PROGRESS_FROM and sys.stdout.isatty():
@@ -222,8 +222,8 @@ class _Progress:
         self.done += 1
         if self._bar is not None:
             self._bar.advance(self._task)
-        elif self.total >= PROGRESS_FROM and self.done >= self._next:
-            self._next += max(self.total // 10, 1)
+        elif self.total >= PROGRESS_FROM and self.done * 10 >= self._tenths * self.total:
+            self._tenths += 1
             log.info("checked %d/%d data files (%.0f s)", self.done, self.total, time.monotonic() - self._start)
 
     def close(self) -> None:
