@@ -326,6 +326,7 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
         print_metrics(results, f"depth metrics ({n_params:,} parameters)")
         write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
                       scenes={split: values for split, values in scenes.items() if values},
+                      sparsification=_callback_results(trainer, DepthMetricsCallback, "sparsification"),
                       skipped_steps=model.skipped_steps,
                       # training samples left out: by the file check before the first step, and while training
                       bad_samples=datamodule.file_check.get("left_out", {}).get("train", 0) + model.bad_samples,
@@ -635,5 +636,6 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     print_scene_metrics(scenes)
     n_params = sum(p.numel() for p in model.net.parameters())
     write_results(cfg, results, n_params, _callback_results(trainer, EfficiencyCallback),
-                  scenes={"test": scenes} if scenes else {}, **record)
+                  scenes={"test": scenes} if scenes else {},
+                  sparsification=_callback_results(trainer, DepthMetricsCallback, "sparsification"), **record)
     return results
