@@ -128,3 +128,18 @@ def test_metric_tables_in_a_log_file_keep_every_digit_and_scene_name(capsys):
     assert all(text in out for text in ("1234.568", "2345.679", "heldout_0012", "heldout_0013", "262144"))
     print_scene_metrics({"heldout_0012": {**metrics, "views": 8, "pixels": 196608}})  # one scene: the split's
     assert capsys.readouterr().out == ""
+
+
+def test_a_photo_folders_cache_place_and_sfm_threads_do_not_make_another_producer(tmp_path, compose_config):
+    from types import SimpleNamespace
+
+    import torch
+
+    from mvsmamba.training.tasks import _producer
+
+    model = SimpleNamespace(net=torch.nn.Linear(2, 1))
+    base = ["data=photos", f"data.root={tmp_path}", "ckpt_path=null"]
+    ours = _producer(compose_config("eval", base), model)
+    assert ours == _producer(compose_config("eval", [*base, "data.options.sfm.num_threads=1",
+                                                     f"data.options.fallback_cache_dir={tmp_path / 'x'}"]), model)
+    assert ours != _producer(compose_config("eval", [*base, "data.options.max_size=320"]), model)

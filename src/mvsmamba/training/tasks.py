@@ -535,6 +535,10 @@ def _producer(cfg: DictConfig, model: L.LightningModule) -> dict[str, Any]:
     for key in ("batch_size", "eval_batch_size", "num_workers", "train_scans", "val_scans", "train_options",
                 "train_samples_per_epoch", "skip_bad_samples", "check_files", "seed"):
         data.pop(key, None)
+    # where a photo folder's SfM model is cached and how many threads made it: not what the views show
+    options = data.get("options") or {}
+    options.pop("fallback_cache_dir", None)
+    (options.get("sfm") or {}).pop("num_threads", None)
     return {"weights": weights_digest(model.net), "network": network_config(cfg), "data": data,
             "checkpoint_format": cfg.get("ckpt_format", "native")}
 
