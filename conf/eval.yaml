@@ -49,6 +49,13 @@ eval:
   dtu_gt_dir: null
   # Tanks-and-Temples training ground truth (<scene>.ply, .json crop, _trans.txt): precision / recall / F-score
   tanks_gt_dir: null
+  # fine-tune the network on the test scenes' own images before predicting (photometric self-supervision, no depth
+  # labels; mvsmamba.training.adaptation): Adam steps (0 = off) at lr, on the soft depths of these stages;
+  # results.json records it under adaptation. Off: on held-out scenes it helped two of three (docs/pretrained.md)
+  adapt:
+    steps: 0
+    lr: 1.0e-4
+    stages: [stage1, stage2, stage3, stage4]
 # a checkpoint of this project (native), or the authors' release (official; see mvsmamba.checkpoints)
 ckpt_format: native
 # the checkpoint file; `pretrained`: the network pretrained on synthetic transfer scenes that the package ships
