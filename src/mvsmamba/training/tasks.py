@@ -608,6 +608,9 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     output_dir = Path(cfg.eval.get("output_dir") or cfg.paths.output_dir)
     record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native"),
                               "data": data}
+    if cfg.eval.get("adapt", {}).get("steps", 0) > 0:  # to the test scenes' own images, no labels (docs/pretrained.md)
+        from mvsmamba.training.adaptation import adapt_for_evaluation
+        record["adaptation"] = adapt_for_evaluation(model, datamodule, cfg.eval.adapt, cfg.get("seed", 0))
     thresholds = next((c.thresholds for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), (1, 2, 4))
     if not cfg.eval.get("outputs", True):
         trainer.test(model, datamodule=datamodule, verbose=False)
