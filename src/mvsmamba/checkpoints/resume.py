@@ -15,7 +15,7 @@ import torch
 
 from mvsmamba.checkpoints.files import CheckpointError
 from mvsmamba.checkpoints.records import RECORD_KEY
-from mvsmamba.runs.identity import describe_differences, differences
+from mvsmamba.runs.identity import describe_differences, differences, fingerprint
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +58,13 @@ def _rank(path: Path, theirs: Mapping[str, Any], run: Mapping[str, Any]) -> tupl
     return own, same_job, path.stat().st_mtime_ns, str(path)
 
 
+def _fingerprint_of(theirs: Mapping[str, Any]) -> str | None:
+    """A recorded run's fingerprint as this version computes it from its experiment (a key declared since, at its
+    default, changes nothing), else the one it recorded."""
+    experiment = theirs.get("experiment")
+    return fingerprint(experiment) if isinstance(experiment, Mapping) else theirs.get("fingerprint")
+
+
 def find_resume_checkpoint(log_dir: str | Path, task_name: str, run: Mapping[str, Any]) -> Path:
     """The ``last.ckpt`` under ``log_dir/task_name`` (or in the run's own output folder) written by a run with
     ``run["fingerprint"]``; raises FileNotFoundError when there is none at all, CheckpointError when none matches."""
@@ -69,7 +76,7 @@ def find_resume_checkpoint(log_dir: str | Path, task_name: str, run: Mapping[str
     matches, others = [], []
     for path in candidates:
         theirs = recorded_run(path)
-        if theirs is not None and theirs.get("fingerprint") == run["fingerprint"]:
+        if theirs is not None and _fingerprint_of(theirs) == run["fingerprint"]:
             matches.append((path, theirs))
         else:
             others.append((path, theirs))

@@ -23,8 +23,35 @@ NOT_THE_EXPERIMENT: tuple[str, ...] = (
     "data.eval_n_views", "data.eval_batch_size",     # evaluation only
     "trainer.devices", "trainer.accelerator", "trainer.num_nodes", "trainer.strategy", "trainer.default_root_dir",
     "trainer.enable_progress_bar", "trainer.log_every_n_steps", "trainer.plugins",
+    "trainer.enable_model_summary", "trainer.profiler",  # what it prints
     "aggregation.scan_backend", "model.net.aggregation.scan_backend",  # the same scan, another implementation
 )
+
+
+#: Lightning Trainer arguments at their own defaults (``inspect.signature(Trainer)``; a test holds them equal). The
+#: trainer configs declare them so that ``trainer.<key>=...`` needs no ``+``; at these values a key says nothing a
+#: config without it would not, so it is no part of the experiment: runs from before the keys were declared are
+#: the same experiment as runs after (resume, report).
+TRAINER_DEFAULTS: dict[str, Any] = {
+    "strategy": "auto", "num_nodes": 1, "min_epochs": None, "max_steps": -1, "min_steps": None, "max_time": None,
+    "limit_train_batches": None, "limit_val_batches": None, "limit_test_batches": None,
+    "limit_predict_batches": None, "overfit_batches": 0.0, "fast_dev_run": False, "check_val_every_n_epoch": 1,
+    "val_check_interval": None, "accumulate_grad_batches": 1, "gradient_clip_val": None,
+    "gradient_clip_algorithm": None, "benchmark": None, "inference_mode": True, "use_distributed_sampler": True,
+    "sync_batchnorm": False, "reload_dataloaders_every_n_epochs": 0, "detect_anomaly": False, "barebones": False,
+    "enable_checkpointing": None,
+}
+
+
+def without_trainer_defaults(experiment: Mapping[str, Any]) -> dict[str, Any]:
+    """``experiment`` without the ``trainer`` keys whose value is :data:`TRAINER_DEFAULTS`' (absent and default
+    are one experiment)."""
+    trainer = experiment.get("trainer")
+    if not isinstance(trainer, Mapping):
+        return dict(experiment)
+    kept = {k: v for k, v in trainer.items()
+            if not (k in TRAINER_DEFAULTS and v == TRAINER_DEFAULTS[k] and type(v) is type(TRAINER_DEFAULTS[k]))}
+    return {**experiment, "trainer": kept}
 
 
 def _excluded(key: str, skip: tuple[str, ...] = NOT_THE_EXPERIMENT) -> bool:
@@ -83,7 +110,10 @@ def experiment_config(cfg: DictConfig) -> dict[str, Any]:
 
 def fingerprint(experiment: Mapping[str, Any], without: tuple[str, ...] = ()) -> str:
     """16 hex digits of SHA-256 over the experiment config (key order does not matter); ``without``: dotted keys
-    left out first (``("seed",)``: what runs of one experiment at several seeds share)."""
+    left out first (``("seed",)``: what runs of one experiment at several seeds share). Trainer keys at Lightning's
+    defaults do not count (:func:`without_trainer_defaults`), so an older record's experiment gives the fingerprint
+    it would get today."""
+    experiment = without_trainer_defaults(experiment)
     if without:
         experiment = _prune(experiment, "", skip=without)
     text = json.dumps(experiment, sort_keys=True, default=str, separators=(",", ":"))
@@ -112,7 +142,7 @@ def in_experiment(key: str) -> bool:
 
 def differences(ours: Mapping[str, Any], theirs: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
     """{dotted key: (our value, their value)} for every leaf that differs (missing leaves are None)."""
-    a, b = leaves(ours), leaves(theirs)
+    a, b = leaves(without_trainer_defaults(ours)), leaves(without_trainer_defaults(theirs))
     return {key: (a.get(key), b.get(key)) for key in sorted(a.keys() | b.keys()) if a.get(key) != b.get(key)}
 
 
