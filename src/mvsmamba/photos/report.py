@@ -65,13 +65,19 @@ def _pictures(dataset, scan_dir: Path, ply: str | None, pictures: Path) -> dict[
         chosen = sorted({written[0], written[len(written) // 2], written[-1]}) if written else []
         views = [(Path(scene.names[k]).stem, scene.K[k], scene.extrinsics[k], scene.view_sizes[k]) for k in chosen]
         out["cloud"] = str(save_png(pictures / "cloud.png", cloud_picture(cloud.points, cloud.colors, views, unit)))
-    rows = []
+    rows, ranked = [], True
     for k in written[:: max(1, -(-len(written) // SHEET_ROWS))]:
         paths = view_paths(scan_dir, scene.view_id(k))
+        # the confidence that orders the errors (docs/confidence.md), where the network wrote it: which pixels to trust
+        ranked = ranked and paths["ranking_confidence"].is_file()
         rows.append((Path(scene.names[k]).stem, read_image(paths["image"]), read_pfm(paths["depth"]),
-                     read_pfm(paths["confidence"]), tuple(scene.depth_ranges[k])))
+                     paths, tuple(scene.depth_ranges[k])))
+    key = "ranking_confidence" if ranked else "confidence"
+    rows = [(title, image, depth, read_pfm(paths[key]), depth_range) for title, image, depth, paths, depth_range in rows]
     if rows:
-        out["contact_sheet"] = str(save_png(pictures / "contact_sheet.png", contact_sheet(rows, unit)))
+        label = "ranking confidence" if ranked else "confidence"
+        out["contact_sheet"] = str(save_png(pictures / "contact_sheet.png",
+                                            contact_sheet(rows, unit, confidence_label=label)))
     return out
 
 

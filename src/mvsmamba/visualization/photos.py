@@ -74,9 +74,10 @@ def cloud_picture(points: np.ndarray, colours: np.ndarray | None,
 
 
 def contact_sheet(rows: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray, tuple[float, float]]], unit: str,
-                  width: int = 240) -> np.ndarray:
+                  width: int = 240, confidence_label: str = "confidence") -> np.ndarray:
     """(H', W', 3) uint8: one row per view = (title, photo (H, W, 3) in [0, 1], depth (H, W), confidence (H, W),
-    depth range), each picture scaled to ``width`` px, depth labelled in ``unit``."""
+    depth range), each picture scaled to ``width`` px, depth labelled in ``unit``, the confidence by
+    ``confidence_label``."""
     lines = []
     for title, photo, depth, confidence, depth_range in rows:
         scale = width / photo.shape[1]
@@ -86,7 +87,7 @@ def contact_sheet(rows: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray, 
         depth_rgb = depth_to_rgb(small, depth_range, mask=small > 0, label=f"depth ({unit})")
         conf_rgb = confidence_to_rgb(cv2.resize(confidence, size, interpolation=cv2.INTER_NEAREST))
         lines.append(_row([_titled(photo8, title), _titled(depth_rgb, f"depth ({unit})"),
-                           _titled(conf_rgb, "confidence")]))
+                           _titled(conf_rgb, confidence_label)]))
     full = max(line.shape[1] for line in lines)
     return np.concatenate([np.pad(line, ((0, 4), (0, full - line.shape[1]), (0, 0)), constant_values=255)
                            for line in lines], axis=0)
