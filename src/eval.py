@@ -17,4 +17,10 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    from pathlib import Path
+
+    from mvsmamba.training.help import print_help_if_asked  # Hydra's listing of every group's options is slow
+
+    if not print_help_if_asked("eval", sys.argv[1:], Path(__file__).resolve().parent.parent / "conf"):
+        main()

@@ -18,4 +18,10 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    from pathlib import Path
+
+    from mvsmamba.training.help import print_help_if_asked  # Hydra's listing of every group's options is slow
+
+    if not print_help_if_asked("train", sys.argv[1:], Path(__file__).resolve().parent.parent / "conf"):
+        main()

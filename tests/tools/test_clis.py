@@ -87,7 +87,7 @@ def test_soak_takes_overrides_as_options(monkeypatch):
 
 
 #: --help composes the config and prints it; what runs the task (torch, Lightning: 8 s of imports) is not needed
-HELP_FREE_OF = ("torch", "lightning", "mvsmamba.training")
+HELP_FREE_OF = ("torch", "lightning", "mvsmamba.training.tasks")
 
 
 @pytest.mark.parametrize("script", ["train", "eval"])
@@ -100,3 +100,20 @@ def test_an_entry_points_help_lists_the_config_without_importing_the_task(script
     assert done.returncode == 0, done.stderr[-2000:]
     assert "== Configuration groups ==" in done.stdout and "max_steps: -1" in done.stdout
     assert done.stdout.rstrip().endswith("imported: []"), done.stdout[-300:]
+
+
+@pytest.mark.parametrize("script, overrides", [("train", ["aggregation=none", "trainer.max_steps=5"]),
+                                                 ("eval", ["data=tiny"])])
+def test_an_entry_points_help_is_hydras_page_without_its_slow_listing(script, overrides):
+    """The page the entry point prints for --help is, to the character, the one Hydra's own help prints."""
+    entry = Path(__file__).resolve().parents[2] / "src" / f"{script}.py"
+    hydras = ("import runpy, sys\nimport mvsmamba.training.help as fast\nsys.argv = sys.argv[1:]\n"
+              "fast.print_help_if_asked = lambda *args: False  # Hydra's own --help\ntry:\n"
+              "    runpy.run_path(sys.argv[0], run_name='__main__')\nexcept SystemExit:\n    pass\n")
+    theirs = subprocess.run([sys.executable, "-c", hydras, str(entry), "--help", *overrides], capture_output=True,
+                            text=True, timeout=120)
+    ours = subprocess.run([sys.executable, str(entry), "--help", *overrides], capture_output=True, text=True,
+                          timeout=120)
+    assert theirs.returncode == 0 and ours.returncode == 0, theirs.stderr[-1000:] + ours.stderr[-1000:]
+    assert "max_steps: 5" in ours.stdout or script == "eval"
+    assert ours.stdout == theirs.stdout
