@@ -81,3 +81,24 @@ def test_runs_on_cuda():
     cuda = [t.cuda() for t in (plane(), K, camera(0), plane()[None], K[None], camera(10.0)[None])]
     rep = reproject(*cuda)
     assert rep.dist.is_cuda and rep.dist[torch.isfinite(rep.dist)].max() < 1e-6
+
+
+def test_a_long_fusion_logs_its_progress_at_every_tenth_without_a_terminal(caplog):
+    import logging
+
+    from mvsmamba.fusion.consistency import FusionView
+    from mvsmamba.fusion.standard import StandardFusion
+
+    K = torch.tensor([[80.0, 0, 15.5], [0, 80.0, 11.5], [0, 0, 1]], dtype=torch.float64)
+    views = {v: FusionView(torch.full((24, 32), 500.0, dtype=torch.float64), torch.ones(24, 32, dtype=torch.float64),
+                           K, torch.eye(4, dtype=torch.float64)) for v in range(20)}
+    pairs = [(v, [(v + 1) % 20]) for v in range(20)]
+    with caplog.at_level(logging.INFO, logger="mvsmamba.fusion.consistency"):  # under pytest stdout is no terminal
+        cloud = StandardFusion(min_sources=1).fuse_views(views, pairs)
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("fused ")]
+    assert [line.split(" (")[0] for line in lines] == [f"fused {2 * k}/20 reference views" for k in range(1, 11)]
+    assert len(cloud.points) == 20 * 24 * 32
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="mvsmamba.fusion.consistency"):
+        StandardFusion(min_sources=1).fuse_views(views, pairs[:5])  # a short fusion: no progress lines
+    assert not [r for r in caplog.records if r.getMessage().startswith("fused ")]

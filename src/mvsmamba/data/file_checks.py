@@ -15,7 +15,6 @@ import json
 import logging
 import os
 import struct
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Callable, Iterable, NamedTuple
 
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image
 from mvsmamba.utils.atomic import atomic_path
+from mvsmamba.utils.progress import LoopProgress
 
 log = logging.getLogger(__name__)
 
@@ -204,33 +204,6 @@ def _key(prefix: str, path: Path) -> str:
 
 # -------------------------------------------------------------------------------------------- check
 
-class _Progress:
-    """A bar on a terminal; elsewhere (SLURM, nohup, CI) a log line at every tenth of the files."""
-
-    def __init__(self, total: int):
-        self.total, self.done, self._tenths = total, 0, 1  # the next tenth to log
-        self._start = time.monotonic()
-        self._bar = None
-        if total >= PROGRESS_FROM and sys.stdout.isatty():
-            from rich.progress import Progress
-
-            self._bar = Progress(transient=True)
-            self._bar.start()
-            self._task = self._bar.add_task("checking data files", total=total)
-
-    def advance(self) -> None:
-        self.done += 1
-        if self._bar is not None:
-            self._bar.advance(self._task)
-        elif self.total >= PROGRESS_FROM and self.done * 10 >= self._tenths * self.total:
-            self._tenths += 1
-            log.info("checked %d/%d data files (%.0f s)", self.done, self.total, time.monotonic() - self._start)
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.stop()
-
-
 def check_files(root: Path, needed: Iterable[NeededFile], workers: int | None = None) -> dict[Path, Verdict]:
     """The verdict on every file in ``needed`` (each file once), from the cache where the file is unchanged, else
     by reading it (in ``workers`` threads: reading is mostly waiting on the disk); the cache is then updated."""
@@ -256,7 +229,9 @@ def check_files(root: Path, needed: Iterable[NeededFile], workers: int | None = 
     if not todo:
         return verdicts
     start = time.monotonic()
-    progress = _Progress(len(todo))
+    progress = LoopProgress(len(todo), "checking data files",
+                            lambda done, total, s: f"checked {done}/{total} data files ({s:.0f} s)", log,
+                            shown=len(todo) >= PROGRESS_FROM)
     workers = workers or min(8, os.cpu_count() or 1)
     try:
         with ThreadPoolExecutor(max_workers=workers) as pool:

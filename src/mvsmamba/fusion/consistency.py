@@ -11,6 +11,7 @@ Pixel coordinates: integers are pixel centres (as cv2.remap and the MVSNet fusio
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -18,7 +19,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from mvsmamba.utils.progress import LoopProgress
+
 __all__ = ["FusionView", "FusedCloud", "Reprojection", "reproject", "backproject", "ConsistencyFusion"]
+
+log = logging.getLogger(__name__)
+#: reference views from which fusion shows its progress (a bar on a terminal, a log line at every tenth otherwise)
+PROGRESS_FROM = 10
 
 
 @dataclass
@@ -213,6 +220,9 @@ class ConsistencyFusion:
                    ) -> FusedCloud:
         """Fuse every (reference, [sources]) of ``pairs`` (e.g. pair.txt's, scores dropped) over ``views``."""
         points, colors, counts = [], [], {}
+        progress = LoopProgress(len(pairs), "fusing views",
+                                lambda done, total, s: f"fused {done}/{total} reference views ({s:.0f} s)", log,
+                                shown=len(pairs) >= PROGRESS_FROM)
         for ref_id, src_ids in pairs:
             ref = views[ref_id]
             fused, mask = self.filter_reference(ref, [views[s] for s in src_ids if s in views])
@@ -220,6 +230,8 @@ class ConsistencyFusion:
             points.append(world.float().cpu().numpy())
             colors.append(_colors(ref.image, tuple(fused.shape), mask))
             counts[int(ref_id)] = int(mask.sum())
+            progress.advance()
+        progress.close()
         if not points:
             return FusedCloud(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), counts)
         return FusedCloud(np.concatenate(points), np.concatenate(colors), counts)
