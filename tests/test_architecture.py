@@ -18,10 +18,11 @@ ALLOWED = {
     "evaluation": {"data", "fusion"},
     "visualization": {"data", "evaluation", "fusion"},
     "checkpoints": {"models", "runs", "<hydra>", "<omegaconf>"},
-    "testing": {"data", "evaluation", "fusion"},
-    "pretrained": {"checkpoints", "data", "utils"},
+    "synthetic": {"data", "evaluation", "fusion", "utils"},
+    "pretrained": {"checkpoints", "data", "synthetic", "utils"},
     "photos": {"data", "fusion", "utils", "visualization"},
-    "training": {"*"},
+    "training": {"ssm", "models", "metrics", "utils", "runs", "data", "fusion", "evaluation", "visualization",
+                 "checkpoints", "pretrained", "photos", "<hydra>", "<lightning>", "<omegaconf>"},
     "tools": {"*"},
 }
 FRAMEWORKS = ("lightning", "hydra", "omegaconf")
@@ -57,3 +58,17 @@ def test_a_room_imports_only_what_it_may(room):
         pytest.skip(f"{room} may import every room")
     wrong = {path: sorted(names - ALLOWED[room]) for path, names in imports_of(room).items() if names - ALLOWED[room]}
     assert not wrong, f"{room} may import only {sorted(ALLOWED[room])}: {wrong}"
+
+
+def test_the_rooms_stand_on_floors_no_arrow_runs_up_and_none_comes_back():
+    """The allowed imports form no circle: every room stands above all the rooms it may import (the house's draw)."""
+    rooms = {room: {r for r in allowed if not r.startswith("<")} for room, allowed in ALLOWED.items()}
+    rooms = {room: (set(ALLOWED) - {room} if "*" in allowed else allowed) for room, allowed in rooms.items()}
+    floor, placed = {}, set()
+    while len(placed) < len(rooms):
+        ready = [room for room, below in rooms.items() if room not in placed and below <= placed]
+        assert ready, f"the allowed imports run in a circle among {sorted(set(rooms) - placed)}"
+        for room in ready:
+            floor[room] = 1 + max((floor[r] for r in rooms[room]), default=-1)
+        placed |= set(ready)
+    assert floor["ssm"] == 0 and floor["tools"] == max(floor.values())

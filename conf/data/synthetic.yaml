@@ -29,7 +29,7 @@ train_options:
 eval_options:
   lights: [3]
 generator:
-  _target_: mvsmamba.data.synthetic.SyntheticDTU
+  _target_: mvsmamba.synthetic.SyntheticDTU
   image_size: [128, 192]
   n_views: 49
   lights: 7

@@ -1,5 +1,5 @@
 # Domain-randomised procedural scenes for pretraining that transfers to real photographs, written in the low-res
-# BlendedMVS layout on first use (mvsmamba.data.synthetic.transfer). Training scenes draw from the "train"
+# BlendedMVS layout on first use (mvsmamba.synthetic.transfer). Training scenes draw from the "train"
 # setting; validation and test scenes from "heldout": other photographs and texture families, other geometry,
 # other baselines. Scenes differ in image size (portrait and landscape), so batches hold one sample.
 _target_: mvsmamba.data.datamodule.MVSDataModule
@@ -35,7 +35,7 @@ check_files: true
 # (false: a broken file stops the run, naming it)
 skip_bad_samples: false
 generator:
-  _target_: mvsmamba.data.synthetic.transfer.SyntheticTransfer
+  _target_: mvsmamba.synthetic.transfer.SyntheticTransfer
   image_sizes: [[128, 192], [192, 128], [128, 256], [128, 128]]
   n_views: 8
   n_sources: 7

@@ -39,7 +39,7 @@ def test_a_checkpoint_records_its_network_its_input_and_its_run(sdm_run):
     record = checkpoint["mvsmamba"]
     assert record["network"]["aggregation"]["dm_scales"] == [] and record["network"]["aggregation"]["sdm_scales"] == [1]
     assert record["network"]["net"]["num_hypotheses"] == [32, 16, 8, 4]
-    assert record["network"]["loss"]["_target_"] == "mvsmamba.models.losses.CrossEntropyLoss"
+    assert record["network"]["loss"]["_target_"] == "mvsmamba.models.losses.DepthCrossEntropyLoss"
     assert record["choices"]["aggregation"] == "sdm" and record["choices"]["data"] == "tiny"
     assert record["input"] == {"n_views": 3, "height": 64, "width": 64}
     assert record["run"]["fingerprint"] == fingerprint(experiment_config(cfg))

@@ -17,7 +17,7 @@ from mvsmamba.data.io import (
     write_cam_file,
     write_pfm,
 )
-from mvsmamba.testing.blendedmvs_layout import scene_unit, write_blendedmvs_layout
+from mvsmamba.synthetic.blendedmvs_layout import scene_unit, write_blendedmvs_layout
 
 SIZE = (128, 192)
 SCANS = ["5a0271884e62597cdee0d0eb", "5a3ca9cb270f0e3f14d0eddb"]

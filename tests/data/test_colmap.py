@@ -18,7 +18,7 @@ from mvsmamba.data.colmap import (
     qvec_to_rotmat,
     read_model,
     rotmat_to_qvec,
-    view_selection_scores,
+    track_view_scores,
     write_model,
 )
 from mvsmamba.data.io import (
@@ -28,7 +28,7 @@ from mvsmamba.data.io import (
     write_cam_file,
     write_image,
 )
-from mvsmamba.testing.colmap_layout import write_colmap_model
+from mvsmamba.synthetic.colmap_layout import write_colmap_model
 
 SIZE = (128, 192)
 N_VIEWS = 6
@@ -171,11 +171,11 @@ def test_view_selection_prefers_close_overlap():
     opposite = np.array([0.0, 0.0, 100.0])
     far_angle = np.array([100.0, 0.0, 0.0])
     tracks = [np.array([0, 1, 2, 3])] * len(xyz)
-    scores = view_selection_scores(np.stack([ref, close, opposite, far_angle]), xyz, tracks)
+    scores = track_view_scores(np.stack([ref, close, opposite, far_angle]), xyz, tracks)
     assert scores[0, 1] > 10 * max(scores[0, 2], scores[0, 3]) and scores[0, 1] > 20
     np.testing.assert_allclose(scores, scores.T)
     # a view sharing no points scores 0
-    assert view_selection_scores(np.stack([ref, close]), xyz, [np.array([0])] * len(xyz))[0, 1] == 0
+    assert track_view_scores(np.stack([ref, close]), xyz, [np.array([0])] * len(xyz))[0, 1] == 0
 
 
 def test_dataset_and_sparse_0(written, tmp_path):

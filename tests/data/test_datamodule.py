@@ -3,7 +3,7 @@ import pytest
 
 from mvsmamba.data import DTUTrainDataset, MVSDataError
 from mvsmamba.data.datamodule import MVSDataModule, read_scan_list
-from mvsmamba.data.synthetic import SyntheticDTU
+from mvsmamba.synthetic import SyntheticDTU
 from mvsmamba.models import MVSMambaNet
 
 

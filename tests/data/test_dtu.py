@@ -17,7 +17,7 @@ from mvsmamba.data import (
     write_pair_file,
 )
 from mvsmamba.data.dtu import raw_to_image
-from mvsmamba.data.synthetic import generate_dtu_like, make_scene
+from mvsmamba.synthetic import generate_dtu_like, make_scene
 
 SIZE = (128, 192)
 SCANS = ["scan1", "scan2"]

@@ -5,9 +5,10 @@ import pytest
 import torch
 from helpers.warping import warp_source
 
-from mvsmamba.data import DTUTrainDataset, MVSDataError, generate_dtu_like, read_image
+from mvsmamba.data import DTUTrainDataset, MVSDataError, read_image
+from mvsmamba.synthetic import generate_dtu_like
 from mvsmamba.data.dtu import centre_crop, dtu_paths
-from mvsmamba.data.synthetic.generator import raw_geometry
+from mvsmamba.synthetic.dtu_like import raw_geometry
 
 SIZE = (64, 64)
 

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from mvsmamba.data import generate_dtu_like, read_pair_file
-from mvsmamba.testing.blendedmvs_layout import write_blendedmvs_layout
-from mvsmamba.testing.colmap_layout import write_colmap_model
-from mvsmamba.testing.eval_layouts import write_eval_layout
+from mvsmamba.data import read_pair_file
+from mvsmamba.synthetic import generate_dtu_like
+from mvsmamba.synthetic.blendedmvs_layout import write_blendedmvs_layout
+from mvsmamba.synthetic.colmap_layout import write_colmap_model
+from mvsmamba.synthetic.eval_layouts import write_eval_layout
 from mvsmamba.training.tasks import evaluate, train
 
 QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",

@@ -19,7 +19,7 @@ from mvsmamba.data.mvs_eval import (
     prepare_view,
     resized_size,
 )
-from mvsmamba.testing.eval_layouts import LONG_RANGE, write_eval_layout
+from mvsmamba.synthetic.eval_layouts import LONG_RANGE, write_eval_layout
 
 N_VIEWS = 6
 DTU_SIZE, DTU_MAX = (120, 200), (96, 192)      # -> scale 0.8 -> 96x160 -> floored to 64x128

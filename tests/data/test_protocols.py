@@ -23,9 +23,9 @@ from mvsmamba.data.io import (
 )
 from mvsmamba.data.mvs_eval import TanksDataset, prepare_view
 from mvsmamba.data.sample import resized_intrinsics
-from mvsmamba.data.synthetic import generate_dtu_like
-from mvsmamba.testing.colmap_layout import write_colmap_model
-from mvsmamba.testing.eval_layouts import write_eval_layout
+from mvsmamba.synthetic import generate_dtu_like
+from mvsmamba.synthetic.colmap_layout import write_colmap_model
+from mvsmamba.synthetic.eval_layouts import write_eval_layout
 
 #: a DTU test camera at full resolution (1200x1600), its file's depth line "425 2.5"
 DTU_K = np.array([[2892.33, 0.0, 823.2], [0.0, 2883.18, 619.07], [0.0, 0.0, 1.0]])

@@ -13,13 +13,13 @@ from mvsmamba.data import (
     read_pair_file,
     read_pfm,
 )
-from mvsmamba.data.synthetic import (
+from mvsmamba.synthetic import (
     DEPTH_RANGE,
     generate_dtu_like,
     make_cameras,
     make_scene,
 )
-from mvsmamba.data.synthetic.generator import (
+from mvsmamba.synthetic.dtu_like import (
     GENERATOR_VERSION,
     _photographs,
     raw_geometry,

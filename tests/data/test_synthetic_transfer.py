@@ -10,7 +10,7 @@ from helpers.warping import warp_source
 
 from mvsmamba.data.blendedmvs import BlendedMVSDataset
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_pfm
-from mvsmamba.data.synthetic.transfer import (
+from mvsmamba.synthetic.transfer import (
     HELDOUT_PHOTOS,
     SETTINGS,
     TRAIN_PHOTOS,

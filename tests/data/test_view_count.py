@@ -7,7 +7,7 @@ from hydra.utils import instantiate
 from mvsmamba.data.blendedmvs import BlendedMVSDataset
 from mvsmamba.data.io import MVSDataError
 from mvsmamba.data.sampling import EpochKeyed, EpochSampler
-from mvsmamba.testing.blendedmvs_layout import write_blendedmvs_layout
+from mvsmamba.synthetic.blendedmvs_layout import write_blendedmvs_layout
 
 SCANS = ["scene_a"]
 SIZE = (64, 128)

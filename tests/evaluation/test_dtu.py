@@ -17,7 +17,7 @@ from mvsmamba.evaluation.dtu import (
 )
 from mvsmamba.evaluation.pointcloud import greedy_downsample
 from mvsmamba.fusion.ply import write_ply, write_sidecar
-from mvsmamba.testing.dtu_eval_gt import write_dtu_eval_ground_truth
+from mvsmamba.synthetic.dtu_eval_gt import write_dtu_eval_ground_truth
 
 
 def grid(step=0.5, size=20.0, z=0.0):

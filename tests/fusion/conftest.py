@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from mvsmamba.data.io import read_pfm, write_pfm
-from mvsmamba.testing.eval_layouts import write_eval_layout
+from mvsmamba.synthetic.eval_layouts import write_eval_layout
 
 IMAGE_SIZE = (64, 96)
 N_VIEWS = 6

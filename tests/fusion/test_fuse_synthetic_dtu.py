@@ -5,7 +5,7 @@ import pytest
 
 from mvsmamba.evaluation.dtu import evaluate_scan
 from mvsmamba.fusion import DynamicFusion, fuse_scan
-from mvsmamba.testing.dtu_eval_gt import write_dtu_eval_ground_truth
+from mvsmamba.synthetic.dtu_eval_gt import write_dtu_eval_ground_truth
 
 from .conftest import IMAGE_SIZE, N_VIEWS
 

@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import torch
 
-from mvsmamba.data.synthetic.generator import _look_at  # world -> camera of a camera aimed at a point
-from mvsmamba.data.synthetic.transfer import photo_files
+from mvsmamba.synthetic.dtu_like import _look_at  # world -> camera of a camera aimed at a point
+from mvsmamba.synthetic.transfer import photo_files
 
 STAGE_SCALES = {"stage1": 0.125, "stage2": 0.25, "stage3": 0.5, "stage4": 1.0}
 

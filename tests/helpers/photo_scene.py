@@ -10,8 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mvsmamba.data.synthetic.generator import Box, Quad, Scene, _frame, _look_at
-from mvsmamba.data.synthetic.transfer import transfer_textures
+from mvsmamba.synthetic.dtu_like import Box, Quad, Scene, _frame, _look_at
+from mvsmamba.synthetic.transfer import transfer_textures
 
 
 @dataclass

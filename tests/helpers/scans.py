@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from mvsmamba.ssm import selective_scan_reference
-from mvsmamba.ssm.selective_scan import selective_scan_chunked, selective_scan_cpu
+from mvsmamba.ssm.scan_backends import selective_scan_chunked, selective_scan_cpu
 
 INPUT_NAMES = ("u", "delta", "A", "B", "C", "D", "z", "delta_bias")
 

@@ -39,7 +39,7 @@ def test_a_checkpoint_record_without_the_key_builds_the_default():
 
     network = {"net": {"_target_": "mvsmamba.models.MVSMambaNet", "base_channels": 8},
                "aggregation": {"_target_": "mvsmamba.models.aggregation.MambaAggregation", "_partial_": True},
-               "loss": {"_target_": "mvsmamba.models.losses.CrossEntropyLoss"}}
+               "loss": {"_target_": "mvsmamba.models.losses.DepthCrossEntropyLoss"}}
     assert build_network(network).ranking_confidence == "deviation_flatness"
 
 

@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 
-from mvsmamba.models.losses import CrossEntropyLoss, L1Loss, stage_cross_entropy
+from mvsmamba.models.losses import DepthCrossEntropyLoss, DepthL1Loss, stage_cross_entropy
 
 
 def test_cross_entropy_picks_the_nearest_hypothesis():
@@ -31,7 +31,7 @@ def test_all_masked_batch_gives_zero_loss_not_nan():
     out = stage_outputs()
     gt = {s: torch.full((1, 2 ** i, 2 ** i), 700.0) for i, s in enumerate(out)}
     mask = {s: torch.zeros_like(g) for s, g in gt.items()}
-    for loss in (CrossEntropyLoss(), L1Loss()):
+    for loss in (DepthCrossEntropyLoss(), DepthL1Loss()):
         total, per_stage = loss(out, gt, mask)
         assert total.item() == 0.0 and all(torch.isfinite(v) for v in per_stage.values())
 
@@ -40,6 +40,6 @@ def test_l1_uses_the_regressed_depth():
     out = stage_outputs()
     gt = {s: torch.full((1, 2 ** i, 2 ** i), 700.0) for i, s in enumerate(out)}
     mask = {s: torch.ones_like(g) for s, g in gt.items()}
-    total, per_stage = L1Loss()(out, gt, mask)
+    total, per_stage = DepthL1Loss()(out, gt, mask)
     assert per_stage["stage1"].item() == pytest.approx(50.0, rel=1e-5)  # mean of hypotheses is 750
     assert total.item() == pytest.approx(200.0, rel=1e-5)

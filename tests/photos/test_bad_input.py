@@ -106,7 +106,7 @@ def test_unknown_sfm_options_and_matchers_are_named(tmp_path):
 
 
 def test_a_folder_with_a_colmap_model_skips_sfm_and_a_known_distance_sets_the_unit(tmp_path, monkeypatch):
-    from mvsmamba.testing.colmap_layout import write_colmap_model
+    from mvsmamba.synthetic.colmap_layout import write_colmap_model
 
     info = write_colmap_model(tmp_path, n_views=4, image_size=(64, 96), seed=1, points_per_view=60)
     monkeypatch.setattr(sfm, "cached_sfm", None)  # SfM must not run

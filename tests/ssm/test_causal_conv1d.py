@@ -2,7 +2,6 @@
 float64, forward and backward, around the edges of the kernel width; dispatch and errors."""
 from __future__ import annotations
 
-import importlib
 
 import pytest
 import torch
@@ -10,7 +9,7 @@ import torch.nn.functional as F
 
 from mvsmamba.ssm import causal_conv1d, cpu_kernel
 
-conv_module = importlib.import_module("mvsmamba.ssm.causal_conv1d")
+from mvsmamba.ssm import conv_backends as conv_module
 needs_kernel = pytest.mark.skipif(cpu_kernel.load() is None, reason=f"no cpu kernel: {cpu_kernel.unavailable_reason()}")
 BACKENDS = ["torch", pytest.param("cpu", marks=needs_kernel)]
 

@@ -6,7 +6,6 @@ without a vector path, where the same calls run the per-channel loops); ``test_i
 again against the AVX2 and plain builds of the same sources."""
 from __future__ import annotations
 
-import importlib
 import os
 
 import pytest
@@ -14,9 +13,9 @@ import torch
 from helpers.scans import assert_matches, compare_backends, make_inputs
 
 from mvsmamba.ssm import cpu_kernel, selective_scan_reference
-from mvsmamba.ssm.selective_scan import selective_scan_cpu
+from mvsmamba.ssm.scan_backends import selective_scan_cpu
 
-scan_module = importlib.import_module("mvsmamba.ssm.selective_scan")
+from mvsmamba.ssm import scan_backends as scan_module
 pytestmark = pytest.mark.skipif(cpu_kernel.load() is None, reason=f"no cpu kernel: {cpu_kernel.unavailable_reason()}")
 #: channels per vector of this build's lanes path (0: none)
 WIDTH = cpu_kernel.lanes_width()

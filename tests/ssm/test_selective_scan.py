@@ -2,7 +2,6 @@
 dispatch and errors."""
 from __future__ import annotations
 
-import importlib
 import os
 import shutil
 
@@ -25,14 +24,14 @@ from mvsmamba.ssm import (
     selective_scan,
     selective_scan_reference,
 )
-from mvsmamba.ssm.selective_scan import (
+from mvsmamba.ssm.scan_backends import (
     default_chunk_length,
     selective_scan_chunked,
     selective_scan_cpu,
 )
 
 # the package exports the function selective_scan under the module's name, so fetch the module itself
-scan_module = importlib.import_module("mvsmamba.ssm.selective_scan")
+from mvsmamba.ssm import scan_backends as scan_module
 
 needs_kernel = pytest.mark.skipif(cpu_kernel.load() is None, reason=f"no cpu kernel: {cpu_kernel.unavailable_reason()}")
 fast_backends = pytest.mark.parametrize(

@@ -4,7 +4,6 @@ how "auto" chooses a backend."""
 from __future__ import annotations
 
 import functools
-import importlib
 import logging
 import os
 import subprocess
@@ -15,9 +14,9 @@ import torch
 from helpers.scans import assert_matches, make_inputs, run_with_grads
 
 from mvsmamba.ssm import selective_scan, selective_scan_reference, triton_kernel
-from mvsmamba.ssm.selective_scan import selective_scan_chunked, selective_scan_triton
+from mvsmamba.ssm.scan_backends import selective_scan_chunked, selective_scan_triton
 
-scan_module = importlib.import_module("mvsmamba.ssm.selective_scan")
+from mvsmamba.ssm import scan_backends as scan_module
 
 needs_triton = pytest.mark.skipif(not triton_kernel.available(),
                                   reason=f"no triton: {triton_kernel.unavailable_reason()}")
@@ -153,7 +152,7 @@ def test_the_environment_variable_forces_the_backend_of_auto_and_is_recorded(mon
     inputs = make_inputs(dim=4, length=30)
     monkeypatch.setenv("MVSMAMBA_SCAN_BACKEND", "chunked")
     monkeypatch.setattr(scan_module, "_LOGGED_CHOICES", set())
-    with caplog.at_level(logging.INFO, logger="mvsmamba.ssm.selective_scan"):
+    with caplog.at_level(logging.INFO, logger="mvsmamba.ssm.scan_backends"):
         first = selective_scan(**inputs)
         selective_scan(**inputs)
     torch.testing.assert_close(first, selective_scan_chunked(**inputs), rtol=0, atol=0)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from mvsmamba.models import MVSMambaNet
-from mvsmamba.models.losses import CrossEntropyLoss
+from mvsmamba.models.losses import DepthCrossEntropyLoss
 from mvsmamba.tools.batchnorm import batch_statistics, batchnorm_group, compare_statistics, main
 from mvsmamba.tools.profile import synthetic_batch
 from mvsmamba.training.tasks import train
@@ -51,7 +51,7 @@ def test_groups_are_the_feature_network_the_aggregation_and_each_stage_regulariz
 
 def test_the_stale_group_is_the_one_whose_batch_statistics_alone_restore_the_figures():
     net, batch = _calibrated_net_and_batch()
-    loss = CrossEntropyLoss()
+    loss = DepthCrossEntropyLoss()
     calibrated = compare_statistics(net, [batch], loss)
     by_way = {row["batch_statistics"]: row for row in calibrated}
     # calibrated: the running statistics are the batch's, so every way gives the same stage-1 cross-entropy

@@ -44,7 +44,7 @@ def test_validation_error_falls_well_below_the_untrained_network(compose_config,
     # against the synthetic scan's official-format ground truth, better than the untrained network's
     import json
 
-    from mvsmamba.testing.dtu_eval_gt import write_dtu_eval_ground_truth
+    from mvsmamba.synthetic.dtu_eval_gt import write_dtu_eval_ground_truth
     from mvsmamba.training.tasks import evaluate
 
     out = Path(cfg.paths.output_dir)

@@ -155,7 +155,7 @@ def release_network() -> dict[str, dict]:
     return {"net": {"_target_": "mvsmamba.models.MVSMambaNet", **plain(RELEASE_NETWORK)},
             "aggregation": {"_target_": "mvsmamba.models.aggregation.MambaAggregation", "_partial_": True,
                             **plain(RELEASE_AGGREGATION), "scan_backend": "auto"},
-            "loss": {"_target_": "mvsmamba.models.losses.CrossEntropyLoss", "stage_weights": [1.0, 1.0, 1.0, 1.0]}}
+            "loss": {"_target_": "mvsmamba.models.losses.DepthCrossEntropyLoss", "stage_weights": [1.0, 1.0, 1.0, 1.0]}}
 
 
 def convert_official(src: PathOrDict, dst: str | Path) -> Path:

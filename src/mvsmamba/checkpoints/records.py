@@ -24,7 +24,7 @@ from typing import Any, Mapping, Sequence
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mvsmamba.checkpoints.files import CheckpointError
-from mvsmamba.runs.identity import describe_differences, differences
+from mvsmamba.runs.identity import describe_differences, differences, with_current_targets
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +64,7 @@ def recorded_data(record: Mapping[str, Any]) -> tuple[str | None, dict]:
     where the record holds none (converted and older checkpoints)."""
     choice = (record.get("choices") or {}).get("data")
     options = ((record.get("run") or {}).get("experiment") or {}).get("data")
-    return choice, dict(options) if isinstance(options, Mapping) else {}
+    return choice, with_current_targets(dict(options)) if isinstance(options, Mapping) else {}
 
 
 def apply_recorded_options(node: DictConfig, options: Mapping[str, Any], kept: Sequence[str],
@@ -97,7 +97,7 @@ def network_of(checkpoint: Mapping[str, Any]) -> dict[str, dict] | None:
         return None
     network = record.get("network")
     if isinstance(network, Mapping) and all(isinstance(network.get(part), Mapping) for part in PARTS):
-        return {part: dict(network[part]) for part in PARTS}
+        return {part: with_current_targets(dict(network[part])) for part in PARTS}
     return None
 
 

@@ -1,4 +1,4 @@
-"""Data: MVSNet file formats, sample building, one parser per layout (chosen by _target_), synthetic DTU-like data."""
+"""Data: MVSNet file formats, sample building, one parser per layout (chosen by _target_). The synthetic scenes are mvsmamba.synthetic's."""
 
 from mvsmamba.data.dtu import DTUTrainDataset
 from mvsmamba.data.io import (
@@ -18,7 +18,6 @@ from mvsmamba.data.blendedmvs import BlendedMVSDataset
 from mvsmamba.data.colmap import ColmapDataset
 from mvsmamba.data.mvs_eval import DTUTestDataset, ETH3DDataset, TanksDataset
 from mvsmamba.data.sample import build_proj_matrices, check_image_size, multiscale, stage_intrinsics
-from mvsmamba.data.synthetic import SyntheticDTU, generate_dtu_like
 
 __all__ = [
     "BlendedMVSDataset",
@@ -31,8 +30,6 @@ __all__ = [
     "MVSDataError",
     "build_proj_matrices",
     "check_image_size",
-    "SyntheticDTU",
-    "generate_dtu_like",
     "multiscale",
     "read_cam_file",
     "read_image",

@@ -26,7 +26,7 @@ from mvsmamba.data.file_checks import NeededFile
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
 from mvsmamba.data.sample import check_image_size, make_sample
 from mvsmamba.data.sampling import source_view_range
-from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours
+from mvsmamba.data.sampling import SampleRandomness, choose_sources, jitter_colours
 
 __all__ = ["BlendedMVSDataset", "blendedmvs_paths", "NORMALISED_DEPTH_MIN"]
 
@@ -177,7 +177,7 @@ class BlendedMVSDataset(Dataset):
                 *(NeededFile(blendedmvs_paths(self.root, scan, vid)["cam"], "camera") for vid in (ref, *drawn))]
 
     def set_epoch(self, epoch: int | None) -> None:
-        """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""
+        """Seed the draws by training epoch (see :class:`~mvsmamba.data.sampling.SampleRandomness`)."""
         self._rng.set_epoch(epoch)
 
     def set_source_count(self, sources: int) -> None:

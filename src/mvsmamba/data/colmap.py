@@ -43,7 +43,7 @@ from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources, make_sample, resiz
 
 __all__ = [
     "CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoint", "ColmapModel", "MVSScene",
-    "read_model", "write_model", "qvec_to_rotmat", "rotmat_to_qvec", "pinhole_K", "view_selection_scores",
+    "read_model", "write_model", "qvec_to_rotmat", "rotmat_to_qvec", "pinhole_K", "track_view_scores",
     "depth_range", "output_size", "padded_size", "photo_stem", "colmap_scene", "known_pose_scene",
     "known_pose_scores", "ColmapDataset",
 ]
@@ -325,8 +325,8 @@ def pinhole_K(cam: ColmapCamera, source: str = "cameras") -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
-def view_selection_scores(centres: np.ndarray, xyz: np.ndarray, tracks: list[np.ndarray],
-                          theta0: float = 5.0, sigma1: float = 1.0, sigma2: float = 10.0) -> np.ndarray:
+def track_view_scores(centres: np.ndarray, xyz: np.ndarray, tracks: list[np.ndarray],
+                      theta0: float = 5.0, sigma1: float = 1.0, sigma2: float = 10.0) -> np.ndarray:
     """MVSNet scores (V, V) (diagonal 0) from camera centres (V, 3), points (P, 3) and their tracks (view
     indices, 0-based)."""
     n = len(centres)
@@ -492,7 +492,7 @@ def colmap_scene(scene: str | Path, max_size: int | None = None, n_sources: int 
     xyz = np.array([model.points[p].xyz for p in pids]).reshape(-1, 3)
     tracks = [np.array([index[i] for i in model.points[p].image_ids if i in index], np.int64) for p in pids]
     centres = np.einsum("vji,vj->vi", E[:, :3, :3], -E[:, :3, 3])
-    scores = view_selection_scores(centres, xyz, tracks)
+    scores = track_view_scores(centres, xyz, tracks)
     ranges = []
     for k, im in enumerate(images):
         seen = [p for p in im.point3D_ids.tolist() if p in model.points]
@@ -521,7 +521,7 @@ def known_pose_scores(extrinsics: np.ndarray, K: np.ndarray, depth_ranges: np.nd
         with np.errstate(divide="ignore", invalid="ignore"):
             u, v = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
         inside = (Xs[:, 2] > 0) & (u >= 0) & (u <= size[1] - 1) & (v >= 0) & (v <= size[0] - 1)
-        row = view_selection_scores(centres[[i, *range(n)]], X[None], [np.arange(n + 1)])[0, 1:]
+        row = track_view_scores(centres[[i, *range(n)]], X[None], [np.arange(n + 1)])[0, 1:]
         scores[i] = np.where(inside, row * np.clip(axes @ axes[i], 0, None), 0.0)
         scores[i, i] = 0.0
     return scores

@@ -90,7 +90,7 @@ class MVSDataModule(L.LightningDataModule):
     dataset: the data-set class, called as ``dataset(root=, scans=, split=, n_views=, seed=, **options)`` (a Hydra
     ``_partial_`` of e.g. :class:`~mvsmamba.data.dtu.DTUTrainDataset`). options: keyword arguments for every
     split's data set; train_options/eval_options add to them per split (e.g. robust training for train only).
-    generator: optional generated data set (:class:`~mvsmamba.data.synthetic.SyntheticDTU`): ``root`` is then
+    generator: optional generated data set (:class:`~mvsmamba.synthetic.SyntheticDTU`): ``root`` is then
     the parent of its folders, one per set of generator parameters, generated in :meth:`prepare_data` and locked
     (shared) from :meth:`setup` to :meth:`teardown`, so jobs with other settings never touch it.
     train_samples_per_epoch: draw that many training samples per epoch (a fresh random subset each epoch) instead

@@ -24,7 +24,7 @@ from torch.utils.data import Dataset
 from mvsmamba.data.file_checks import NeededFile
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_mask, read_pair_file, read_pfm
 from mvsmamba.data.sample import check_image_size, make_sample
-from mvsmamba.data.training import SampleRandomness, choose_sources, jitter_colours
+from mvsmamba.data.sampling import SampleRandomness, choose_sources, jitter_colours
 
 __all__ = ["DTUTrainDataset", "centre_crop", "raw_to_image", "dtu_paths", "cam_path"]
 
@@ -77,7 +77,7 @@ class DTUTrainDataset(Dataset):
     the depth maps and the depth range. ``color_jitter`` (train only) applies brightness/contrast jitter (0.5, 0.5)
     to each view independently.
 
-    Randomness (:class:`~mvsmamba.data.training.SampleRandomness`): in training, a function of (seed, idx, epoch),
+    Randomness (:class:`~mvsmamba.data.sampling.SampleRandomness`): in training, a function of (seed, idx, epoch),
     so draws change every epoch, do not depend on which worker loads ``idx``, and repeat exactly in a resumed run.
     """
 
@@ -214,7 +214,7 @@ class DTUTrainDataset(Dataset):
         return self._files[key]
 
     def set_epoch(self, epoch: int | None) -> None:
-        """Seed the draws by training epoch (see :class:`~mvsmamba.data.training.SampleRandomness`)."""
+        """Seed the draws by training epoch (see :class:`~mvsmamba.data.sampling.SampleRandomness`)."""
         self._rng.set_epoch(epoch)
 
     def __len__(self) -> int:

@@ -55,11 +55,11 @@ class StageLoss(nn.Module):
         return total, per_stage
 
 
-class CrossEntropyLoss(StageLoss):
+class DepthCrossEntropyLoss(StageLoss):
     """The paper's loss: cross-entropy at every stage."""
 
 
-class L1Loss(StageLoss):
+class DepthL1Loss(StageLoss):
     """The ablation alternative: L1 on the regressed depth at every stage."""
 
     per_stage = staticmethod(stage_l1)

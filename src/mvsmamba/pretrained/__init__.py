@@ -73,7 +73,7 @@ def sample_figures(net: nn.Module) -> dict[str, float]:
     from torch.utils.data import default_collate
 
     from mvsmamba.data.blendedmvs import BlendedMVSDataset
-    from mvsmamba.data.synthetic.transfer import generate_transfer
+    from mvsmamba.synthetic.transfer import generate_transfer
 
     spec = FIXED_SAMPLE
     with tempfile.TemporaryDirectory() as tmp:

@@ -43,6 +43,39 @@ TRAINER_DEFAULTS: dict[str, Any] = {
 }
 
 
+#: classes that moved or were renamed (old dotted path or prefix -> new): what a record written before names by the
+#: old path. Records are read through :func:`with_current_targets`, so such checkpoints still build, and their runs
+#: keep the fingerprint of the same experiment today (resume, report).
+MOVED_TARGETS: dict[str, str] = {
+    "mvsmamba.data.synthetic.generator.": "mvsmamba.synthetic.dtu_like.",
+    "mvsmamba.data.synthetic.": "mvsmamba.synthetic.",
+    "mvsmamba.testing.": "mvsmamba.synthetic.",
+    "mvsmamba.ssm.selective_scan.": "mvsmamba.ssm.scan_backends.",
+    "mvsmamba.models.losses.CrossEntropyLoss": "mvsmamba.models.losses.DepthCrossEntropyLoss",
+    "mvsmamba.models.losses.L1Loss": "mvsmamba.models.losses.DepthL1Loss",
+}
+_MOVES_LONGEST_FIRST = sorted(MOVED_TARGETS.items(), key=lambda item: -len(item[0]))
+
+
+def current_target(name: str) -> str:
+    """Today's dotted path of a class a record names (``name`` itself when it did not move)."""
+    for old, new in _MOVES_LONGEST_FIRST:
+        if name == old or (old.endswith(".") and name.startswith(old)):
+            return new + name[len(old):]
+    return name
+
+
+def with_current_targets(node: Any) -> Any:
+    """``node`` (a recorded config: mappings, lists, scalars) with every ``_target_`` and ``dataset`` class path
+    renamed by :data:`MOVED_TARGETS`; a copy where anything changed."""
+    if isinstance(node, Mapping):
+        return {key: current_target(value) if key in ("_target_", "dataset") and isinstance(value, str)
+                else with_current_targets(value) for key, value in node.items()}
+    if isinstance(node, list):
+        return [with_current_targets(value) for value in node]
+    return node
+
+
 def without_trainer_defaults(experiment: Mapping[str, Any]) -> dict[str, Any]:
     """``experiment`` without the ``trainer`` keys whose value is :data:`TRAINER_DEFAULTS`' (absent and default
     are one experiment)."""
@@ -113,7 +146,7 @@ def fingerprint(experiment: Mapping[str, Any], without: tuple[str, ...] = ()) ->
     left out first (``("seed",)``: what runs of one experiment at several seeds share). Trainer keys at Lightning's
     defaults do not count (:func:`without_trainer_defaults`), so an older record's experiment gives the fingerprint
     it would get today."""
-    experiment = without_trainer_defaults(experiment)
+    experiment = without_trainer_defaults(with_current_targets(experiment))
     if without:
         experiment = _prune(experiment, "", skip=without)
     text = json.dumps(experiment, sort_keys=True, default=str, separators=(",", ":"))
@@ -142,7 +175,7 @@ def in_experiment(key: str) -> bool:
 
 def differences(ours: Mapping[str, Any], theirs: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
     """{dotted key: (our value, their value)} for every leaf that differs (missing leaves are None)."""
-    a, b = leaves(without_trainer_defaults(ours)), leaves(without_trainer_defaults(theirs))
+    a, b = (leaves(without_trainer_defaults(with_current_targets(config))) for config in (ours, theirs))
     return {key: (a.get(key), b.get(key)) for key in sorted(a.keys() | b.keys()) if a.get(key) != b.get(key)}
 
 

@@ -39,7 +39,7 @@ def environment() -> dict[str, Any]:
     import lightning
     import torch
 
-    from mvsmamba.ssm.selective_scan import auto_backend_choices
+    from mvsmamba.ssm.scan_backends import auto_backend_choices
 
     status = _git("status", "--porcelain")
     return {"git_commit": _git("rev-parse", "HEAD"), "git_dirty": bool(status) if status is not None else None,

@@ -12,8 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mvsmamba.ssm.causal_conv1d import causal_conv1d
-from mvsmamba.ssm.selective_scan import BACKENDS, selective_scan
+from mvsmamba.ssm.conv_backends import causal_conv1d
+from mvsmamba.ssm.scan_backends import BACKENDS, selective_scan
 
 __all__ = ["Mamba", "MambaBlock", "RMSNorm", "parallel_blocks", "rescale_prenorm_residual_"]
 

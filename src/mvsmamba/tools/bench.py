@@ -25,7 +25,7 @@ import torch
 from mvsmamba.utils.host_memory import retain_freed_memory
 from mvsmamba.tools.profile import (AGGREGATION_CONFIGS, AUTOCAST, MODES, build_net, measure_peak_memory,
                               retains_freed_memory, synthetic_batch, timed)
-from mvsmamba.ssm.selective_scan import selective_scan
+from mvsmamba.ssm.scan_backends import selective_scan
 
 __all__ = ["machine", "main", "scan_shapes", "time_scan", "time_variants"]
 

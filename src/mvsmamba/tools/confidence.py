@@ -22,7 +22,7 @@ def heldout_batches(parent: Path, scenes: Sequence[str], n_views: int = 5):
     from torch.utils.data import default_collate
 
     from mvsmamba.data.blendedmvs import BlendedMVSDataset
-    from mvsmamba.data.synthetic.transfer import SyntheticTransfer
+    from mvsmamba.synthetic.transfer import SyntheticTransfer
 
     folder = SyntheticTransfer(IMAGE_SIZES)(parent, list(scenes))
     dataset = BlendedMVSDataset(folder, list(scenes), split="test", n_views=n_views, image_size="per_scene")

@@ -38,7 +38,7 @@ from typing import Any, Callable
 import torch
 
 from mvsmamba.ssm import available_backends, mamba, triton_kernel
-from mvsmamba.ssm.selective_scan import auto_backend_choices, selective_scan
+from mvsmamba.ssm.scan_backends import auto_backend_choices, selective_scan
 from mvsmamba.utils.atomic import atomic_path
 
 __all__ = ["SETTINGS", "main", "run_check"]
@@ -223,13 +223,13 @@ def check_scan_backends(device: torch.device, settings: dict, nets: dict, tiny: 
 
 
 def check_training_step(device: torch.device, settings: dict, nets: dict) -> dict[str, Any]:
-    from mvsmamba.models.losses import CrossEntropyLoss
+    from mvsmamba.models.losses import DepthCrossEntropyLoss
 
     height, width, views, batch_size = settings["train"]
     batch = camera_batch(batch_size, views, height, width, device)
     net = nets[_VARIANT]
     net.train()
-    loss_fn = CrossEntropyLoss()
+    loss_fn = DepthCrossEntropyLoss()
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
     losses = []
 

@@ -104,10 +104,10 @@ def inference_step(net: MVSMambaNet, batch: dict, precision: str = "32") -> Call
 def training_step(net: MVSMambaNet, batch: dict, precision: str = "32") -> Callable[[], torch.Tensor]:
     """One training step: forward (autocast to ``precision``), the paper's cross-entropy loss, backward, Adam (lr
     1e-3); float16 scales the loss as Lightning's "16-mixed" does. The step returns the loss."""
-    from mvsmamba.models.losses import CrossEntropyLoss
+    from mvsmamba.models.losses import DepthCrossEntropyLoss
 
     net.train()
-    loss_fn = CrossEntropyLoss()
+    loss_fn = DepthCrossEntropyLoss()
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
     scaler = torch.amp.GradScaler(batch["imgs"].device.type, enabled=precision == "fp16")
 

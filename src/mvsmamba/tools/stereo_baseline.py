@@ -109,7 +109,7 @@ def _figures(arrays: dict[str, np.ndarray], coverage_metrics) -> dict[str, Any]:
 
 def _scene_folders(parent: Path, scenes: Sequence[str], clearance: float, rig: str | None) -> dict[str, Path]:
     """The folder of each scene whose rig is ``rig`` (generated as data=synthetic_transfer does, reused)."""
-    from mvsmamba.data.synthetic.transfer import SyntheticTransfer, make_transfer_scene
+    from mvsmamba.synthetic.transfer import SyntheticTransfer, make_transfer_scene
 
     generator = SyntheticTransfer(IMAGE_SIZES, camera_clearance=clearance)
     chosen = [s for s in scenes if rig is None or make_transfer_scene(s, generator.seed, IMAGE_SIZES,

@@ -9,7 +9,7 @@ import lightning as L
 import torch
 from torch import nn
 
-from mvsmamba.models.losses import CrossEntropyLoss
+from mvsmamba.models.losses import DepthCrossEntropyLoss
 from mvsmamba.models import STAGES
 
 log = logging.getLogger(__name__)
@@ -52,7 +52,7 @@ class MVSMambaModule(L.LightningModule):
             net = build_network(network)
             loss = loss if loss is not None else instantiate(network["loss"])
         self.net = net
-        self.loss = loss if loss is not None else CrossEntropyLoss()
+        self.loss = loss if loss is not None else DepthCrossEntropyLoss()
         #: what made this module's weights (:mod:`mvsmamba.checkpoints.records`), written into every checkpoint;
         #: set by the entry points. ``input`` is filled in by the first training batch.
         self.record: dict[str, Any] = {}

@@ -1,4 +1,4 @@
-// Causal depth-wise convolution with an optional silu, forward and backward, of mvsmamba.ssm.causal_conv1d:
+// Causal depth-wise convolution with an optional silu, forward and backward, of mvsmamba.ssm.conv_backends:
 // out[t] = act(bias + sum_j weight[j] x[t - K + 1 + j]), zeros before the start (K = the kernel width).
 //
 // Layouts (contiguous): x, out and their gradients (batch, channels, L); weight (channels, K); bias (channels) or

@@ -1,4 +1,4 @@
-// Fused CPU selective scan of mvsmamba.ssm.selective_scan (delta bias + softplus, the recurrence, D skip and the
+// Fused CPU selective scan of mvsmamba.ssm.scan_backends (delta bias + softplus, the recurrence, D skip and the
 // silu(z) gate), forward and backward.
 //
 // Plain C ABI on raw pointers, loaded with ctypes: no torch headers, so it compiles in about a second.

@@ -600,7 +600,7 @@ def _make_quad(rng, foot, up, tex):
 # ----------------------------------------------------------------------------------------------- pairs
 
 
-def view_selection_scores(cams: list[ViewCamera], depths: np.ndarray, points: int = 500) -> np.ndarray:
+def depth_view_scores(cams: list[ViewCamera], depths: np.ndarray, points: int = 500) -> np.ndarray:
     """Scores (V, V) of source j for reference i (diagonal -inf) from image-size depth maps (V, H, W), 0 = invalid,
     using about ``points`` pixels of every reference on a regular grid."""
     n, height, width = depths.shape
@@ -727,7 +727,7 @@ def generate_dtu_like(
                 for light, p in enumerate(paths):
                     p["raw_image"].parent.mkdir(parents=True, exist_ok=True)
                     write_image(p["raw_image"], scene.shade(raw_albedo, raw_normal, light))
-        return view_selection_scores(cams, depths)
+        return depth_view_scores(cams, depths)
 
     # numpy and PNG encoding release the GIL: two scans at a time use both cores.
     with ThreadPoolExecutor(max_workers=2) as pool:

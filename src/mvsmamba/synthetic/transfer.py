@@ -49,7 +49,7 @@ from mvsmamba.data.io import (
     write_pfm,
 )
 from mvsmamba.data.sample import SIZE_MULTIPLE, best_sources
-from mvsmamba.data.synthetic.generator import (
+from mvsmamba.synthetic.dtu_like import (
     _read_json,
     TEX_SIZE,
     Box,
@@ -64,7 +64,7 @@ from mvsmamba.data.synthetic.generator import (
     _frame,
     _look_at,
     _pattern,
-    view_selection_scores,
+    depth_view_scores,
 )
 from mvsmamba.utils.resolvers import scene_names
 
@@ -618,7 +618,7 @@ def write_scene(root: Path, name: str, seed: int, image_sizes, n_views: int, n_s
         write_cam_file(paths["cam"], Camera(cam.extrinsic, cam.K, d_min, (d_max - d_min) / (DEPTH_NUM - 1),
                                             DEPTH_NUM, d_max))
         depths.append(depth)
-    scores = view_selection_scores(world.cameras, np.stack(depths))
+    scores = depth_view_scores(world.cameras, np.stack(depths))
     write_pair_file(root / name / "cams" / "pair.txt", best_sources(scores, min(n_sources, n_views - 1)))
 
 
@@ -660,7 +660,7 @@ def generate_transfer(root: str | Path, scenes: Sequence[str], image_sizes=((128
 
 class SyntheticTransfer:
     """The transfer set as a generator of folders for :class:`~mvsmamba.data.datamodule.MVSDataModule` (as
-    :class:`~mvsmamba.data.synthetic.SyntheticDTU`): :meth:`folder` names the folder of ``parent`` for these
+    :class:`~mvsmamba.synthetic.SyntheticDTU`): :meth:`folder` names the folder of ``parent`` for these
     parameters and scenes (``transfer-8v-seed0-<hash>``), :meth:`__call__` generates what is missing there."""
 
     def __init__(self, image_sizes=((128, 192),), n_views: int = 8, n_sources: int = 7, seed: int = 0,

@@ -1,6 +1,7 @@
-"""The embedded default data set: procedural scenes written in the DTU training layout."""
+"""The synthetic world: procedural scenes (the DTU-like default data set, :mod:`.dtu_like`; the domain-randomised
+transfer scenes, :mod:`.transfer`) and their writers of every layout a reader of :mod:`mvsmamba.data` reads."""
 
-from mvsmamba.data.synthetic.generator import (
+from mvsmamba.synthetic.dtu_like import (
     DEFAULT_SCANS,
     DEPTH_RANGE,
     GENERATOR_VERSION,

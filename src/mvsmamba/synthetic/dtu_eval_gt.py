@@ -21,7 +21,7 @@ import numpy as np
 import scipy.io
 from scipy import ndimage
 
-from mvsmamba.data.synthetic.generator import DEFAULT_SCANS, make_cameras, make_scene, valid_depth
+from mvsmamba.synthetic.dtu_like import DEFAULT_SCANS, make_cameras, make_scene, valid_depth
 from mvsmamba.evaluation.dtu import ground_truth_paths
 from mvsmamba.evaluation.pointcloud import greedy_downsample
 from mvsmamba.fusion.ply import write_ply

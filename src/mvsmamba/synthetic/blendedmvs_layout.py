@@ -16,12 +16,12 @@ import numpy as np
 
 from mvsmamba.data.sample import best_sources
 from mvsmamba.data.io import Camera, write_cam_file, write_image, write_pair_file, write_pfm
-from mvsmamba.data.synthetic.generator import (
+from mvsmamba.synthetic.dtu_like import (
     valid_depth,
     make_cameras,
     make_scene,
     texture_bank,
-    view_selection_scores,
+    depth_view_scores,
 )
 
 __all__ = ["write_blendedmvs_layout", "scene_unit", "DEPTH_NUM"]
@@ -65,6 +65,6 @@ def write_blendedmvs_layout(root: str | Path, scenes: list[str] | tuple[str, ...
             write_cam_file(base / "cams" / f"{vid:08d}_cam.txt",
                            Camera(E, cam.K, d_min, (d_max - d_min) / (DEPTH_NUM - 1), DEPTH_NUM, d_max))
         # Scores are unit-free (angles and visibility), so the mm depths serve.
-        pairs = best_sources(view_selection_scores(cams, depths), min(n_sources, n_views - 1))
+        pairs = best_sources(depth_view_scores(cams, depths), min(n_sources, n_views - 1))
         write_pair_file(base / "cams" / "pair.txt", pairs)
     return root

@@ -15,7 +15,7 @@ import numpy as np
 
 from mvsmamba.data.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotmat_to_qvec, write_model
 from mvsmamba.data.io import write_image
-from mvsmamba.data.synthetic.generator import ViewCamera, valid_depth, make_cameras, make_scene
+from mvsmamba.synthetic.dtu_like import ViewCamera, valid_depth, make_cameras, make_scene
 
 __all__ = ["write_colmap_model", "image_name"]
 

@@ -18,12 +18,12 @@ import numpy as np
 
 from mvsmamba.data.sample import best_sources
 from mvsmamba.data.io import Camera, MVSDataError, write_cam_file, write_pair_file, write_pfm
-from mvsmamba.data.synthetic.generator import (
+from mvsmamba.synthetic.dtu_like import (
     DEPTH_RANGE,
     make_cameras,
     make_scene,
     texture_bank,
-    view_selection_scores,
+    depth_view_scores,
 )
 
 __all__ = ["write_eval_layout", "KINDS", "LONG_RANGE"]
@@ -82,6 +82,6 @@ def write_eval_layout(
             depths[vid] = np.where(np.isfinite(depth), depth, 0.0)
             write_pfm(folder / "depth_gt" / f"{vid:08d}.pfm", depths[vid])
             write_cam_file(folder / camera_set / f"{vid:08d}_cam.txt", Camera(cam.extrinsic, cam.K, **line))
-        scores = view_selection_scores(cams, depths)
+        scores = depth_view_scores(cams, depths)
         write_pair_file(folder / "pair.txt", best_sources(scores, min(n_sources or n_views - 1, n_views - 1)))
     return root
