@@ -21,94 +21,24 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from mvsmamba.evaluation.paper_tables import COLUMNS, DEPTH_COLUMNS, MAIN_COLUMNS, TABLES, PaperTable
-from mvsmamba.runs.identity import fingerprint, in_experiment, leaves
+from mvsmamba.runs.identity import leaves
+from mvsmamba.runs.results import (POOLED, experiment_identities, experiment_settings, load_runs, recorded_experiment,
+                                   run_overrides)
 
 #: our efficiency columns: not the paper's GPU figures at 832x1152, so never beside them
 EFFICIENCY = {"time_per_sample_s": ("time / sample", "s"), "peak_memory_gb": ("peak memory", "GB")}
 POINT_CLOUD_COLUMNS = ("overall", "acc", "comp")
 #: the data sets on which our depth metrics are the paper's kind of measurement (DTU's evaluation set)
 PAPER_DATA = {"dtu_test", "dtu_test_highres"}
-#: what the runs of one row may differ in, besides what is not the experiment (runs.identity.NOT_THE_EXPERIMENT)
-POOLED = ("seed",)
 
 
-# ------------------------------------------------------------------------------------------------ reading runs
-
-def _job_overrides(job: Path) -> list[str]:
-    path = job / ".hydra" / "overrides.yaml"
-    if not path.exists():
-        return []
-    from omegaconf import OmegaConf
-
-    return [str(o) for o in OmegaConf.load(path)]
-
-
-def _run_info(folder: Path) -> dict:
-    try:
-        return json.loads((folder / "run_info.json").read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-def _job_order(job: Path) -> list:
-    """Sweep jobs in their numbers' order (2 before 10)."""
-    return [(0, int(part), "") if part.isdigit() else (1, 0, part) for part in job.parts]
-
-
-def load_runs(folders: Iterable[Path]) -> list[dict]:
-    """Every run under ``folders`` (sweep folders with numbered jobs, or single run folders): its results.json
-    with ``folder`` and ``info`` (run_info.json) added; a job folder without results.json is a failed run."""
-    runs = []
-    for folder in map(Path, folders):
-        if not folder.is_dir():
-            raise FileNotFoundError(f"{folder} is not a folder (give a multirun folder of src/train.py)")
-        jobs = sorted({p.parent for p in folder.rglob("results.json")} |
-                      {p.parent.parent for p in folder.rglob(".hydra/overrides.yaml")}, key=_job_order)
-        for job in jobs:
-            try:
-                record = json.loads((job / "results.json").read_text())
-            except (OSError, ValueError):
-                record = {"failed": True, "error": "no results.json (the job died or is still running)",
-                          "overrides": _job_overrides(job), "choices": {}}
-            runs.append({**record, "folder": str(job), "info": _run_info(job)})
-    if not runs:
-        raise FileNotFoundError(f"no results.json under {', '.join(map(str, folders))} "
-                                "(is it a multirun folder of src/train.py?)")
-    return runs
-
-
-def _overrides(run: dict) -> dict[str, str]:
-    return dict(o.lstrip("+~").split("=", 1) for o in run.get("overrides", []) if "=" in o)
-
-
-def _settings(run: dict) -> dict[str, str]:
-    """The run's overrides that are part of its experiment, but for the seed: an experiment's identity when the run
-    has no run_info.json (an older results.json, a job that died before writing it)."""
-    return {key: value for key, value in _overrides(run).items() if in_experiment(key) and key not in POOLED}
-
-
-def _experiment(run: dict) -> dict | None:
-    return (run.get("info") or {}).get("experiment")
-
-
-def experiment_identities(runs: Sequence[dict]) -> list[str]:
-    """Per run, what its row pools over: the fingerprint of its experiment config (run_info.json) without the seed;
-    for a run without one, that of a run with the same experiment overrides, else the fingerprint of its
-    overrides (minus the seed and what is not the experiment)."""
-    recorded = [fingerprint(_experiment(r), without=POOLED) if _experiment(r) is not None else None for r in runs]
-    overridden = [fingerprint(_settings(run)) for run in runs]
-    known: dict[str, str] = {}
-    for mine, settings in zip(recorded, overridden):
-        if mine is not None:
-            known.setdefault(settings, mine)
-    return [mine or known.get(settings, f"overrides {settings}") for mine, settings in zip(recorded, overridden)]
-
+# ------------------------------------------------------------------------------------------------ measurements
 
 def _axis_value(run: dict, key: str) -> str | None:
     if key in run.get("choices", {}):
         return str(run["choices"][key])
-    if key in _overrides(run):
-        return _overrides(run)[key]
+    if key in run_overrides(run):
+        return run_overrides(run)[key]
     experiment = (run.get("info") or {}).get("experiment") or {}
     node: Any = experiment
     for part in key.split("."):
@@ -191,9 +121,9 @@ def report_rows(runs: Sequence[dict], split: str = "test", table_name: str | Non
             if table_name is not None and key not in table.labels:
                 continue
             row = rows.setdefault((key, identity), Row(key, table.labels.get(key, key.replace(",", ", ")),
-                                                       settings=_settings(run)))
-            if row.experiment is None and _experiment(run) is not None:
-                row.experiment = leaves(_experiment(run), without=POOLED)
+                                                       settings=experiment_settings(run)))
+            if row.experiment is None and recorded_experiment(run) is not None:
+                row.experiment = leaves(recorded_experiment(run), without=POOLED)
             row.runs += 1
             if run.get("failed"):
                 row.failed.append(str(run.get("error") or "failed"))
