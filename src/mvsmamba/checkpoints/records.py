@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 from typing import Any, Mapping, Sequence
 
+from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mvsmamba.checkpoints.files import CheckpointError
@@ -113,12 +114,10 @@ def describe_network(network: Mapping[str, dict], choices: Mapping[str, str] | N
 
 def build_network(network: Mapping[str, dict], scan_backend: str | None = None):
     """The :class:`~mvsmamba.models.MVSMambaNet` a record describes, with fresh weights."""
-    import hydra
-
     aggregation = dict(network["aggregation"])
     if scan_backend is not None and "scan_backend" in aggregation:
         aggregation["scan_backend"] = scan_backend
-    return hydra.utils.instantiate({**network["net"], "aggregation": aggregation})
+    return instantiate({**network["net"], "aggregation": aggregation})
 
 
 def _without(node: Mapping[str, Any], part: str) -> dict:

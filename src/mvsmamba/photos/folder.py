@@ -6,9 +6,12 @@ Only the folder's own files count (no sub-folders, no hidden files: the cache li
 from __future__ import annotations
 
 import os
+import re
 import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+from PIL import Image, ImageOps, UnidentifiedImageError
 
 from mvsmamba.data.colmap import IMAGE_SUFFIXES, photo_stem
 from mvsmamba.data.io import MVSDataError
@@ -47,8 +50,6 @@ class Photo:
 
 
 def _inspect(path: Path) -> Photo:
-    from PIL import Image, UnidentifiedImageError
-
     photo = Photo(path.name)
     if path.suffix.lower() not in IMAGE_SUFFIXES:
         photo.status, photo.reason = "not an image", f"suffix {path.suffix or '(none)'} is not one of " \
@@ -79,8 +80,6 @@ def list_photos(folder: str | Path) -> list[Photo]:
 
 
 def _natural_key(name: str) -> list:
-    import re
-
     return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
 
 
@@ -91,8 +90,6 @@ def oriented_copy(source: Path, target: Path, photo: Photo) -> None:
     if not photo.rotated:
         shutil.copyfile(source, target)
         return
-    from PIL import Image, ImageOps
-
     with Image.open(source) as img:
         upright = ImageOps.exif_transpose(img).convert("RGB")
     upright.save(target, quality=95) if target.suffix.lower() in (".jpg", ".jpeg") else upright.save(target)

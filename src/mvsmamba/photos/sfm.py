@@ -27,6 +27,8 @@ from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
 from mvsmamba.data.io import MVSDataError
 from mvsmamba.photos.folder import Photo, oriented_copy, writable_folder
 
@@ -44,7 +46,7 @@ MATCHERS = ("auto", "exhaustive", "sequential", "spatial")
 def import_pycolmap():
     """pycolmap, or MVSDataError naming the extra that installs it."""
     try:
-        import pycolmap
+        import pycolmap  # here: an optional dependency (the photos extra)
     except ImportError:
         raise MVSDataError("data=photos runs COLMAP through pycolmap, which is not installed: "
                            "pip install -e \".[photos]\" (or pip install pycolmap)") from None
@@ -99,8 +101,6 @@ class Stages:
 def _spinner(text: str):
     if not sys.stderr.isatty():
         return contextlib.nullcontext()
-    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-
     progress = Progress(SpinnerColumn(), TextColumn(text), TimeElapsedColumn(), transient=True)
     progress.add_task(text, total=None)
     return progress

@@ -17,9 +17,12 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.utils.data import default_collate
 
 from mvsmamba.checkpoints import CheckpointError, load_network
 from mvsmamba.checkpoints.digest import vouch_for
+from mvsmamba.data.blendedmvs import BlendedMVSDataset
+from mvsmamba.synthetic.transfer import generate_transfer
 from mvsmamba.utils.digest import file_sha256
 
 __all__ = ["FIXED_SAMPLE", "checkpoint_path", "load", "recorded_checkpoint", "sample_figures", "sidecar",
@@ -70,11 +73,6 @@ def recorded_checkpoint(folder: str | Path = FOLDER) -> Path:
 def sample_figures(net: nn.Module) -> dict[str, float]:
     """The network's depth on :data:`FIXED_SAMPLE` (generated into a temporary folder): ``rel_mae`` (% of depth)
     and ``mean_depth`` (the sample's normalised units) over the valid pixels."""
-    from torch.utils.data import default_collate
-
-    from mvsmamba.data.blendedmvs import BlendedMVSDataset
-    from mvsmamba.synthetic.transfer import generate_transfer
-
     spec = FIXED_SAMPLE
     with tempfile.TemporaryDirectory() as tmp:
         generate_transfer(tmp, [spec["scene"]], spec["image_sizes"], n_views=8, seed=spec["seed"], workers=1)

@@ -36,10 +36,10 @@ def _cpu_model() -> str:
 def environment() -> dict[str, Any]:
     """What produced a run: git commit (and whether the tree was dirty), versions, device, CPU threads, and the
     selective-scan backend that ``scan_backend=auto`` takes on each device here (``auto_backend_choices``)."""
-    import lightning
-    import torch
+    import lightning  # here: start-up time: mvsmamba.runs (runs.identity with it) stays free of torch
+    import torch  # here: start-up time, as lightning
 
-    from mvsmamba.ssm.scan_backends import auto_backend_choices
+    from mvsmamba.ssm.scan_backends import auto_backend_choices  # here: start-up time (it loads torch)
 
     status = _git("status", "--porcelain")
     return {"git_commit": _git("rev-parse", "HEAD"), "git_dirty": bool(status) if status is not None else None,

@@ -14,7 +14,7 @@ __all__ = ["cuda_selective_scan", "cuda_unavailable_reason"]
 @functools.lru_cache(maxsize=None)
 def _load() -> tuple[Optional[Callable], Optional[str]]:
     try:
-        from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
+        from mamba_ssm.ops.selective_scan_interface import selective_scan_fn  # here: an optional dependency, tried once
     except Exception as error:  # noqa: BLE001 - a broken CUDA build raises OSError/RuntimeError, not ImportError
         return None, f"{type(error).__name__}: {error}"
     return selective_scan_fn, None

@@ -536,7 +536,7 @@ def selective_scan_triton(
     if triton_kernel.load() is None:
         raise RuntimeError(f"selective_scan: backend 'triton' needs Triton ({triton_kernel.unavailable_reason()}); "
                            "use backend 'chunked' or 'auto'")
-    from mvsmamba.ssm.triton_kernel import ops as triton_ops
+    from mvsmamba.ssm.triton_kernel import ops as triton_ops  # here: its operators register only where Triton is
 
     _check_inputs(u, delta, A, B, C, D, z, delta_bias)
     dtype = _compute_dtype(u, delta, A, B, C, D, z, delta_bias)

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from matplotlib import cbook, colormaps
 
 from mvsmamba.data.dtu import cam_path, dtu_paths
 from mvsmamba.data.sample import best_sources, view_pair_score
@@ -369,8 +370,6 @@ def _pattern(rng: np.random.Generator, size: int) -> np.ndarray:
 @functools.lru_cache(maxsize=1)
 def _photographs() -> tuple[np.ndarray, ...]:
     """RGB float images shipped with matplotlib (never downloaded); empty if none can be read."""
-    from matplotlib import cbook, colormaps
-
     photos = []
     for name in ("grace_hopper.jpg", "Minduka_Present_Blue_Pack.png", "logo2.png"):
         try:

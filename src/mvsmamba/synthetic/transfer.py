@@ -38,6 +38,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image  # Pillow reads the photographs' colour profiles without libpng's warnings
 
 from mvsmamba.data.blendedmvs import blendedmvs_paths
 from mvsmamba.data.io import (
@@ -153,10 +154,6 @@ def photo_files(names: Sequence[str]) -> list[Path]:
 
 @functools.lru_cache(maxsize=4)
 def _photos(names: tuple[str, ...]) -> tuple[np.ndarray, ...]:
-    from PIL import (
-        Image,  # Pillow reads the photographs' colour profiles without libpng's warnings
-    )
-
     photos = []
     for path in photo_files(names):
         try:

@@ -6,6 +6,8 @@ import sys
 import time
 from typing import Callable
 
+from rich.progress import Progress
+
 
 class LoopProgress:
     """A transient bar on a terminal; elsewhere a log line at every tenth of ``total`` steps, worded by
@@ -18,8 +20,6 @@ class LoopProgress:
         self._start = time.monotonic()
         self._bar = None
         if self._shown and sys.stdout.isatty():
-            from rich.progress import Progress
-
             self._bar = Progress(transient=True)
             self._bar.start()
             self._task = self._bar.add_task(description, total=self.total)

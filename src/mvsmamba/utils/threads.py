@@ -49,7 +49,7 @@ def threads_for(setting: Any, jobs: int, default: int) -> int:
 def configure_threads(cfg: Any, launcher: Any = None) -> int:
     """Set torch's intra-op threads from ``cfg.cpu_threads``, the launcher config of a ``-m`` launch (None for a
     single run) and the trainer; returns the count."""
-    import torch
+    import torch  # here: utils stays free of torch (launcher-side helpers above and resolvers run without it)
 
     setting = cfg.get("cpu_threads", "auto")
     if setting in (None, "auto") and os.environ.get("OMP_NUM_THREADS"):

@@ -2,13 +2,16 @@
 never pyplot, so they run in callbacks, worker processes and tests without a display)."""
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Sequence
 
 import matplotlib
+import matplotlib.image
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 #: colour of pixels without a value (NaN, inf, outside the mask): white, which none of the maps below ends on
 INVALID_COLOR = (255, 255, 255)
@@ -67,8 +70,6 @@ def render(figure: Figure) -> np.ndarray:
 def figure_png(figure: Figure) -> bytes:
     """A matplotlib figure as PNG bytes at its own size and dpi (for ``IPython.display.Image``: a Figure made
     without pyplot shows as text in Jupyter otherwise)."""
-    import io
-
     buffer = io.BytesIO()
     canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else FigureCanvasAgg(figure)
     canvas.print_png(buffer)
@@ -104,8 +105,6 @@ SIDE_BAR_MIN_HEIGHT = 160
 def colorbar_below(width: int, value_range: Sequence[float], cmap: str, label: str | None = None) -> np.ndarray:
     """(h, width, 3) uint8: a horizontal colour bar with two or three tick labels and the label under them, to sit
     below an image of that width (for small maps)."""
-    from matplotlib.ticker import MaxNLocator
-
     font_px = 7.0
     dpi = 100
     if label and width < 64 and "(" in label:  # too narrow for the words: the unit only
@@ -181,8 +180,6 @@ def image_to_rgb(image) -> np.ndarray:
 
 def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Write (H, W, 3) uint8 as PNG (creating the folder)."""
-    import matplotlib.image
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     matplotlib.image.imsave(path, rgb)

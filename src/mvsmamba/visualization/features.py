@@ -6,9 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 from torch import nn
 
-from mvsmamba.visualization.colormaps import to_numpy
+from mvsmamba.visualization.colormaps import image_to_rgb, to_numpy
 
 #: the components are scaled to [0, 1] between these percentiles over all views (outliers would grey the rest)
 PCA_PERCENTILES = (1.0, 99.0)
@@ -94,10 +95,6 @@ def aggregated_features(net: nn.Module, imgs: torch.Tensor, proj_matrices: dict[
 def feature_pca_figure(features, images=None, titles=None):
     """A row per view role: optional images (V, 3, H, W) above the PCA colours of features (V, C, h, w), one shared
     basis; returns a matplotlib Figure (for notebooks; :func:`pca_rgb` gives the arrays)."""
-    from matplotlib.figure import Figure
-
-    from mvsmamba.visualization.colormaps import image_to_rgb
-
     colours = pca_rgb(features)
     views = len(colours)
     titles = titles or ["reference"] + [f"source {k}" for k in range(1, views)]

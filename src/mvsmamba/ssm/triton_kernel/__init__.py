@@ -50,8 +50,8 @@ def launching() -> Iterator[None]:
     if not interpreted():
         yield
         return
-    from triton.runtime.interpreter import InterpretedFunction
-    from triton.runtime.jit import JITFunction
+    from triton.runtime.interpreter import InterpretedFunction  # here: Triton is an optional dependency
+    from triton.runtime.jit import JITFunction  # here: Triton is an optional dependency
 
     original = JITFunction.__call__
     # a JITFunction's __call__ only ever raises ("outside of the scope of a kernel"): nothing else relies on it
