@@ -33,7 +33,7 @@ def photo_plane(photo: str = "skimage:rocket.jpg", n_views: int = 9, size: tuple
         angle = 2 * np.pi * i / n_views
         centre = baseline * distance * np.array([np.cos(angle), np.sin(angle), 0.0])
         E = _look_at(centre, origin)
-        R, t = E[:3, :3], E[:3, 3]
+        R = E[:3, :3]
         sub = 2  # supersampling
         ys, xs = np.meshgrid(np.arange(height * sub), np.arange(width * sub), indexing="ij")
         pix = np.stack([(xs + 0.5) / sub - 0.5, (ys + 0.5) / sub - 0.5, np.ones_like(xs, float)], -1)

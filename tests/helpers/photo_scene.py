@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mvsmamba.evaluation.trajectory import fit_similarities
 from mvsmamba.synthetic.dtu_like import Box, Quad, Scene, _frame, _look_at
 from mvsmamba.synthetic.transfer import transfer_textures
 
@@ -62,14 +63,10 @@ def write_photo_scene(folder: Path, n_views: int = 6, size: tuple[int, int] = (1
 
 
 def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """(s, R, t) with target ~ s R source + t, least squares (Umeyama) over points (N, 3)."""
-    mu_s, mu_t = source.mean(0), target.mean(0)
-    a, b = source - mu_s, target - mu_t
-    U, S, Vt = np.linalg.svd(b.T @ a / len(source))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ D @ Vt
-    s = float(np.trace(np.diag(S) @ D) / (a ** 2).sum(1).mean())
-    return s, R, mu_t - s * R @ mu_s
+    """(s, R, t) with target ~ s R source + t, least squares (Umeyama) over points (N, 3): the package's fit."""
+    matrix = fit_similarities(source[None], target[None])[0]
+    s = float(np.linalg.norm(matrix[:3, 0]))
+    return s, matrix[:3, :3] / s, matrix[:3, 3]
 
 
 def camera_in_truth(extrinsic: np.ndarray, s: float, R: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -9,7 +9,6 @@ import torch.nn.functional as F
 
 from mvsmamba.ssm import causal_conv1d, cpu_kernel
 
-from mvsmamba.ssm import conv_backends as conv_module
 needs_kernel = pytest.mark.skipif(cpu_kernel.load() is None, reason=f"no cpu kernel: {cpu_kernel.unavailable_reason()}")
 BACKENDS = ["torch", pytest.param("cpu", marks=needs_kernel)]
 
