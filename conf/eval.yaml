@@ -18,6 +18,10 @@ defaults:
   - debug: null
 
 task_name: eval
+# the job's name (its log file eval.log, its messages) whichever file starts it: src/eval.py or mvsmamba-eval
+hydra:
+  job:
+    name: eval
 # as in the lightning-hydra-template: silence the warnings that are not the run's business, warn about a sweep
 # without tags, print the resolved config as a tree at the start (kept as config_tree.log in the run's folder)
 extras:

@@ -18,6 +18,10 @@ defaults:
   - debug: null
 
 task_name: train
+# the job's name (its log file train.log, its messages) whichever file starts it: src/train.py or mvsmamba-train
+hydra:
+  job:
+    name: train
 # seeds initialisation, data order, view sampling and augmentation
 # as in the lightning-hydra-template: silence the warnings that are not the run's business, warn about a sweep
 # without tags, print the resolved config as a tree at the start (kept as config_tree.log in the run's folder)

@@ -12,7 +12,7 @@ ALLOWED = {
     "models": {"ssm"},
     "metrics": set(),
     "utils": {"<omegaconf>"},
-    "runs": {"ssm", "<hydra>", "<omegaconf>", "<lightning>"},
+    "runs": {"ssm", "utils", "<hydra>", "<omegaconf>", "<lightning>"},
     "data": {"utils", "<lightning>"},
     "fusion": {"data", "utils"},
     "evaluation": {"data", "fusion"},

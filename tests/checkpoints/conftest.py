@@ -1,7 +1,7 @@
 """The tiny training run the checkpoint tests share (one run for the digest and the recorded-data tests)."""
 import pytest
 
-from mvsmamba.training.tasks import train
+from mvsmamba.training.fit import train
 
 #: debug=tiny, testing on the training scan instead of scan2: a data option of the run's own, which an evaluation of
 #: its checkpoint must take over

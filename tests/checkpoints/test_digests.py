@@ -11,7 +11,8 @@ import torch
 from mvsmamba.checkpoints import CheckpointError, load_checkpoint_weights, load_network, read_checkpoint
 from mvsmamba.checkpoints.__main__ import main as checkpoints_command
 from mvsmamba.checkpoints.digest import DIGEST_KEY, content_sha256, stamp
-from mvsmamba.training.tasks import evaluate, train
+from mvsmamba.training.evaluate import evaluate
+from mvsmamba.training.fit import train
 
 TINY = ["debug=tiny"]
 ZEROED = 4096

@@ -11,7 +11,7 @@ from hydra.core.hydra_config import HydraConfig
 
 from mvsmamba.checkpoints.digest import stamp
 from mvsmamba.data import MVSDataError
-from mvsmamba.training.tasks import _load_for_evaluation, evaluate
+from mvsmamba.training.evaluate import _load_for_evaluation, evaluate
 
 
 def data_lines(caplog) -> list[str]:

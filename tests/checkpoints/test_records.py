@@ -15,7 +15,8 @@ from mvsmamba.checkpoints import (
 )
 from mvsmamba.runs import experiment_config, fingerprint
 from mvsmamba.training.module import MVSMambaModule
-from mvsmamba.training.tasks import _load_for_evaluation, evaluate, train
+from mvsmamba.training.evaluate import _load_for_evaluation, evaluate
+from mvsmamba.training.fit import train
 
 TINY = ["debug=tiny"]
 
@@ -138,7 +139,7 @@ def test_train_with_a_bad_checkpoint_is_one_line_before_training(bad, sdm_run, t
 
 
 def test_fine_tuning_starts_from_the_weights_of_a_checkpoint_of_the_same_network(sdm_run, compose_config):
-    from mvsmamba.training.tasks import build, starting_point
+    from mvsmamba.training.fit import build, starting_point
 
     last = sdm_run[3]
     cfg = compose_config("train", [*TINY, "aggregation=sdm", f"init_from={last}", "experiment=blendedmvs_finetune",

@@ -8,7 +8,7 @@ import pytest
 
 from mvsmamba.data import MVSDataError, read_pfm, write_pfm
 from mvsmamba.data.dtu import dtu_paths
-from mvsmamba.training.tasks import build
+from mvsmamba.training.fit import build
 
 #: the shared tiny configuration, every sample of its training scan in each of 2 epochs
 TINY = ["debug=tiny", "data.check_files=false", "data.train_samples_per_epoch=null", "data.train_options.robust_training=false",

@@ -10,7 +10,8 @@ from mvsmamba.synthetic import generate_dtu_like
 from mvsmamba.synthetic.blendedmvs_layout import write_blendedmvs_layout
 from mvsmamba.synthetic.colmap_layout import write_colmap_model
 from mvsmamba.synthetic.eval_layouts import write_eval_layout
-from mvsmamba.training.tasks import evaluate, train
+from mvsmamba.training.evaluate import evaluate
+from mvsmamba.training.fit import train
 
 QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",
          "aggregation=dm_sdm"]

@@ -17,7 +17,7 @@ from mvsmamba.data.dtu import dtu_paths
 from mvsmamba.data.file_checks import NeededFile, check_file, check_files, problem_of
 from mvsmamba.data.io import Camera, read_mask, write_cam_file
 from mvsmamba.data.sampling import EpochSampler
-from mvsmamba.training.tasks import build, train
+from mvsmamba.training.fit import build, train
 
 #: the shared tiny configuration, every sample of its training scan (12, so 6 steps) in each epoch
 TINY = ["debug=tiny", "data.train_samples_per_epoch=null", "data.train_options.robust_training=false",

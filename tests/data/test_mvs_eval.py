@@ -215,7 +215,7 @@ def test_camera_convention_photometricwarp_source(kind, layouts, datasets):
 
 @pytest.mark.parametrize("kind", ["dtu_test", "tanks"])
 def test_test_sets_without_ground_truth_run_through_hydra_and_the_network(compose_config, tmp_path, kind):
-    from mvsmamba.training.tasks import build
+    from mvsmamba.training.fit import build
 
     scene = "scan1" if kind == "dtu_test" else "intermediate/Family"
     write_eval_layout(tmp_path / kind, [scene], (128, 192), n_views=6, kind=kind,

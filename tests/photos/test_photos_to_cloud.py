@@ -11,7 +11,7 @@ from helpers.photo_scene import camera_in_truth, similarity, write_photo_scene
 from mvsmamba.data.io import read_cam_file, read_pfm
 from mvsmamba.fusion.ply import read_ply
 from mvsmamba.photos.folder import EXIF_ORIENTATION
-from mvsmamba.training.tasks import evaluate
+from mvsmamba.training.evaluate import evaluate
 
 pytest.importorskip("pycolmap")
 

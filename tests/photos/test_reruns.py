@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from mvsmamba.data.io import MVSDataError, write_pfm
-from mvsmamba.fusion.scan import view_paths, write_view_stems
-from mvsmamba.training.callbacks.predictions import PRODUCER_FILE, claim_output_dir, record_path
+from mvsmamba.data.predictions import PRODUCER_FILE, claim_output_dir, record_path, view_paths, write_view_stems
 
 
 def test_a_producer_record_without_views_is_replaced_and_one_with_views_is_not(tmp_path):

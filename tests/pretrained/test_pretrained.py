@@ -37,7 +37,7 @@ def test_eval_takes_the_shipped_checkpoint(entry_point, tmp_path):
 
 
 def test_the_name_pretrained_means_the_shipped_file_and_says_so_when_there_is_none():
-    from mvsmamba.training.tasks import shipped_checkpoint
+    from mvsmamba.training.fit import shipped_checkpoint
 
     assert shipped_checkpoint("/runs/x/last.ckpt") == "/runs/x/last.ckpt" and shipped_checkpoint(None) is None
     if (pretrained.FOLDER / f"{pretrained.NAME}.ckpt").is_file():

@@ -9,7 +9,7 @@ from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.losses import DepthCrossEntropyLoss
 from mvsmamba.tools.batchnorm import batch_statistics, batchnorm_group, compare_statistics, main
 from mvsmamba.tools.profile import synthetic_batch
-from mvsmamba.training.tasks import train
+from mvsmamba.training.fit import train
 
 
 def _calibrated_net_and_batch():

@@ -21,7 +21,7 @@ TINY = ["experiment=pretrain_synthetic", "data.train_scans=${scene_names:train,2
 @pytest.fixture(scope="module")
 def pretrained_run(tmp_path_factory, composer):
     """Two epochs of the recipe on tiny sizes, through train.py's task."""
-    from mvsmamba.training.tasks import train
+    from mvsmamba.training.fit import train
 
     root = tmp_path_factory.mktemp("pretrain")
     cfg = composer("train", [*TINY, "trainer.max_epochs=2"], root)

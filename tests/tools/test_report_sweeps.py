@@ -203,7 +203,7 @@ def trained_run(compose_config, folder, overrides, mae):
     from omegaconf import open_dict
 
     from mvsmamba.runs.record import run_record
-    from mvsmamba.training.tasks import write_results
+    from mvsmamba.runs.results import write_results
 
     cfg = compose_config("train", overrides)
     with open_dict(cfg):

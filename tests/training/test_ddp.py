@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from mvsmamba.training.callbacks import DepthMetricsCallback
-from mvsmamba.training.tasks import build
+from mvsmamba.training.fit import build
 
 ROOT = Path(__file__).resolve().parents[2]
 

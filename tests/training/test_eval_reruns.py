@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from mvsmamba.data import MVSDataError
-from mvsmamba.training.tasks import evaluate
+from mvsmamba.training.evaluate import evaluate
 
 ROOT = Path(__file__).resolve().parents[2]
 #: an untrained network (seeded) on the tiny synthetic test scan: 12 views in 6 batches
@@ -88,7 +88,7 @@ def test_an_empty_fusion_names_the_setting_that_emptied_it(tmp_path):
     from mvsmamba.data.io import write_pair_file
     from mvsmamba.fusion.dynamic import DynamicFusion
     from mvsmamba.fusion.standard import StandardFusion
-    from mvsmamba.training.tasks import _empty_fusion_hint
+    from mvsmamba.training.point_clouds import empty_fusion_hint as _empty_fusion_hint
 
     pair = tmp_path / "pair.txt"
     write_pair_file(pair, [(0, [(1, 1.0), (2, 0.5)]), (1, [(0, 1.0), (2, 0.5)]), (2, [(0, 1.0), (1, 0.5)])])
@@ -116,7 +116,7 @@ def test_results_record_each_scene_the_same_whether_maps_are_written_or_not(tmp_
 
 
 def test_metric_tables_in_a_log_file_keep_every_digit_and_scene_name(capsys):
-    from mvsmamba.training.tasks import print_metrics, print_scene_metrics
+    from mvsmamba.training.tables import print_metrics, print_scene_metrics
 
     metrics = {"mae": 1234.5678, "rmse": 2345.6789, "prec_1mm": 3.25, "prec_2mm": 6.5, "prec_4mm": 12.75,
                "rel_mae": 30.971, "prec_1pct": 8.521, "prec_2pct": 15.823}
@@ -135,7 +135,7 @@ def test_a_photo_folders_cache_place_and_sfm_threads_do_not_make_another_produce
 
     import torch
 
-    from mvsmamba.training.tasks import _producer
+    from mvsmamba.training.evaluate import _producer
 
     model = SimpleNamespace(net=torch.nn.Linear(2, 1))
     base = ["data=photos", f"data.root={tmp_path}", "ckpt_path=null"]

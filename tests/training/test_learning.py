@@ -6,7 +6,7 @@ import pytest
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 
-from mvsmamba.training.tasks import build
+from mvsmamba.training.fit import build
 
 TINY = [
     "data.generator.image_size=[128,128]", "data.train_scans=[scan1,scan2]", "data.val_scans=[scan7]",
@@ -45,7 +45,7 @@ def test_validation_error_falls_well_below_the_untrained_network(compose_config,
     import json
 
     from mvsmamba.synthetic.dtu_eval_gt import write_dtu_eval_ground_truth
-    from mvsmamba.training.tasks import evaluate
+    from mvsmamba.training.evaluate import evaluate
 
     out = Path(cfg.paths.output_dir)
     gt = write_dtu_eval_ground_truth(out / "dtu_gt", ["scan8"], image_size=(128, 128), n_views=49)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mvsmamba.training import loggers
-from mvsmamba.training.tasks import build
+from mvsmamba.training.fit import build
 
 # aggregation=none: the loggers do not care which network they log, and it is the fastest
 TINY = ["debug=tiny", "aggregation=none", "data.train_samples_per_epoch=2", "data.batch_size=1",

@@ -57,7 +57,7 @@ def test_the_default_folders_are_checked_too(tmp_path, entry_point):
 
 def test_a_full_disk_while_saving_a_checkpoint_is_one_line_naming_the_file(tmp_path, monkeypatch):
     from mvsmamba.training.checkpoint_io import AtomicCheckpointIO
-    from mvsmamba.training.tasks import describe_os_error
+    from mvsmamba.training.errors import describe_os_error
 
     # torch writes into /dev/full, which answers every write with ENOSPC, as a full disk does
     real_save = torch.save

@@ -59,7 +59,8 @@ def test_a_stopped_run_is_quiet_and_counts_epochs_from_one(compose_config, tmp_p
 
 def test_a_full_disk_during_an_evaluation_is_one_line_naming_the_file(compose_config, monkeypatch):
     from mvsmamba.training.callbacks import predictions
-    from mvsmamba.training.tasks import evaluate, run
+    from mvsmamba.training.errors import run
+    from mvsmamba.training.evaluate import evaluate
     from mvsmamba.utils.atomic import atomic_path
 
     def write_into_a_full_disk(path, *args, **kwargs):

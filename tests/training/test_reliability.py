@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from mvsmamba.training.tasks import build
+from mvsmamba.training.fit import build
 
 #: the shared tiny configuration, 2 epochs of 3 steps
 TINY = ["debug=tiny", "data.train_samples_per_epoch=6", "trainer.max_epochs=2", "trainer.limit_val_batches=2",
@@ -65,7 +65,7 @@ def test_nonfinite_gradient_skips_the_optimizer_step(compose_config, monkeypatch
 def test_runs_record_their_origin_and_resume_from_the_last_checkpoint(compose_config, tmp_path):
     import json
 
-    from mvsmamba.training.tasks import train
+    from mvsmamba.training.fit import train
 
     first = compose_config("train", [*TINY, "trainer.max_epochs=1", "test=false"])
     train(first)
@@ -76,7 +76,7 @@ def test_runs_record_their_origin_and_resume_from_the_last_checkpoint(compose_co
     # a later run of the same task: its output folder is new, ckpt_path=last finds the first run's checkpoint
     (tmp_path / "logs" / "train" / "runs" / "first").mkdir(parents=True)
     (tmp_path / "out").rename(tmp_path / "logs" / "train" / "runs" / "first" / "out")
-    from mvsmamba.training.tasks import resolve_checkpoint
+    from mvsmamba.training.fit import resolve_checkpoint
 
     second = compose_config("train", [*TINY, "trainer.max_epochs=1", "test=false", "ckpt_path=last"])
     assert resolve_checkpoint(second).endswith("runs/first/out/checkpoints/last.ckpt")

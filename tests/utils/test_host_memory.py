@@ -7,7 +7,7 @@ import sys
 import pytest
 from omegaconf import OmegaConf
 
-from mvsmamba.training import tasks
+from mvsmamba.training import errors
 from mvsmamba.utils import host_memory
 
 ON_GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
@@ -60,7 +60,7 @@ def test_the_entry_points_follow_the_config_key(monkeypatch, setting):
     calls = []
     monkeypatch.setattr(host_memory, "retain_freed_memory", lambda: calls.append(1) or True)
     cfg = OmegaConf.create({} if setting is None else {"retain_freed_memory": setting})
-    assert tasks.run(lambda c: "done", cfg) == "done"
+    assert errors.run(lambda c: "done", cfg) == "done"
     assert calls == ([1] if setting else [])
 
 

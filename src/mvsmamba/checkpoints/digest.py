@@ -55,13 +55,31 @@ def _scalar(value: Any) -> str | None:
     return None
 
 
-def _feed_tensor(hasher: Any, tensor: torch.Tensor) -> None:
+def tensor_bytes(tensor: torch.Tensor) -> memoryview | bytes:
+    """A tensor's values as bytes in row-major order (dense, on the CPU, conjugation and negation resolved): what
+    both digests below read of every tensor."""
     tensor = tensor.detach()
     if tensor.layout != torch.strided:
         tensor = tensor.to_dense()
-    _token(hasher, b"T", f"{tensor.dtype}{tuple(tensor.shape)}".encode())
     flat = tensor.cpu().resolve_conj().resolve_neg().contiguous().reshape(-1)
-    _token(hasher, b"B", memoryview(flat.view(torch.uint8).numpy()) if flat.numel() else b"")
+    return memoryview(flat.view(torch.uint8).numpy()) if flat.numel() else b""
+
+
+def weights_digest(state_dict: Mapping[str, torch.Tensor]) -> str:
+    """SHA-256 (16 hex digits) of a state dict's names, dtypes and bytes, names in sorted order: the same weights
+    give the same digest, whatever file or format they came from (what identifies an evaluation's producer, unlike
+    :func:`content_sha256`, which identifies a whole checkpoint)."""
+    hasher = hashlib.sha256()
+    for name, tensor in sorted(state_dict.items()):
+        hasher.update(name.encode())
+        hasher.update(str(tensor.dtype).encode())
+        hasher.update(tensor_bytes(tensor))
+    return hasher.hexdigest()[:16]
+
+
+def _feed_tensor(hasher: Any, tensor: torch.Tensor) -> None:
+    _token(hasher, b"T", f"{tensor.dtype}{tuple(tensor.shape)}".encode())
+    _token(hasher, b"B", tensor_bytes(tensor))
 
 
 def _feed(hasher: Any, value: Any) -> None:

@@ -2,15 +2,22 @@
 creates the run's folder, where an error would otherwise be Hydra's traceback."""
 from __future__ import annotations
 
+import logging
+import sys
 from pathlib import Path
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from mvsmamba.runs.results import load_runs
+
+log = logging.getLogger(__name__)
+
 
 def _make(folder: Any) -> None:
-    from mvsmamba.training.tasks import describe_os_error
+    from mvsmamba.training.errors import describe_os_error  # torch and Lightning: only when a folder fails
 
     try:
         Path(str(folder)).mkdir(parents=True, exist_ok=True)
@@ -21,8 +28,6 @@ def _make(folder: Any) -> None:
 def _hydra_key(config: DictConfig, key: str) -> Any:
     """``config.hydra.<key>`` resolved before Hydra starts the job: the default folders go through
     ``${hydra:runtime.cwd}``, whose resolver reads the HydraConfig singleton Hydra sets only later."""
-    from hydra.core.hydra_config import HydraConfig
-
     HydraConfig.instance().set_config(config)
     return OmegaConf.select(config, f"hydra.{key}")
 
@@ -58,20 +63,14 @@ class SweepSummary(Callback):
     the sweep goes on to its other jobs), and exit status 1 when any failed."""
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        import logging
-        import sys
-
         sweep_dir = Path(str(config.hydra.sweep.dir))
         if not sweep_dir.is_dir():
             return
-        from mvsmamba.tools.report import load_runs  # the report's reader: a job without results.json failed
-
-        try:
+        try:  # a job without results.json failed
             runs = load_runs([sweep_dir])
         except FileNotFoundError:  # no job wrote anything
             return
         failed = [r for r in runs if r.get("failed")]
-        log = logging.getLogger(__name__)
         if not failed:
             log.info("sweep %s: all %d jobs finished", sweep_dir, len(runs))
             return

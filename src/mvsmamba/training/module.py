@@ -164,9 +164,6 @@ class MVSMambaModule(L.LightningModule):
     def test_step(self, batch: dict, batch_idx: int) -> dict:
         return self._evaluation_step(batch, "test")
 
-    def predict_step(self, batch: dict, batch_idx: int) -> dict:
-        return self(batch)
-
     def configure_optimizers(self):
         factory = self.optimizer_factory or (lambda params: torch.optim.Adam(params, lr=1e-3))
         optimizer = factory(params=self.parameters())

@@ -41,7 +41,7 @@ class ProgressLog(Callback):
         if every_n_steps < 1:
             raise ValueError(f"every_n_steps must be >= 1, got {every_n_steps}")
         self.every_n_steps, self.always = int(every_n_steps), bool(always)
-        self._start = self._epoch_start = self._last = 0.0
+        self._start = self._epoch_start = 0.0
         self._last_step = self._first_step = 0
 
     def active(self, trainer: L.Trainer) -> bool:
