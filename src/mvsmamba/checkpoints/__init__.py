@@ -3,10 +3,10 @@ carries (:mod:`.records`) and the digest of its content checked whenever one is 
 native ones (:mod:`.native`) and the authors' release (:mod:`.official`), and the checkpoint ``ckpt_path=last``
 resumes (:mod:`.resume`).
 
-Command line::
+Command line (:mod:`mvsmamba.tools.checkpoints`)::
 
-    python -m mvsmamba.checkpoints convert OFFICIAL.ckpt NATIVE.ckpt
-    python -m mvsmamba.checkpoints inspect X.ckpt
+    mvsmamba-checkpoints convert OFFICIAL.ckpt NATIVE.ckpt
+    mvsmamba-checkpoints inspect X.ckpt
 """
 from mvsmamba.checkpoints.files import CheckpointError, checkpoint_kind, read_checkpoint
 from mvsmamba.checkpoints.native import check_resumable, load_checkpoint_weights, load_network

@@ -13,15 +13,14 @@ rounds with scale (:data:`ICP_ROUNDS`, :data:`ICP_CRITERIA`; optional); crop bot
 tau / 2; precision = % of predicted points within tau of the GT, recall = % of GT points within tau of the
 prediction; F = 2 P R / (P + R). tau per scene in :data:`TAU` (scene units, metres).
 
-CLI: ``python -m mvsmamba.evaluation.tanks --pred Barn.ply --gt-dir trainingdata --scene Barn [--traj Barn.log]``
+Command line: ``mvsmamba-tanks --pred Barn.ply --gt-dir trainingdata --scene Barn [--traj Barn.log]``
+(:mod:`mvsmamba.tools.tanks`).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from mvsmamba.evaluation.trajectory import MAPPED_ABOVE, align_trajectory, fit_s
 from mvsmamba.fusion.ply import read_ply, read_sidecar
 
 __all__ = ["TAU", "ICP_ROUNDS", "ICP_CRITERIA", "CropVolume", "read_crop", "read_alignment", "icp_point_to_point",
-           "refine_alignment", "precision_recall", "scene_files", "evaluate_scene", "main"]
+           "refine_alignment", "precision_recall", "scene_files", "evaluate_scene"]
 
 PathLike = str | Path
 
@@ -268,29 +267,3 @@ def evaluate_scene(pred_ply: PathLike, gt_dir: PathLike, scene: str, tau: float 
     result.update(scene=scene, tau=tau, alignment=alignment.tolist(), points=int(len(pred)),
                   fusion=sidecar.get("fusion") if sidecar else None)
     return result
-
-
-def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.evaluation.tanks",
-                                     description="Tanks-and-Temples training-scene F-score (official protocol)")
-    parser.add_argument("--pred", required=True, help="the fused PLY of the scene")
-    parser.add_argument("--gt-dir", required=True, help="folder with {scene}.ply, {scene}.json, {scene}_trans.txt "
-                        "(and {scene}_COLMAP_SfM.log with --traj), directly or in {scene}/")
-    parser.add_argument("--scene", required=True, help=f"one of {', '.join(TAU)}")
-    parser.add_argument("--tau", type=float, default=None, help="distance threshold (default: the scene's)")
-    parser.add_argument("--traj", default=None, help="the .log of the cameras the cloud was made with, when "
-                        "they are not the reference's (the toolbox's trajectory alignment)")
-    parser.add_argument("--no-icp", action="store_true", help="skip the ICP refinement of the alignment")
-    args = parser.parse_args(argv)
-    try:
-        result = evaluate_scene(args.pred, args.gt_dir, args.scene, args.tau, icp=not args.no_icp,
-                                trajectory=args.traj)
-    except (MVSDataError, OSError) as err:
-        raise SystemExit(f"error: {err}") from None
-    print(f"{args.scene}: tau {result['tau']} precision {result['precision']:.2f} % recall {result['recall']:.2f} % "
-          f"F-score {result['fscore']:.2f} % (fusion: {result['fusion']})")
-    return result
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """Does a trained network's evaluation depend on stale BatchNorm running statistics?
 
-``python -m mvsmamba.tools.batchnorm <checkpoint> [--override data=...] [--split val] [--batches 8]`` runs the
+``mvsmamba-batchnorm <checkpoint> [--override data=...] [--split val] [--batches 8]`` runs the
 checkpoint's network on a split's first batches three ways: as evaluation runs it (every BatchNorm normalising by
 its running statistics), with every BatchNorm normalising by the batch's own statistics (as in training), and with
 only one group of BatchNorms doing so (the feature network, the aggregation, each stage's regularizer). Per way it
@@ -14,10 +14,11 @@ from __future__ import annotations
 import argparse
 import json
 from contextlib import contextmanager
-from typing import Callable, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Iterator, Sequence
 
-import torch
-from torch import nn
+if TYPE_CHECKING:  # start-up time: torch is imported where a network is run, so that --help runs without it
+    import torch
+    from torch import nn
 
 __all__ = ["batch_statistics", "batchnorm_group", "compare_statistics", "main"]
 
@@ -33,6 +34,8 @@ def batchnorm_group(name: str) -> str:
 
 
 def _batchnorms(net: nn.Module) -> dict[str, nn.modules.batchnorm._BatchNorm]:
+    from torch import nn  # start-up time (see the imports above)
+
     return {name: m for name, m in net.named_modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)}
 
 
@@ -65,6 +68,8 @@ def batch_statistics(net: nn.Module, groups: Iterable[str] | None) -> Iterator[N
 def _evaluate(net: nn.Module, batches: Sequence[dict], loss: Callable) -> dict[str, float]:
     """Mean over batches of each stage's cross-entropy, the last stage's depth MAE (mm) and the shares of stage-1
     estimates on the two nearest / farthest hypotheses (hypotheses run far to near)."""
+    import torch  # start-up time (see the imports above)
+
     sums: dict[str, float] = {}
     with torch.no_grad():
         for batch in batches:
@@ -105,7 +110,7 @@ def _table(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m mvsmamba.tools.batchnorm", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        prog="mvsmamba-batchnorm", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Evaluate a checkpoint with BatchNorm running statistics, with batch statistics, and with batch "
                     "statistics in one group of BatchNorms at a time.")
     parser.add_argument("checkpoint", help="a checkpoint written by train.py (its record rebuilds the network)")
@@ -118,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.batches < 1:
         parser.error("--batches must be at least 1")
 
+    # start-up time: --help runs without Hydra and torch
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 

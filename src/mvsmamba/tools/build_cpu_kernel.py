@@ -1,18 +1,16 @@
-"""``python -m mvsmamba.ssm.cpu_kernel``: build the C++ CPU kernel into its cache ahead of time and say which
-instruction set its vector path uses."""
+"""``mvsmamba-build-cpu-kernel``: build the C++ CPU kernel (:mod:`mvsmamba.ssm.cpu_kernel`) into its cache ahead of
+time and say which instruction set its vector path uses."""
 from __future__ import annotations
 
 import argparse
 import os
-
-from mvsmamba.ssm import cpu_kernel
 
 WIDTHS = {16: "AVX-512 (16 channels per vector)", 8: "AVX2 + FMA (8 channels per vector)",
           0: "no vector path (plain C++ loops)"}
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.ssm.cpu_kernel",
+    parser = argparse.ArgumentParser(prog="mvsmamba-build-cpu-kernel",
                                      description="Build the C++ CPU kernel into its cache ahead of time and say "
                                                  "which instruction set its vector path uses.",
                                      epilog="Environment: MVSMAMBA_KERNEL_CACHE (cache folder), "
@@ -20,6 +18,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rebuild", action="store_true", help="compile again even if a verified build is cached")
     parser.add_argument("--where", action="store_true", help="print the library's path for this machine and exit")
     args = parser.parse_args(argv)
+    from mvsmamba.ssm import cpu_kernel  # start-up time: --help runs without torch
+
     if args.where:
         print(cpu_kernel.library_path())
         return 0

@@ -1,20 +1,22 @@
-"""``python -m mvsmamba.checkpoints convert OFFICIAL.ckpt NATIVE.ckpt`` and ``inspect X.ckpt``."""
+"""``mvsmamba-checkpoints convert OFFICIAL.ckpt NATIVE.ckpt`` and ``mvsmamba-checkpoints inspect X.ckpt``: convert
+the authors' checkpoints (:func:`mvsmamba.checkpoints.convert_official`), inspect any checkpoint (:func:`describe`)."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 from typing import Any
 
-from mvsmamba.checkpoints.files import (BUFFER_SUFFIXES, CheckpointError, checkpoint_kind, is_state_dict,
-                                        read_checkpoint)
-from mvsmamba.checkpoints.digest import verify
-from mvsmamba.checkpoints.official import convert_official
-from mvsmamba.checkpoints.records import RECORD_KEY, describe_network, network_of
+__all__ = ["describe", "main"]
 
 
 def describe(path: str | Path) -> dict[str, Any]:
     """What ``inspect`` prints: kind, parameter count (BatchNorm statistics left out), epoch, keys, and whether its
-    content matches its digest (a damaged file raises :class:`CheckpointError`)."""
+    content matches its digest (a damaged file raises :class:`~mvsmamba.checkpoints.CheckpointError`)."""
+    # start-up time: the checkpoints (torch) are imported once a file is read, so that --help runs without them
+    from mvsmamba.checkpoints.digest import verify
+    from mvsmamba.checkpoints.files import BUFFER_SUFFIXES, checkpoint_kind, is_state_dict, read_checkpoint
+    from mvsmamba.checkpoints.records import RECORD_KEY, describe_network, network_of
+
     checkpoint = read_checkpoint(path, allow_pickle=True, verify_digest=False)
     digest = verify(checkpoint, path)
     kind, description = checkpoint_kind(checkpoint)
@@ -44,7 +46,7 @@ def describe(path: str | Path) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.checkpoints",
+    parser = argparse.ArgumentParser(prog="mvsmamba-checkpoints",
                                      description="Convert the authors' checkpoints, inspect any checkpoint.")
     commands = parser.add_subparsers(dest="command", required=True)
     convert = commands.add_parser("convert", help="official checkpoint -> native Lightning checkpoint")
@@ -53,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     inspect = commands.add_parser("inspect", help="kind, parameter count, epoch and content digest of a checkpoint")
     inspect.add_argument("checkpoint", type=Path, help="any checkpoint file")
     args = parser.parse_args(argv)
+    from mvsmamba.checkpoints import CheckpointError, convert_official  # start-up time: --help runs without torch
+
     try:
         if args.command == "convert":
             dst = convert_official(args.official, args.native)

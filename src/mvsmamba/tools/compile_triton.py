@@ -1,4 +1,4 @@
-"""The Triton programs checked without a GPU: ``python -m mvsmamba.ssm.triton_kernel [--arch 90]`` compiles
+"""The Triton programs checked without a GPU: ``mvsmamba-compile-triton [--arch 90]`` compiles
 every program, in float32 and float64 and with the options on and off, for a CUDA architecture (Triton's bundled
 ptxas; no device needed) and prints each one's registers and spills. A program that does not compile is an error
 (exit status 1), found before a GPU session spends minutes.
@@ -49,6 +49,7 @@ def compile_all(arch: int = 90) -> list[str]:
     """Compile every variant for sm_<arch>; the report lines. Raises on the first program that does not compile."""
     if os.environ.get("TRITON_INTERPRET", "0") not in ("", "0"):
         raise RuntimeError("unset TRITON_INTERPRET: the interpreter compiles nothing")
+    # start-up time: --help runs without Triton and torch
     import triton
     from triton.backends.compiler import GPUTarget
     from triton.compiler import ASTSource
@@ -72,8 +73,9 @@ def compile_all(arch: int = 90) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.ssm.triton_kernel", description="Compile every Triton program of the scan for a CUDA architecture, "
-                                     "without a GPU, and print registers and spills.")
+    parser = argparse.ArgumentParser(prog="mvsmamba-compile-triton",
+                                     description="Compile every Triton program of the scan for a CUDA architecture, "
+                                                 "without a GPU, and print registers and spills.")
     parser.add_argument("--arch", type=int, default=90, help="CUDA compute capability x 10 (default 90: H100)")
     args = parser.parse_args(argv)
     try:

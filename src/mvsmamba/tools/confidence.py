@@ -1,9 +1,9 @@
 """Compare per-pixel confidences by how well they rank the depth errors, on held-out synthetic transfer scenes:
-``python -m mvsmamba.tools.confidence --scenes 6 --threads 1`` (the shipped network; ``--checkpoint X.ckpt`` for
-another). Per confidence of :data:`mvsmamba.models.confidence.CONFIDENCES`: the sparsification curve, AUSE and the
-ratio rel. MAE(50 % most confident) / rel. MAE(all), per view ranked and pooled, and with ``--thresholds`` the share
-of pixels a threshold keeps and how many of those are within 1 % of depth. Never run on real calibrated photographs:
-they are how transfer is judged."""
+``mvsmamba-confidence --scenes 6 --threads 1`` (or ``python -m mvsmamba.tools.confidence``; the shipped network;
+``--checkpoint X.ckpt`` for another). Per confidence of :data:`mvsmamba.models.confidence.CONFIDENCES`: the
+sparsification curve, AUSE and the ratio rel. MAE(50 % most confident) / rel. MAE(all), per view ranked and pooled,
+and with ``--thresholds`` the share of pixels a threshold keeps and how many of those are within 1 % of depth. Never
+run on real calibrated photographs: they are how transfer is judged."""
 from __future__ import annotations
 
 import argparse
@@ -98,9 +98,7 @@ def fusion_figures(fusion, views: Mapping[int, Any], pairs: Sequence[tuple[int, 
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from mvsmamba.models.confidence import CONFIDENCES
-
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.confidence", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="mvsmamba-confidence", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--checkpoint", default="pretrained", help="a native checkpoint, or the shipped network")
     parser.add_argument("--scenes", type=int, default=6, help="the first N of the 24 held-out test scenes")
@@ -108,8 +106,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--views", type=int, default=5, help="views per sample (reference + sources)")
     parser.add_argument("--data-dir", type=Path, default=Path("data/synthetic_transfer"),
                         help="where data=synthetic_transfer keeps its scenes (generated there when missing)")
-    parser.add_argument("--confidences", nargs="*", default=list(CONFIDENCES), choices=list(CONFIDENCES),
-                        metavar="NAME", help=f"which to compare: {', '.join(CONFIDENCES)}")
+    parser.add_argument("--confidences", nargs="*", default=None, metavar="NAME",
+                        help="which to compare: names of mvsmamba.models.confidence.CONFIDENCES (none given: all)")
     parser.add_argument("--thresholds", nargs="*", type=float, default=[], help="confidence thresholds to tabulate")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--output", type=Path, default=None, help="write the figures as JSON there")
@@ -118,8 +116,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if not scenes:
         parser.error(f"no test scenes in [{args.first_scene}, {args.first_scene + args.scenes})")
 
-    import torch
+    import torch  # start-up time: --help runs without torch and the network
 
+    from mvsmamba.models.confidence import CONFIDENCES
+
+    unknown = sorted(set(args.confidences or ()) - set(CONFIDENCES))
+    if unknown:
+        parser.error(f"--confidences: no confidence {', '.join(unknown)}; known: {', '.join(CONFIDENCES)}")
+    names = args.confidences or list(CONFIDENCES)
     torch.set_num_threads(args.threads)
     if args.checkpoint == "pretrained":
         from mvsmamba.pretrained import load
@@ -129,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         from mvsmamba.checkpoints import load_network
 
         net = load_network(args.checkpoint).eval()
-    results = measure(net, heldout_batches(args.data_dir, scenes, args.views), args.confidences, args.thresholds)
+    results = measure(net, heldout_batches(args.data_dir, scenes, args.views), names, args.thresholds)
     print(f"{len(scenes)} held-out scenes ({scenes[0]}..{scenes[-1]}), {args.views} views, {args.checkpoint}; "
           "rel. error (%) of the x % most confident pixels, per view ranked, pooled")
     print(f"{'confidence':<18} {'AUSE':>7} {'50/100':>7}  " + " ".join(f"{int(100 * f):>6}" for f in
@@ -146,5 +150,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     return results
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """The console script ``mvsmamba-confidence``: :func:`main` on the command line, exit status 0 once it is
+    done."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

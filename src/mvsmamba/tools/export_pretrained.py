@@ -1,6 +1,6 @@
 """Export a finished pretraining run as the package's pretrained checkpoint and its sidecar.
 
-``python -m mvsmamba.tools.export_pretrained <run folder> [--baseline quickstart=<eval results.json> ...]`` writes
+``mvsmamba-export-pretrained <run folder> [--baseline quickstart=<eval results.json> ...]`` writes
 ``synthetic_transfer.ckpt`` (the network's record and weights, no optimizer state) and ``synthetic_transfer.json``
 (command, commit, config, training time, transfer figures, fixed-sample figures) into ``src/mvsmamba/pretrained``
 (``--output`` elsewhere). The transfer figures are the run's own test metrics on held-out scenes, beside those of
@@ -14,18 +14,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import torch
-
-from mvsmamba.checkpoints import (
-    RECORD_KEY,
-    CheckpointError,
-    load_network,
-    read_checkpoint,
-)
-from mvsmamba.checkpoints.digest import stamp
-from mvsmamba.checkpoints.files import checkpoint_kind
-from mvsmamba.pretrained import FIXED_SAMPLE, FOLDER, NAME, sample_figures, sidecar_path
 from mvsmamba.utils.digest import file_sha256
+
+# start-up time: torch, the checkpoints and the shipped network's module (Hydra) are imported where a checkpoint is
+# read or written, so that --help runs without them
 
 #: the largest checkpoint the package may ship
 MAX_BYTES = 6 * 1024 * 1024
@@ -61,6 +53,9 @@ def _origin(results: dict, path: Path) -> dict[str, Any]:
 
 def slim_checkpoint(path: Path) -> dict[str, Any]:
     """The parts of a training checkpoint that rebuild and load the network (no optimizer, loops or callbacks)."""
+    from mvsmamba.checkpoints import RECORD_KEY, CheckpointError, read_checkpoint
+    from mvsmamba.checkpoints.files import checkpoint_kind
+
     checkpoint = read_checkpoint(path, allow_pickle=True)
     if checkpoint_kind(checkpoint)[0] != "native" or not checkpoint.get(RECORD_KEY):
         raise CheckpointError(f"{path}: not a native checkpoint with a network record")
@@ -70,16 +65,23 @@ def slim_checkpoint(path: Path) -> dict[str, Any]:
             "pytorch-lightning_version": checkpoint.get("pytorch-lightning_version")}
 
 
-def export(run_dir: Path, output: Path = FOLDER, checkpoint: str = "last",
+def export(run_dir: Path, output: Path | None = None, checkpoint: str = "last",
            baselines: Sequence[tuple[str, Path]] = ()) -> dict[str, Any]:
-    """Write the checkpoint and sidecar of ``run_dir`` into ``output``; returns the sidecar."""
+    """Write the checkpoint and sidecar of ``run_dir`` into ``output`` (None: the package's pretrained folder);
+    returns the sidecar."""
+    import torch
+
+    from mvsmamba.checkpoints import load_network
+    from mvsmamba.checkpoints.digest import stamp
+    from mvsmamba.pretrained import FIXED_SAMPLE, FOLDER, NAME, sample_figures, sidecar_path
+
     run_dir = Path(run_dir)
     info, results = _json(run_dir / "run_info.json"), _json(run_dir / "results.json")
     if results.get("failed"):
         raise ValueError(f"{run_dir} is a failed run: {results.get('error')}")
     ckpt = run_dir / "checkpoints" / f"{checkpoint}.ckpt" if "/" not in checkpoint else Path(checkpoint)
     slim = slim_checkpoint(ckpt)
-    output = Path(output)
+    output = FOLDER if output is None else Path(output)
     output.mkdir(parents=True, exist_ok=True)
     target = output / f"{NAME}.ckpt"
     tmp = target.with_suffix(".tmp")
@@ -125,7 +127,7 @@ def _baseline(text: str) -> tuple[str, Path]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.export_pretrained",
+    parser = argparse.ArgumentParser(prog="mvsmamba-export-pretrained",
                                      description="Export a pretraining run as the package's pretrained checkpoint.",
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("run_dir", type=Path, help="the run folder of `python src/train.py experiment=pretrain_synthetic`")
@@ -133,15 +135,26 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                         help="which of the run's checkpoints/<name>.ckpt to export (or a path)")
     parser.add_argument("--baseline", type=_baseline, action="append", default=[],
                         help="NAME=results.json of eval.py on the same test scenes, for comparison (repeatable)")
-    parser.add_argument("--output", type=Path, default=FOLDER, help="the folder to write the two files into")
+    parser.add_argument("--output", type=Path, default=None,
+                        help="the folder to write the two files into; none given: the package's src/mvsmamba/pretrained")
     args = parser.parse_args(argv)
     record = export(args.run_dir, args.output, args.checkpoint, args.baseline)
-    print(f"wrote {args.output / record['file']} ({record['bytes'] / 2**20:.2f} MiB) and {NAME}.json")
+    from mvsmamba.pretrained import FOLDER  # imported by export already
+
+    output = FOLDER if args.output is None else args.output
+    print(f"wrote {output / record['file']} ({record['bytes'] / 2**20:.2f} MiB) and {record['name']}.json")
     for name, figures in record["transfer"].items():
         if name != "data":
             print(f"{name:>12}: " + ", ".join(f"{k} {v:.4g}" for k, v in figures.items()))
     return record
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """The console script ``mvsmamba-export-pretrained``: :func:`main` on the command line, exit status 0 once both
+    files are written."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

@@ -1,6 +1,7 @@
 """Fuse one scan folder of depth maps (the layout eval.py writes) into a coloured PLY with a JSON sidecar, with any
-``fusion=`` config of conf/fusion/ and any of its settings changed: ``python -m mvsmamba.tools.fuse --scan-dir
-<predictions>/scan1 --fusion colmap --override confidence_threshold=0.3 --override min_sources=3 --output scan1.ply``.
+``fusion=`` config of conf/fusion/ and any of its settings changed: ``mvsmamba-fuse --scan-dir <predictions>/scan1
+--fusion colmap --override confidence_threshold=0.3 --override min_sources=3 --output scan1.ply`` (or ``python -m
+mvsmamba.tools.fuse``).
 
 Every setting of a fusion config is an ``--override`` key, as ``fusion.<key>=`` is for eval.py: for the standard
 filter ``confidence_threshold``, ``min_sources``, ``max_dist``, ``max_relative_diff``; for the dynamic ones
@@ -70,12 +71,8 @@ def _settings(name: str, conf_dir: Path) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    import torch
-
-    from mvsmamba.fusion import fuse_scan
-
     options = fusion_options()
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.fuse", description=__doc__,
+    parser = argparse.ArgumentParser(prog="mvsmamba-fuse", description=__doc__,
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--scan-dir", required=True, type=Path,
                         help="folder with depth_est/ confidence/ cams/ images/ pair.txt (eval.py's predictions/<scan>)")
@@ -87,22 +84,33 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
                         help="change a setting of the fusion config (repeatable), e.g. confidence_threshold=0.3, "
                              "min_sources=3, confidence=ranking; the settings are listed above")
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
-                        help="where the geometric checks run")
+    parser.add_argument("--device", default="auto",
+                        help="where the geometric checks run: cpu, cuda, or auto (cuda where there is one)")
     args = parser.parse_args(argv)
     if not options:
         parser.error(f"no fusion configs under {CONF_DIR / 'fusion'}: run from a checkout of the repository")
+    import torch  # start-up time: --help runs without torch, OpenCV and Hydra
     from hydra.errors import InstantiationException
+
+    from mvsmamba.fusion import fuse_scan
 
     try:
         fusion = build_fusion(args.fusion, args.scene, args.scan_dir, overrides=args.override)
     except (ValueError, InstantiationException) as error:
         parser.error(str(error.__cause__ or error))
-    record = fuse_scan(args.scan_dir, fusion, args.output, device=args.device)
+    device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    record = fuse_scan(args.scan_dir, fusion, args.output, device=device)
     print(f"{record['ply']}: {record['points']} points from {record['reference_views']} views "
           f"({record['fusion']['method']} fusion, {record['seconds']} s)")
     return record
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """The console script ``mvsmamba-fuse``: :func:`main` on the command line, exit status 0 once the PLY is
+    written."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

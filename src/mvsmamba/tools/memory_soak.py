@@ -1,16 +1,9 @@
-"""Soak: a long CPU training run on synthetic data with the process memory sampled over time.
-
-    python -m mvsmamba.tools.soak --steps 2000 [--every 50] [--csv soak.csv] [--override KEY=VALUE ...]
-
-Trains through the same config, data module, LightningModule and callbacks as ``src/train.py`` (``--override``
-gives Hydra overrides of conf/train.yaml), samples the resident set size every ``--every`` steps and
-reports its growth after warm-up: a leak through logged tensors, caches or data-loader state shows as a slope.
+"""What the memory soak (``mvsmamba-soak``) runs: a CPU training run through the same config, data module,
+LightningModule and callbacks as ``src/train.py``, with the resident set size sampled every few steps
+(:class:`MemorySampler`), and the growth after warm-up (:func:`summarise`).
 """
 from __future__ import annotations
 
-import argparse
-import csv
-import json
 import os
 import tempfile
 import time
@@ -19,6 +12,8 @@ from typing import Sequence
 
 import lightning as L
 from lightning.pytorch.callbacks import Callback
+
+__all__ = ["DEFAULT_OVERRIDES", "MemorySampler", "resident_mb", "soak", "summarise"]
 
 #: a small, fast setting: the full network at 64x64 with 3 views, batch 2, logging and checkpoints as usual
 DEFAULT_OVERRIDES = ("data.generator.image_size=[64,64]", "data.generator.n_views=12", "data.train_scans=[scan1,scan2]",
@@ -98,26 +93,3 @@ def soak(steps: int = 2000, every: int = 50, overrides: Sequence[str] = (), work
     trainer.fit(model, datamodule=datamodule)
     sampler.samples.append((trainer.global_step, time.perf_counter() - sampler._start, resident_mb()))
     return {**summarise(sampler.samples), "samples": sampler.samples, "workdir": str(workdir)}
-
-
-def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.soak", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--steps", type=int, default=2000, help="training steps to run")
-    parser.add_argument("--every", type=int, default=50, help="sample the memory every N steps")
-    parser.add_argument("--csv", type=Path, default=None, help="write the samples (step, seconds, rss_mb) here")
-    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
-                        help="a Hydra override of conf/train.yaml, repeatable (aggregation=none)")
-    args = parser.parse_args(argv)
-    result = soak(args.steps, args.every, args.override)
-    if args.csv:
-        with args.csv.open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["step", "seconds", "rss_mb"])
-            writer.writerows(result["samples"])
-    print(json.dumps({k: v for k, v in result.items() if k != "samples"}, indent=2))
-    return result
-
-
-if __name__ == "__main__":
-    main()

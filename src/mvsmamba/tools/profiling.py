@@ -1,13 +1,13 @@
-"""Efficiency profile of one network configuration: parameters, peak memory, median time per sample.
+"""What the efficiency profile (``mvsmamba-profile``) and the speed benchmark (``mvsmamba-bench``) measure: the
+network of an aggregation config, a synthetic batch, inference and training steps, their times and peak memory.
 
-``python -m mvsmamba.tools.profile --aggregation dm_sdm`` (defaults: 5 views at 832x1152, the paper's Table 1 setting)
-prints one JSON object; :func:`efficiency_profile` returns the same dict for the ablation report. Peak memory is
-CUDA's max allocated on a GPU and the process's peak RSS on CPU (:func:`mvsmamba.training.callbacks.efficiency.peak_memory_gb`);
-on CPU it is measured in a fresh subprocess so that nothing run before inflates it. Warm-up runs are excluded.
+:func:`efficiency_profile` returns the dict ``mvsmamba-profile`` prints. Peak memory is CUDA's max allocated on a GPU
+and the process's peak RSS on CPU (:func:`mvsmamba.training.callbacks.efficiency.peak_memory_gb`); on CPU it is
+measured in a fresh subprocess (``mvsmamba-profile --memory-child``) so that nothing run before inflates it. Warm-up
+runs are excluded.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import statistics
@@ -20,15 +20,12 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from mvsmamba.training.callbacks.efficiency import peak_memory_gb
-from mvsmamba.utils.host_memory import retain_freed_memory
 from mvsmamba.models import MVSMambaNet
+from mvsmamba.tools.profile import AGGREGATION_CONFIGS, PRECISIONS, retains_freed_memory
+from mvsmamba.training.callbacks.efficiency import peak_memory_gb
 
-__all__ = ["AGGREGATION_CONFIGS", "AUTOCAST", "ENTRY_POINTS", "MODES", "build_net", "efficiency_profile",
-           "measure_peak_memory", "retains_freed_memory", "synthetic_batch", "time_steps", "timed"]
-
-#: conf/aggregation/*.yaml of the checkout this package runs from
-AGGREGATION_CONFIGS = Path(__file__).resolve().parents[3] / "conf" / "aggregation"
+__all__ = ["AUTOCAST", "MODES", "build_net", "efficiency_profile", "measure_peak_memory", "memory_child",
+           "synthetic_batch", "time_steps", "timed"]
 
 
 def build_net(aggregation: str = "dm_sdm", overrides: Sequence[str] = ()) -> MVSMambaNet:
@@ -80,7 +77,7 @@ def _sync(device: torch.device) -> None:
 
 
 #: ``--precision`` -> the autocast dtype (None: float32 throughout), as Lightning's "bf16-mixed" / "16-mixed"
-AUTOCAST = {"32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+AUTOCAST = dict(zip(PRECISIONS, (None, torch.bfloat16, torch.float16)))
 
 
 def _autocast(batch: dict, precision: str):
@@ -163,7 +160,7 @@ def _peak_rss_gb() -> float:
     return peak_memory_gb(torch.device("cpu")) if peak is None else peak
 
 
-def _memory_child(aggregation: str, mode: str, views: int, height: int, width: int, batch_size: int,
+def memory_child(aggregation: str, mode: str, views: int, height: int, width: int, batch_size: int,
                   precision: str = "32", overrides: Sequence[str] = ()) -> dict:
     """Peak memory of two steps of ``mode`` in this (fresh) process: RSS peak, and its rise over the RSS before."""
     torch.manual_seed(0)
@@ -175,18 +172,6 @@ def _memory_child(aggregation: str, mode: str, views: int, height: int, width: i
     step()
     peak = _peak_rss_gb()
     return {"peak_memory_gb": peak, "peak_above_start_gb": None if before is None else peak - before}
-
-
-#: the entry point that runs each mode, whose config says whether freed memory is kept
-ENTRY_POINTS = {"inference": "eval", "training": "train"}
-
-
-def retains_freed_memory(mode: str) -> bool:
-    """``retain_freed_memory`` of the config of the entry point that runs ``mode`` (conf/eval.yaml, conf/train.yaml)."""
-    from omegaconf import OmegaConf
-
-    config = OmegaConf.load(AGGREGATION_CONFIGS.parent / f"{ENTRY_POINTS[mode]}.yaml")
-    return bool(config.get("retain_freed_memory", False))
 
 
 def measure_peak_memory(aggregation: str, mode: str = "inference", views: int = 5, height: int = 512,
@@ -233,43 +218,3 @@ def efficiency_profile(aggregation: str = "dm_sdm", views: int = 5, height: int 
         "time_per_sample_s": statistics.median(times), "times_s": times,
         **measure_peak_memory(aggregation, mode, views, height, width, 1, device, retain, precision, overrides),
     }
-
-
-def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.profile", description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--aggregation", default="dm_sdm", help="a conf/aggregation/*.yaml name")
-    parser.add_argument("--views", type=int, default=5, help="views per sample (reference + sources)")
-    parser.add_argument("--height", type=int, default=832, help="input height (px)")
-    parser.add_argument("--width", type=int, default=1152, help="input width (px)")
-    parser.add_argument("--repeats", type=int, default=3, help="timed runs; the median is reported")
-    parser.add_argument("--warmup", type=int, default=1, help="untimed runs first")
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu", help="cpu or cuda")
-    parser.add_argument("--mode", choices=sorted(MODES), default="inference",
-                        help="inference, or a training step (forward, loss, backward, Adam)")
-    parser.add_argument("--precision", choices=list(AUTOCAST), default="32",
-                        help="autocast to bfloat16 or float16 (float16 training with loss scaling)")
-    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
-                        help="a Hydra override of the training config, repeatable (aggregation.scan_backend=chunked)")
-    parser.add_argument("--batch-size", type=int, default=1, help=argparse.SUPPRESS)
-    parser.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
-    parser.add_argument("--system-allocator", action="store_true",
-                        help="glibc malloc's default (otherwise the mode's entry point's: freed memory kept for "
-                             "inference as eval.py does, not for training, as train.py)")
-    parser.add_argument("--keep-freed-memory", action="store_true", help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
-    retain = args.keep_freed_memory or (not args.system_allocator and retains_freed_memory(args.mode))
-    if retain:
-        retain_freed_memory()
-    if args.memory_child:
-        result = _memory_child(args.aggregation, args.mode, args.views, args.height, args.width, args.batch_size,
-                               args.precision, args.override)
-    else:
-        result = efficiency_profile(args.aggregation, args.views, args.height, args.width, args.repeats,
-                                    args.warmup, args.device, args.mode, retain, args.precision, args.override)
-    print(json.dumps(result))
-    return result
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """The network against classical stereo (OpenCV's StereoSGBM) on the rectified pairs of held-out transfer scenes:
-``python -m mvsmamba.tools.stereo_baseline --scenes heldout_0012-0035 --rig stereo --threads 2`` (the shipped
-network; ``--checkpoint X.ckpt`` for another).
+``mvsmamba-stereo-baseline --scenes heldout_0012-0035 --rig stereo --threads 2`` (the shipped network;
+``--checkpoint X.ckpt`` for another).
 
 For every reference view of each scene whose cameras stand in ``--rig``, the pair is the reference and its best
 source (pair.txt order) whose baseline is mostly horizontal; SGBM matches the pair after rectification
@@ -152,17 +152,19 @@ def _commit() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.stereo_baseline", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="mvsmamba-stereo-baseline", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--scenes", default="heldout_0012-0035", help="heldout_0012-0035 or a comma list")
     parser.add_argument("--rig", default="stereo", help="only scenes of this rig (stereo, orbit, free; 'any': all)")
     parser.add_argument("--checkpoint", default="pretrained", help="'pretrained' (the shipped network) or a .ckpt")
     parser.add_argument("--data-dir", default="data/synthetic_transfer", help="where the scenes are generated")
-    parser.add_argument("--camera-clearance", type=float, default=0.0, help="the generator's (0: the shipped data)")
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--camera-clearance", type=float, default=0.0,
+                        help="the generator's camera clearance (0: the shipped data)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", default=None, help="write the JSON record here")
     args = parser.parse_args(argv)
 
-    import torch
+    import torch  # start-up time: --help runs without torch and the network
 
     from mvsmamba.data.io import MVSDataError
 
@@ -187,7 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not figures["pooled"]:
         print(f"error: no scene of {args.scenes} has a {args.rig} rig with a horizontal pair", file=sys.stderr)
         return 1
-    record = {"command": "python -m mvsmamba.tools.stereo_baseline " + " ".join(sys.argv[1:] if argv is None else argv),
+    record = {"command": "mvsmamba-stereo-baseline " + " ".join(sys.argv[1:] if argv is None else argv),
               "commit": _commit(), "machine": _machine(), "threads": args.threads, "checkpoint": args.checkpoint,
               "scenes": list(folders), "seconds": round(time.time() - started, 1), **figures}
     print(table(figures))
