@@ -2,13 +2,16 @@
 
 An official checkpoint (github.com/JianfeiJ/MVSMamba, ``torch.save({'epoch', 'model', 'optimizer'})``) holds the
 state dict of their ``MVSMamba`` under ``model``, maybe with DataParallel's ``module.`` prefix. Their modules and
-ours carry the same names and shapes except where the aggregation sits (:data:`KEY_RULES`); the SDM's token layout
-is a switch without weights and must be set to "authors" for their weights to compute what they computed.
+ours carry the same names and shapes except where the aggregation sits (:data:`KEY_RULES`). What the weights cannot
+show, :class:`MambaAggregation` declares (``WEIGHT_FREE_OPTIONS``): each must be the release's
+(:func:`release_mismatches`), but the scan backend (interchangeable) and the SDM's token layout, which the loaders
+set to "authors" for their weights to compute what they computed.
 """
 from __future__ import annotations
 
 import functools
 import importlib.metadata
+import inspect
 import logging
 from pathlib import Path
 from typing import Any, Mapping
@@ -99,32 +102,49 @@ def _aggregation(net: nn.Module) -> nn.Module | None:
     return getattr(getattr(net, "feature", None), "aggregation", None)
 
 
+#: the weight-free option the loaders set themselves: the release's weights need the SDM token layout of their code
+SET_BY_LOADER = ("sdm_token_layout",)
+
+
+def release_aggregation() -> dict[str, Any]:
+    """Every option of :class:`MambaAggregation` as the release has it: the class's defaults, then
+    :data:`RELEASE_AGGREGATION`."""
+    defaults = {name: p.default for name, p in inspect.signature(MambaAggregation).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    return {**defaults, **RELEASE_AGGREGATION}
+
+
 def release_mismatches(net: nn.Module) -> list[str]:
-    """Settings without weights in which ``net`` differs from the release (the SDM token layout left out)."""
+    """Settings in which ``net`` differs from the release that its weights cannot show: the aggregation's
+    ``WEIGHT_FREE_OPTIONS`` (but the interchangeable ones and :data:`SET_BY_LOADER`), its DM scales (for a plainer
+    message than the weights') and the cascade's settings."""
     aggregation = _aggregation(net)
     if not isinstance(aggregation, MambaAggregation):
         return [f"aggregation is {type(aggregation).__name__}, not MambaAggregation"]
-    found = {"dm_scales": aggregation.dm_scales, "sdm_scales": aggregation.sdm_scales}
-    for name in ("scan", "reference_first", "dynamic", "subgrid_table"):
-        found.update({name: getattr(dm, name) for dm in aggregation.dm.values()})
+    variant = type(aggregation)
+    compared = ["dm_scales", *(name for name in variant.WEIGHT_FREE_OPTIONS
+                               if name not in variant.INTERCHANGEABLE_OPTIONS and name not in SET_BY_LOADER)]
+    found = {name: getattr(aggregation, name) for name in compared}
     found.update({name: getattr(net, name, None) for name in ("num_hypotheses", "interval_ratios", "groups")})
     found["attention_temperature"] = getattr(net, "attention_temperature", None)
     found["clamp_to_range"] = getattr(net, "clamp_to_range", False)
-    expected = {**RELEASE_AGGREGATION, **RELEASE_NETWORK}
+    expected = {**release_aggregation(), **RELEASE_NETWORK}
     return [f"{name}={value!r} (release: {expected[name]!r})" for name, value in found.items()
             if value != expected[name]]
 
 
 def _set_sdm_token_layout(net: nn.Module, layout: str, why: str) -> None:
-    sdm = getattr(_aggregation(net), "sdm", None)
-    if sdm is not None and sdm.token_layout != layout:
-        log.warning("SDM token layout %r -> %r (%s)", sdm.token_layout, layout, why)
-        sdm.token_layout = layout
+    aggregation = _aggregation(net)
+    if isinstance(aggregation, MambaAggregation) and aggregation.sdm is not None \
+            and aggregation.sdm_token_layout != layout:
+        log.warning("SDM token layout %r -> %r (%s)", aggregation.sdm_token_layout, layout, why)
+        aggregation.sdm_token_layout = layout
 
 
 def restore_network_switches(net: nn.Module, checkpoint: Mapping[str, Any]) -> None:
-    """Apply the weight-less switches a native checkpoint records (the SDM token layout) to ``net``; for a
-    LightningModule's ``on_load_checkpoint``. Checkpoints without them change nothing."""
+    """Apply the weight-less switches a native checkpoint records that a loader may have changed
+    (:data:`SET_BY_LOADER`: the SDM token layout) to ``net``; for a LightningModule's ``on_load_checkpoint``.
+    Checkpoints without them change nothing."""
     record = checkpoint.get(RECORD_KEY, {})
     aggregation = (record.get("network") or {}).get("aggregation") or record.get("aggregation") or {}
     layout = aggregation.get("sdm_token_layout")
@@ -134,8 +154,9 @@ def restore_network_switches(net: nn.Module, checkpoint: Mapping[str, Any]) -> N
 
 def to_official(net: nn.Module) -> dict[str, torch.Tensor]:
     """Our release-configured network's state dict under the authors' names (loads strictly into their MVSMamba)."""
-    sdm = getattr(_aggregation(net), "sdm", None)
-    if sdm is not None and sdm.token_layout != "authors":
+    aggregation = _aggregation(net)
+    if isinstance(aggregation, MambaAggregation) and aggregation.sdm is not None \
+            and aggregation.sdm_token_layout != "authors":
         raise CheckpointError("this network's SDM uses the paper's token layout; the authors' code would compute "
                               "something else with its weights (build it with sdm_token_layout='authors')")
     mismatches = release_mismatches(net)

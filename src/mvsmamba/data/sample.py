@@ -2,7 +2,8 @@
 of: per-stage cameras, multi-scale maps, the size rule, camera scaling on resize, view selection.
 
 Stages follow the cascade: ``stage1`` is 1/8 of the image size (coarsest), ``stage2`` 1/4, ``stage3`` 1/2,
-``stage4`` full size. The contract is written out in docs/architecture.md.
+``stage4`` full size (:mod:`mvsmamba.utils.stages`, shared with the network, re-exported here). The contract is
+written out in docs/architecture.md; a reader of a layout is a :class:`mvsmamba.data.layout.LayoutReader`.
 """
 
 from __future__ import annotations
@@ -14,12 +15,10 @@ import numpy as np
 import torch
 
 from mvsmamba.data.io import MVSDataError
+from mvsmamba.utils.stages import SIZE_MULTIPLE, STAGE_SCALES, STAGES, stage_size
 
-__all__ = ["STAGE_SCALES", "SIZE_MULTIPLE", "RESIZE_CONVENTIONS", "Sample", "make_sample", "stage_intrinsics",
-           "build_proj_matrices", "multiscale", "check_image_size", "resized_intrinsics"]
-
-STAGE_SCALES: dict[str, float] = {"stage1": 1 / 8, "stage2": 1 / 4, "stage3": 1 / 2, "stage4": 1.0}
-SIZE_MULTIPLE = 64
+__all__ = ["STAGES", "STAGE_SCALES", "SIZE_MULTIPLE", "RESIZE_CONVENTIONS", "Sample", "Batch", "make_sample",
+           "stage_intrinsics", "build_proj_matrices", "multiscale", "check_image_size", "resized_intrinsics"]
 
 
 def stage_intrinsics(K_full: np.ndarray) -> dict[str, np.ndarray]:
@@ -91,22 +90,13 @@ def multiscale(x: np.ndarray) -> dict[str, np.ndarray]:
     to (W // 8, H // 8), (W // 4, H // 4), (W // 2, H // 2); ``stage4`` is a copy of ``x``."""
     x = np.asarray(x)
     h, w = x.shape[:2]
-    return {stage: (cv2.resize(x, (int(w * s), int(h * s)), interpolation=cv2.INTER_NEAREST) if s < 1 else x.copy())
+    return {stage: (cv2.resize(x, stage_size(h, w, stage)[::-1], interpolation=cv2.INTER_NEAREST) if s < 1
+                    else x.copy())
             for stage, s in STAGE_SCALES.items()}
 
 
-class Sample(TypedDict, total=False):
-    """One multi-view sample, reference view first (V views, H x W pixels, stage s at 1/8, 1/4, 1/2, 1 of H x W).
-
-    Always: ``imgs`` float32 (V, 3, H, W) in [0, 1]; ``proj_matrices`` {stage: float32 (V, 2, 4, 4)}, ``[:, 0]``
-    world -> camera, ``[:, 1, :3, :3]`` K at the stage's size, ``[:, 1, 3, 3] = 1``; ``depth_values`` float32 (2,)
-    [near, far] in the cameras' unit (mm on DTU); ``scan`` str; ``ref_view`` int; ``src_views`` int64 (V - 1,);
-    ``filename`` "{scan}/{}/{ref:08d}" (format with a folder name, e.g. "depth_est"). With ground truth:
-    ``depth`` {stage: float32 (H_s, W_s)} in the same unit, 0 where unknown, and ``mask`` {stage: float32
-    (H_s, W_s)} 1 where the depth counts. Layout extras: ``light`` (DTU), ``depth_scale`` (BlendedMVS),
-    ``image_name`` (COLMAP), ``image_size`` (H, W) of the photo's pixels at the top-left of a padded image and
-    ``depth_unit`` (COLMAP: "scene units" unless scaled).
-    """
+class _SampleKeys(TypedDict):
+    """The keys every sample carries (:class:`Sample`)."""
 
     imgs: torch.Tensor
     proj_matrices: dict[str, torch.Tensor]
@@ -115,6 +105,23 @@ class Sample(TypedDict, total=False):
     ref_view: int
     src_views: torch.Tensor
     filename: str
+
+
+class Sample(_SampleKeys, total=False):
+    """One multi-view sample, reference view first (V views, H x W pixels, multiples of :data:`SIZE_MULTIPLE`;
+    stage s of :data:`STAGES` at :data:`STAGE_SCALES` [s] of H x W: H_s x W_s).
+
+    Always: ``imgs`` float32 (V, 3, H, W) in [0, 1]; ``proj_matrices`` {stage: float32 (V, 2, 4, 4)}, ``[:, 0]``
+    world -> camera, ``[:, 1, :3, :3]`` K at the stage's size, ``[:, 1, 3, 3] = 1``; ``depth_values`` float32 (2,)
+    [near, far] in the cameras' unit (mm on DTU); ``scan`` str; ``ref_view`` int; ``src_views`` int64 (V - 1,);
+    ``filename`` "{scan}/{}/{ref:08d}" (format with a folder name, e.g. "depth_est"). With ground truth:
+    ``depth`` {stage: float32 (H_s, W_s)} in the same unit, 0 where unknown, and ``mask`` {stage: float32
+    (H_s, W_s)} 1 where the depth counts. Layout extras (:data:`SAMPLE_EXTRAS`): ``light`` int (DTU),
+    ``depth_scale`` float (BlendedMVS: the factor that took the files' depth to the sample's unit),
+    ``image_name`` str (COLMAP), ``image_size`` int64 (2,), the (H, W) of the photo's pixels at the top-left of a
+    padded image, and ``depth_unit`` str (COLMAP: "scene units" unless scaled).
+    """
+
     depth: dict[str, torch.Tensor]
     mask: dict[str, torch.Tensor]
     light: int
@@ -122,6 +129,40 @@ class Sample(TypedDict, total=False):
     image_name: str
     image_size: torch.Tensor
     depth_unit: str
+
+
+class _BatchKeys(TypedDict):
+    """The keys every batch carries (:class:`Batch`)."""
+
+    imgs: torch.Tensor
+    proj_matrices: dict[str, torch.Tensor]
+    depth_values: torch.Tensor
+    scan: list[str]
+    ref_view: torch.Tensor
+    src_views: torch.Tensor
+    filename: list[str]
+
+
+class Batch(_BatchKeys, total=False):
+    """``default_collate`` of B :class:`Sample` s (the data module's ``collate_skipping``): every tensor gains a
+    leading B, numbers become tensors (B,), strings lists of B.
+
+    ``imgs`` float32 (B, V, 3, H, W) in [0, 1]; ``proj_matrices`` {stage: float32 (B, V, 2, 4, 4)};
+    ``depth_values`` float32 (B, 2) [near, far]; ``scan`` and ``filename`` list[str]; ``ref_view`` int64 (B,);
+    ``src_views`` int64 (B, V - 1). With ground truth: ``depth`` and ``mask`` {stage: float32 (B, H_s, W_s)}.
+    Extras: ``light`` int64 (B,), ``depth_scale`` float64 (B,), ``image_name`` and ``depth_unit`` list[str],
+    ``image_size`` int64 (B, 2). ``bad_samples`` list[str]: the messages of the samples left out for broken files
+    (``skip_bad_samples``); a batch of broken samples only holds nothing else.
+    """
+
+    depth: dict[str, torch.Tensor]
+    mask: dict[str, torch.Tensor]
+    light: torch.Tensor
+    depth_scale: torch.Tensor
+    image_name: list[str]
+    image_size: torch.Tensor
+    depth_unit: list[str]
+    bad_samples: list[str]
 
 
 #: the layout-specific keys a sample may carry besides the contract's
@@ -174,7 +215,7 @@ def make_sample(imgs: Sequence[torch.Tensor] | torch.Tensor, extrinsics: np.ndar
 
 
 def check_image_size(height: int, width: int, source: str) -> None:
-    """Raise MVSDataError unless ``height`` and ``width`` are multiples of 64."""
+    """Raise MVSDataError unless ``height`` and ``width`` are multiples of :data:`SIZE_MULTIPLE` (64)."""
     if height % SIZE_MULTIPLE or width % SIZE_MULTIPLE:
         raise MVSDataError(f"{source}: image size {width}x{height} (WxH) is not a multiple of {SIZE_MULTIPLE} "
                            f"(the coarsest stage is 1/8 and its regularizer has three stride-2 levels)")

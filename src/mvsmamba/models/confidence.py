@@ -18,7 +18,8 @@ from typing import Callable, Mapping
 import torch
 import torch.nn.functional as F
 
-STAGES = ("stage1", "stage2", "stage3", "stage4")
+from mvsmamba.utils.stages import STAGES
+
 #: the summed expected deviation (fraction of depth) at which :func:`ranking_confidence` is 0.5
 DEVIATION_SCALE = 0.1
 

@@ -51,7 +51,9 @@ def add_upsampled_fast(target: torch.Tensor, coarse: torch.Tensor) -> torch.Tens
 class FeatureNet(nn.Module):
     """FPN: encoder 8-16-32-64 channels at 1, 1/2, 1/4, 1/8; decoder at 64 channels; outputs 64/32/16/8 channels.
 
-    ``aggregation`` is a :class:`FeatureAggregation` or a factory called with the encoder and decoder widths.
+    ``aggregation`` is a :class:`FeatureAggregation` or a factory called with the keywords ``encoder_channels`` and
+    ``decoder_channels``; its hooks (all declared on :class:`FeatureAggregation`) run at fixed points of
+    :meth:`forward`.
     """
 
     def __init__(self, base_channels: int = 8,
@@ -79,7 +81,7 @@ class FeatureNet(nn.Module):
         elif not isinstance(aggregation, nn.Module):
             aggregation = aggregation(encoder_channels=self.encoder_channels, decoder_channels=width)
         self.aggregation = aggregation
-        if getattr(aggregation, "replaces_output_convs", False):
+        if aggregation.replaces_output_convs:
             # variants with their own output heads (TransMVSNet's deformable heads) read the 64-channel decoder
             # features instead of these convolutions
             self.out1 = self.out2 = self.out3 = self.out4 = nn.Identity()

@@ -13,10 +13,7 @@ from mvsmamba.models.cost_volume import fused_cost_volume, projection
 from mvsmamba.models.depth_hypotheses import initial_inverse_hypotheses, inverse_range_around, refined_inverse_hypotheses
 from mvsmamba.models.fpn import FeatureNet
 from mvsmamba.models.regularizer import CostRegularizer
-
-STAGES = ("stage1", "stage2", "stage3", "stage4")
-#: the coarsest stage is 1/8 and its regularizer halves three more times
-SIZE_MULTIPLE = 64
+from mvsmamba.utils.stages import SIZE_MULTIPLE, STAGE_SCALES, STAGES
 
 
 class MVSMambaNet(nn.Module):
@@ -111,7 +108,7 @@ class MVSMambaNet(nn.Module):
             confidence, best = probability.max(dim=1, keepdim=True)
             depth = torch.gather(hypotheses, 1, best).squeeze(1)
             with torch.no_grad():
-                confidence = F.interpolate(confidence.detach(), scale_factor=2 ** (len(STAGES) - 1 - index),
+                confidence = F.interpolate(confidence.detach(), scale_factor=1 / STAGE_SCALES[stage],
                                            mode="bilinear", align_corners=True).squeeze(1)
             inv_near, inv_far = inverse_range_around(depth, hypotheses, self.interval_ratios[index])
             if self.clamp_to_range:  # the estimate lies inside the range, so the clamped range still holds it

@@ -21,13 +21,16 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import torch
 import torch.nn.functional as F
 
+from mvsmamba.models.cost_volume import _pixel_grid, projection
+from mvsmamba.utils.stages import STAGES
+
 log = logging.getLogger(__name__)
 
 #: weights of the photometric error: SSIM dissimilarity against absolute difference
 SSIM_WEIGHT = 0.85
 #: the stages whose soft depths the loss averages by default: the coarse stages decide which depth the fine ones
 #: refine, and on a held-out scene the last stage alone gained far less (docs/pretrained.md)
-ALL_STAGES = ("stage1", "stage2", "stage3", "stage4")
+ALL_STAGES = STAGES
 
 
 def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -49,8 +52,6 @@ def warp_into_reference(source: torch.Tensor, source_proj: torch.Tensor, referen
     source (B, 3, H, W); *_proj (B, 2, 4, 4) [extrinsic, intrinsic] at the image's size; depth (B, H, W) mm.
     Returns the warped image (B, 3, H, W) and where its 3x3 neighbourhood lies inside the source, in front of it
     (B, H, W) bool (the SSIM window of a pixel at the edge reads the zeros outside)."""
-    from mvsmamba.models.cost_volume import _pixel_grid, projection
-
     batch, _, height, width = source.shape
     transform = projection(source_proj) @ torch.linalg.inv(projection(reference_proj))
     rays = transform[:, :3, :3] @ _pixel_grid(height, width, depth.device, depth.dtype)  # (B, 3, H*W)

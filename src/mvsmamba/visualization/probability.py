@@ -3,9 +3,8 @@ from __future__ import annotations
 
 from matplotlib.figure import Figure
 
+from mvsmamba.data.sample import STAGES
 from mvsmamba.visualization.colormaps import to_numpy
-
-STAGES = ("stage1", "stage2", "stage3", "stage4")
 
 
 def pixel_probabilities(outputs: dict, pixel: tuple[int, int], sample: int = 0) -> dict[str, dict]:

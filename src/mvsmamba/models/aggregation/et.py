@@ -115,13 +115,17 @@ class EpipolarTransformerLayer(nn.Module):
 class EpipolarAggregation(FeatureAggregation):
     """Epipolar transformer on each source's encoder feature at ``scale`` (1/8); the reference is unchanged."""
 
+    #: the attention heads split the same projections, dropout and the line quantisation own no weights
+    WEIGHT_FREE_OPTIONS = ("heads", "dropout", "slope_step", "intercept_step", "line_width", "max_unique")
+
     def __init__(self, encoder_channels=(64, 32, 16, 8), decoder_channels=64, scale: int = 0, heads: int = 4,
                  layers: int = 1, ffn: int = 256, dropout: float = 0.1, slope_step: float = 0.1,
                  intercept_step: float = 10.0, line_width: float = 1.0, max_unique: int = 500):
         super().__init__()
         self.scale = scale
-        self.line_options = dict(slope_step=slope_step, intercept_step=intercept_step, line_width=line_width,
-                                 max_unique=max_unique)
+        self.heads, self.dropout = heads, dropout
+        self.slope_step, self.intercept_step, self.line_width = slope_step, intercept_step, line_width
+        self.max_unique = max_unique
         channels = encoder_channels[scale]
         self.layers = nn.ModuleList(EpipolarTransformerLayer(channels, heads, ffn, dropout) for _ in range(layers))
         for p in self.layers.parameters():
@@ -146,7 +150,8 @@ class EpipolarAggregation(FeatureAggregation):
             reference = projection(proj[b:b + 1, 0])[0]
             for v in range(1, views):
                 r, s = epipolar_line_pairs(reference, projection(proj[b:b + 1, v])[0], height, width,
-                                           **self.line_options)
+                                           slope_step=self.slope_step, intercept_step=self.intercept_step,
+                                           line_width=self.line_width, max_unique=self.max_unique)
                 lines = int(r.max()) + 1
                 ok = lines > 1  # ET-MVSNet skips a pair with at most one common line
                 active.append(ok)
@@ -158,7 +163,7 @@ class EpipolarAggregation(FeatureAggregation):
         src = x[:, 1:].flatten(0, 1)  # (N, C, H, W), N = B*(V-1)
         ref = x[:, :1].expand(-1, views - 1, -1, -1, -1).flatten(0, 1)
         pos = sine_position(height, width, channels, x.device).to(x.dtype).repeat(len(src), 1)
-        ref_seq, ref_pad, ref_at = _pack(torch.cat(ref_ids), _tokens(ref), offset)
+        ref_seq, ref_pad, _ = _pack(torch.cat(ref_ids), _tokens(ref), offset)
         src_seq, src_pad, src_at = _pack(torch.cat(src_ids), _tokens(src), offset)
         ref_pos = _pack(torch.cat(ref_ids), pos, offset)[0]
         src_pos = _pack(torch.cat(src_ids), pos, offset)[0]

@@ -91,9 +91,13 @@ class FMT(nn.Module):
 class FMTAggregation(FeatureAggregation):
     """FMT on ``stage1`` (64 channels, 1/8), then per finer stage k: smooth3x3(up(reduce1x1(stage k-1)) + stage k)."""
 
+    #: the attention heads split the same projections
+    WEIGHT_FREE_OPTIONS = ("nhead",)
+
     def __init__(self, encoder_channels: Sequence[int] = (64, 32, 16, 8), decoder_channels: int = 64, *,
                  nhead: int = 8, d_ff: int = 128, num_layers: int = 8):
         super().__init__()
+        self.nhead = nhead
         ch = list(encoder_channels)
         self.fmt = FMT(ch[0], nhead, d_ff, ("self", "cross") * (num_layers // 2))
         self.reductions = nn.ModuleList(nn.Conv2d(a, b, 1, bias=False) for a, b in zip(ch[:-1], ch[1:]))

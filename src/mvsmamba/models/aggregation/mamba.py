@@ -147,8 +147,14 @@ class MambaAggregation(FeatureAggregation):
 
     encoder_channels[s] is the FPN encoder width at scale s (64, 32, 16, 8 for base 8); decoder_channels the decoder
     width (64). The full model is dm_scales=(0,), sdm_scales=(1,). scan, reference_first, dynamic, subgrid_table and
-    overlap configure the DM modules (:class:`DMModule`).
+    overlap configure the DM modules (:class:`DMModule`), sdm_token_layout the SDM module (:class:`SDMModule`).
     """
+
+    #: one SDM module serves every scale of sdm_scales, the DM modules' blocks do not depend on the scan's order,
+    #: and the token layout and backend are no weights; each is an attribute of the built module
+    WEIGHT_FREE_OPTIONS = ("sdm_scales", "scan", "reference_first", "dynamic", "subgrid_table", "overlap",
+                           "sdm_token_layout", "scan_backend")
+    INTERCHANGEABLE_OPTIONS = ("scan_backend",)
 
     def __init__(self, encoder_channels: Sequence[int], decoder_channels: int, *, dm_scales: Sequence[int] = (0,),
                  sdm_scales: Sequence[int] = (1,), mlp: bool = True, shared: bool = False, scan: str = "mvsmamba",
@@ -158,6 +164,8 @@ class MambaAggregation(FeatureAggregation):
         common = dict(mlp=mlp, scan_backend=scan_backend)
         self.dm_scales = tuple(int(s) for s in dm_scales)
         self.sdm_scales = tuple(int(s) for s in sdm_scales)
+        self.scan, self.reference_first, self.dynamic = scan, bool(reference_first), bool(dynamic)
+        self.subgrid_table, self.overlap, self.scan_backend = subgrid_table, overlap, scan_backend
         valid = tuple(range(len(encoder_channels)))
         for name, scales in (("dm_scales", self.dm_scales), ("sdm_scales", self.sdm_scales)):
             bad = [s for s in scales if s not in valid]
@@ -170,6 +178,18 @@ class MambaAggregation(FeatureAggregation):
             for s in self.dm_scales
         })
         self.sdm = SDMModule(decoder_channels, token_layout=sdm_token_layout, **common) if self.sdm_scales else None
+        self._sdm_token_layout = sdm_token_layout
+
+    @property
+    def sdm_token_layout(self) -> str:
+        """The SDM module's token layout (:class:`SDMModule`); setting it switches the module."""
+        return self.sdm.token_layout if self.sdm is not None else self._sdm_token_layout
+
+    @sdm_token_layout.setter
+    def sdm_token_layout(self, layout: str) -> None:
+        if self.sdm is not None:
+            self.sdm.token_layout = layout
+        self._sdm_token_layout = layout
 
     def encoder(self, features: list[torch.Tensor],
                 proj_matrices: dict[str, torch.Tensor] | None = None) -> list[torch.Tensor]:
