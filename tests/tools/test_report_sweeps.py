@@ -193,7 +193,7 @@ def test_report_of_a_folder_without_runs_is_one_line(tmp_path, capsys):
 
 def test_report_help_names_the_command():
     done = subprocess.run([sys.executable, "-m", "mvsmamba.tools.report", "--help"], capture_output=True, text=True)
-    assert done.returncode == 0 and done.stdout.startswith("usage: python -m mvsmamba.tools.report")
+    assert done.returncode == 0 and done.stdout.startswith("usage: mvsmamba-report")
     assert "(default: test)" in done.stdout
 
 

@@ -18,6 +18,7 @@ from typing import Any, Mapping
 
 import numpy
 import torch
+from omegaconf import OmegaConf
 
 from mvsmamba.checkpoints.files import CheckpointError
 from mvsmamba.checkpoints.records import RECORD_KEY
@@ -85,8 +86,6 @@ def _feed_tensor(hasher: Any, tensor: torch.Tensor) -> None:
 def _feed(hasher: Any, value: Any) -> None:
     """Feed ``value`` to ``hasher`` canonically: the same content gives the same bytes before saving and after
     loading. Objects other than tensors, arrays, containers and plain values count by their type alone."""
-    from omegaconf import OmegaConf
-
     if OmegaConf.is_config(value):
         value = OmegaConf.to_container(value, resolve=False)
     if isinstance(value, torch.Tensor):

@@ -1,6 +1,6 @@
 """Ablation report: the paper's table beside our measurements, ready to paste.
 
-``python -m mvsmamba.tools.report <sweep dir> [<sweep dir> ...] [--split test]`` reads every job's
+``mvsmamba-report <sweep dir> [<sweep dir> ...] [--split test]`` reads every job's
 ``results.json`` (a job without one, or one that failed, is a failed row) and writes, per table, into the first
 folder: ``report.md`` (markdown), ``report.tex`` (LaTeX, booktabs) and ``report.csv`` (one line per row, means,
 spreads and the paper's values). Runs of one experiment that differ only in the seed (in one sweep or in several
@@ -21,9 +21,6 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from mvsmamba.evaluation.paper_tables import COLUMNS, DEPTH_COLUMNS, MAIN_COLUMNS, TABLES, PaperTable
-from mvsmamba.runs.identity import leaves
-from mvsmamba.runs.results import (POOLED, experiment_identities, experiment_settings, load_runs, recorded_experiment,
-                                   run_overrides)
 
 #: our efficiency columns: not the paper's GPU figures at 832x1152, so never beside them
 EFFICIENCY = {"time_per_sample_s": ("time / sample", "s"), "peak_memory_gb": ("peak memory", "GB")}
@@ -35,6 +32,8 @@ PAPER_DATA = {"dtu_test", "dtu_test_highres"}
 # ------------------------------------------------------------------------------------------------ measurements
 
 def _axis_value(run: dict, key: str) -> str | None:
+    from mvsmamba.runs.results import run_overrides  # start-up time: --help runs without Hydra (mvsmamba.runs)
+
     if key in run.get("choices", {}):
         return str(run["choices"][key])
     if key in run_overrides(run):
@@ -114,6 +113,10 @@ def report_rows(runs: Sequence[dict], split: str = "test", table_name: str | Non
     experiment without the seed (:func:`experiment_identities`), rows of one key told apart in their labels.
     ``table_name``: that table's rows only, from runs of any sweep (the full model's runs of one table are the full
     row of another)."""
+    from mvsmamba.runs.identity import leaves  # start-up time: --help runs without Hydra (mvsmamba.runs)
+    from mvsmamba.runs.results import (POOLED, experiment_identities, experiment_settings,  # as above
+                                       recorded_experiment)
+
     name, table = table_of(runs, table_name)
     rows: dict[tuple[str, str], Row] = {}
     for run, identity in zip(runs, experiment_identities(runs)):
@@ -380,6 +383,8 @@ def report(folders: Sequence[Path], split: str = "test", output: Path | None = N
     """Read the runs under ``folders`` and write report.md, report.tex and report.csv into ``output`` (default
     the first folder); returns the table name, rows, markdown and the CSV records. ``table_name``: report that
     paper table from the runs that are its rows (see :func:`report_rows`)."""
+    from mvsmamba.runs.results import load_runs  # start-up time: --help runs without Hydra (mvsmamba.runs)
+
     runs = load_runs(folders)
     name, rows = report_rows(runs, split, table_name)
     table = TABLES.get(name) if name else table_of(runs)[1]
@@ -402,7 +407,7 @@ def report(folders: Sequence[Path], split: str = "test", output: Path | None = N
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.tools.report", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="mvsmamba-report", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("folders", type=Path, nargs="+", metavar="SWEEP_DIR",
                         help="multirun folders of src/train.py (or single run folders); runs of one row are pooled")
@@ -422,5 +427,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     return result["records"]
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """The console script ``mvsmamba-report``: :func:`main` on the command line, exit status 0 once the reports
+    are written."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

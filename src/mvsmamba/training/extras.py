@@ -10,6 +10,11 @@ import warnings
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
+from rich.console import Console
+from rich.syntax import Syntax
+from rich.tree import Tree
+
+from mvsmamba.runs import launch_mode
 
 log = logging.getLogger(__name__)
 
@@ -50,10 +55,6 @@ def leave_out_known_info_lines() -> None:
 
 def config_tree(cfg: DictConfig) -> str:
     """The resolved config as an indented tree of its top-level groups, in the order train.yaml lists them."""
-    from rich.console import Console
-    from rich.syntax import Syntax
-    from rich.tree import Tree
-
     tree = Tree("config", guide_style="dim")
     resolved = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
     scalars = {k: v for k, v in resolved.items() if not isinstance(v, dict)}
@@ -75,8 +76,6 @@ def apply(cfg: DictConfig) -> None:
     if extras.get("ignore_warnings"):
         ignore_known_warnings()
     if extras.get("enforce_tags") and not cfg.get("tags"):
-        from mvsmamba.runs import launch_mode
-
         if launch_mode() == "MULTIRUN":
             log.warning("this sweep has no tags: give some (tags=[lr,adam]) so its runs can be found in the loggers")
     if extras.get("print_config") and os.environ.get("LOCAL_RANK", "0") == "0":  # not again in DDP's children

@@ -8,6 +8,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
 HELP_FLAGS = ("--help", "-h")
 
 
@@ -24,9 +27,6 @@ def config_groups(conf_dir: Path) -> dict[str, list[str]]:
 
 def help_page(script: str, overrides: Sequence[str], conf_dir: Path) -> str:
     """The page Hydra's default help template prints: header, the groups, the composed config (unresolved)."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
     with initialize_config_dir(version_base="1.3", config_dir=str(conf_dir), job_name=script):
         cfg = compose(config_name=script, overrides=list(overrides))
     groups = "\n".join(f"{group}: {', '.join(options)}" for group, options in config_groups(conf_dir).items())

@@ -16,8 +16,13 @@ from typing import Any, Callable, Iterable, Sequence
 from urllib.parse import urlparse
 
 import numpy as np
+import torch
+from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.loggers import Logger, TensorBoardLogger, WandbLogger
+from omegaconf import OmegaConf
 
+from mvsmamba.runs import launch_mode
+from mvsmamba.runs.identity import NOT_THE_EXPERIMENT
 from mvsmamba.visualization.pointcloud import load_points, subsample_points
 
 log = logging.getLogger(__name__)
@@ -163,8 +168,6 @@ _NOT_IN_NAMES = ("hydra", "hydra/launcher", "hydra/sweeper", "logger", "tags", "
 
 def experiment_overrides(overrides: Sequence[str]) -> list[str]:
     """The overrides that define the experiment (paths, launcher, loggers, devices, resume... left out), as given."""
-    from mvsmamba.runs.identity import NOT_THE_EXPERIMENT
-
     kept = []
     for override in overrides:
         key = override.lstrip("+~").split("=", 1)[0]
@@ -178,10 +181,6 @@ def run_labels(task: str) -> dict[str, Any]:
     """wandb's name, group and tags for the current Hydra run of ``task`` (task_name): named by the overrides that
     define the experiment (``default`` for none) and the seed where given; grouped by sweep (the task and the
     sweep's folder, its date and time), a single run by its task; tagged with the task and the aggregation."""
-    from hydra.core.hydra_config import HydraConfig
-
-    from mvsmamba.runs import launch_mode
-
     if not HydraConfig.initialized():
         return {"name": None, "group": task, "tags": [task]}
     hydra_cfg = HydraConfig.get()
@@ -199,9 +198,6 @@ def run_labels(task: str) -> dict[str, Any]:
 def hydra_run_config() -> dict[str, Any]:
     """The current Hydra run's composed config (resolved where it can be), with its overrides and group choices;
     {} outside a Hydra run."""
-    from hydra.core.hydra_config import HydraConfig
-    from omegaconf import OmegaConf
-
     if not HydraConfig.initialized():
         return {}
     hydra_cfg = HydraConfig.get()
@@ -228,7 +224,7 @@ def wandb_logger(project: str = "mvsmamba", save_dir: str = ".", group: str | No
     mode: "online", "offline" or "disabled"; None chooses (see :func:`wandb_mode`). Offline runs are written under
     ``save_dir/wandb`` for a later ``wandb sync``.
     """
-    import wandb
+    import wandb  # optional dependency (the wandb extra)
 
     if wandb.run is not None:
         # the previous job of a sequential multirun in this process: without this its run would be reused
@@ -269,7 +265,7 @@ def _tensorboard_images(logger: TensorBoardLogger, key: str, images: list[np.nda
 
 
 def _wandb_point_cloud(logger: WandbLogger, name: str, points: np.ndarray, colours: np.ndarray | None) -> None:
-    import wandb
+    import wandb  # optional dependency (the wandb extra)
 
     values = points if colours is None else np.concatenate([points, colours.astype(np.float32)], axis=1)
     logger.experiment.log({name: wandb.Object3D(values)})
@@ -277,8 +273,6 @@ def _wandb_point_cloud(logger: WandbLogger, name: str, points: np.ndarray, colou
 
 def _tensorboard_point_cloud(logger: TensorBoardLogger, name: str, points: np.ndarray,
                              colours: np.ndarray | None) -> None:
-    import torch
-
     logger.experiment.add_mesh(name, vertices=torch.as_tensor(points)[None],
                                colors=torch.as_tensor(colours)[None] if colours is not None else None)
 

@@ -7,8 +7,11 @@ from typing import Any, Callable, Mapping
 
 import lightning as L
 import torch
+from hydra.utils import instantiate
 from torch import nn
 
+from mvsmamba.checkpoints import restore_network_switches
+from mvsmamba.checkpoints.records import RECORD_KEY, build_network
 from mvsmamba.models.losses import DepthCrossEntropyLoss
 from mvsmamba.models import STAGES
 
@@ -46,9 +49,6 @@ class MVSMambaModule(L.LightningModule):
         if net is None:  # MVSMambaModule.load_from_checkpoint: the network the checkpoint records
             if network is None:
                 raise ValueError("MVSMambaModule needs a network: net=, or network= (a checkpoint's record)")
-            from mvsmamba.checkpoints.records import build_network
-            from hydra.utils import instantiate
-
             net = build_network(network)
             loss = loss if loss is not None else instantiate(network["loss"])
         self.net = net
@@ -95,14 +95,10 @@ class MVSMambaModule(L.LightningModule):
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         """Re-apply weight-less network switches a checkpoint records (the SDM token layout)."""
-        from mvsmamba.checkpoints import restore_network_switches
-
         restore_network_switches(self.net, checkpoint)
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         """Every checkpoint records the network and the run that made it (see :attr:`record`)."""
-        from mvsmamba.checkpoints.records import RECORD_KEY
-
         if self.record:
             checkpoint[RECORD_KEY] = self.record
             checkpoint.setdefault("hyper_parameters", {})["network"] = self.record["network"]

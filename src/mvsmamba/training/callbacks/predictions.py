@@ -78,9 +78,8 @@ class PredictionWriter(Callback):
                                Camera(extrinsics[i], intrinsics[i], lo, (hi - lo) / 192, 192, hi),
                                images[i, :h, :w], ranking[i, :h, :w] if ranking is not None else None)
             if self.png:
-                # the pictures only: visualization (matplotlib) loads when they are asked for
-                from mvsmamba.visualization import depth_to_rgb, save_confidence_png
-                from mvsmamba.visualization.colormaps import save_png
+                from mvsmamba.visualization import depth_to_rgb, save_confidence_png  # matplotlib: for PNGs only
+                from mvsmamba.visualization.colormaps import save_png  # matplotlib: for PNGs only
 
                 unit = batch["depth_unit"][i] if "depth_unit" in batch else "mm"
                 save_png(paths["depth_png"], depth_to_rgb(view_depth, (lo, hi), label=f"depth ({unit})"))
