@@ -13,8 +13,12 @@ from pathlib import Path
 from typing import Any
 
 from mvsmamba.data.io import read_image, read_pfm
-from mvsmamba.fusion.scan import view_paths
+from mvsmamba.data.predictions import view_paths
+from mvsmamba.fusion.ply import read_ply
+from mvsmamba.photos.dataset import PhotosDataset
 from mvsmamba.utils.atomic import atomic_path
+from mvsmamba.visualization.colormaps import save_png
+from mvsmamba.visualization.photos import cloud_picture, contact_sheet
 
 __all__ = ["after_evaluation", "photo_index"]
 
@@ -25,8 +29,6 @@ SHEET_ROWS = 24
 
 
 def _photos_dataset(datamodule) -> Any:
-    from mvsmamba.photos.dataset import PhotosDataset
-
     dataset = getattr(datamodule, "datasets", {}).get("test")
     dataset = getattr(dataset, "dataset", dataset)  # the Subset of the views a rerun still had to write
     return dataset if isinstance(dataset, PhotosDataset) else None
@@ -54,10 +56,6 @@ def photo_index(dataset, scan_dir: Path, output_dir: Path) -> list[dict]:
 
 
 def _pictures(dataset, scan_dir: Path, ply: str | None, pictures: Path) -> dict[str, str]:
-    from mvsmamba.fusion.ply import read_ply
-    from mvsmamba.visualization.colormaps import save_png
-    from mvsmamba.visualization.photos import cloud_picture, contact_sheet
-
     scene, unit, out = dataset.scenes["."], dataset.depth_unit, {}
     written = [k for k in range(len(scene.names)) if view_paths(scan_dir, scene.view_id(k))["depth"].is_file()]
     if ply:
