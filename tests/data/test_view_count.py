@@ -82,7 +82,7 @@ def test_every_training_batch_has_one_number_of_views(compose_config, layout):
     assert views == [int(s) + 1 for s in sampler.source_counts(sampler.epoch)[::2]]
 
 
-def test_the_next_recipe_is_pretrain_synthetic_plus_the_view_draw_and_clear_cameras(compose_config):
+def test_the_second_recipe_continues_the_shipped_network_with_the_view_draw_and_clear_cameras(compose_config):
     from omegaconf import OmegaConf
 
     def flat(cfg, prefix=""):
@@ -94,9 +94,10 @@ def test_the_next_recipe_is_pretrain_synthetic_plus_the_view_draw_and_clear_came
     old, new = (flat(OmegaConf.to_container(compose_config("train", [f"experiment={name}"]), resolve=False))
                 for name in ("pretrain_synthetic", "pretrain_transfer_v2"))
     changed = {key for key in old.keys() | new.keys() if old.get(key) != new.get(key) and not key.startswith("hydra.")}
-    assert changed == {"task_name", "tags", "data.train_options.source_views.min", "data.train_options.source_views.max",
-                       "data.generator.camera_clearance", "trainer.max_epochs", "trainer.check_val_every_n_epoch",
-                       "model.scheduler.milestone_epochs"}
+    assert changed == {"task_name", "tags", "init_from", "data.train_options.source_views.min",
+                       "data.train_options.source_views.max", "data.generator.camera_clearance", "trainer.max_epochs",
+                       "model.optimizer.lr", "model.scheduler.milestone_epochs", "model.scheduler.warmup_iters"}
+    assert new["init_from"] == "pretrained" and new["model.optimizer.lr"] == 0.0005
     assert (new["data.train_options.source_views.min"], new["data.train_options.source_views.max"]) == (1, 4)
     assert new["data.generator.camera_clearance"] == 0.5 and new["data.n_views"] == 5
-    assert new["trainer.max_epochs"] * new["data.train_samples_per_epoch"] == 25_600
+    assert new["trainer.max_epochs"] * new["data.train_samples_per_epoch"] == 4_800
