@@ -142,6 +142,22 @@ class SDMModule(DirectionalMamba):
         return _image(merge(outputs, indices, hp * wp), hp, wp, feature)[:, :, :h, :w]
 
 
+def _dm_option(name: str) -> property:
+    """An option of the DM modules as an attribute of :class:`MambaAggregation`: read from the first DM module
+    (they are built alike), set on every one."""
+
+    def read(self):
+        modules = list(self.dm.values())
+        return getattr(modules[0], name) if modules else self._dm_options[name]
+
+    def write(self, value) -> None:
+        for module in self.dm.values():
+            setattr(module, name, value)
+        self._dm_options[name] = value
+
+    return property(read, write, doc=f"The DM modules' ``{name}`` (:class:`DMModule`).")
+
+
 class MambaAggregation(FeatureAggregation):
     """MVSMamba's aggregation: DM modules on encoder scales, one SDM module shared by the decoder scales.
 
@@ -164,8 +180,10 @@ class MambaAggregation(FeatureAggregation):
         common = dict(mlp=mlp, scan_backend=scan_backend)
         self.dm_scales = tuple(int(s) for s in dm_scales)
         self.sdm_scales = tuple(int(s) for s in sdm_scales)
-        self.scan, self.reference_first, self.dynamic = scan, bool(reference_first), bool(dynamic)
-        self.subgrid_table, self.overlap, self.scan_backend = subgrid_table, overlap, scan_backend
+        # the DM modules hold these; kept here too for a network without DM modules (dm_scales=())
+        self._dm_options = dict(scan=scan, reference_first=reference_first, dynamic=dynamic,
+                                subgrid_table=subgrid_table, overlap=overlap)
+        self.scan_backend = scan_backend
         valid = tuple(range(len(encoder_channels)))
         for name, scales in (("dm_scales", self.dm_scales), ("sdm_scales", self.sdm_scales)):
             bad = [s for s in scales if s not in valid]
@@ -179,6 +197,12 @@ class MambaAggregation(FeatureAggregation):
         })
         self.sdm = SDMModule(decoder_channels, token_layout=sdm_token_layout, **common) if self.sdm_scales else None
         self._sdm_token_layout = sdm_token_layout
+
+    scan = _dm_option("scan")
+    reference_first = _dm_option("reference_first")
+    dynamic = _dm_option("dynamic")
+    subgrid_table = _dm_option("subgrid_table")
+    overlap = _dm_option("overlap")
 
     @property
     def sdm_token_layout(self) -> str:
