@@ -1,0 +1,90 @@
+"""Which predicted views not to trust, and why, in one line each: for photographs without ground truth.
+
+A view is unreliable when few of its pixels are confident (the ranking confidence above the fusion's threshold).
+The line then says what the images show of the cause, from three measurements of the view that need no ground
+truth (:data:`CAUSES`): little texture in the reference image, little overlap with its sources (the share of its
+pixels, placed at their predicted depth, that the sources see), and depth piled at the ends of the depth range
+(the scene lies outside the range the cameras gave).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+#: below this share of confident pixels (0-1) a view is unreliable
+MIN_CONFIDENT_SHARE = 0.10
+#: the causes a line names: (figure, test on the figure, what the line says); figures are shares (0-1) or the
+#: reference image's median gradient (grey levels 0-1 per pixel)
+CAUSES = (
+    ("texture", lambda value: value < 0.004, "little texture (median gradient {value:.4f} of the grey range)"),
+    ("overlap", lambda value: value < 0.30, "its sources see only {percent:.0f} % of it"),
+    ("at_range_ends", lambda value: value > 0.30,
+     "{percent:.0f} % of its depth lies at the ends of the depth range: the scene may lie outside it"),
+)
+
+
+@dataclass
+class Reliability:
+    """A view's figures (:func:`view_figures`), whether it is reliable, and the causes its line names."""
+    figures: dict[str, float]
+    reliable: bool
+    causes: list[str] = field(default_factory=list)
+
+    def line(self, name: str) -> str:
+        """'view IMG_5: unreliable: 4 % of its pixels are confident; little texture (...)'."""
+        causes = "; ".join(self.causes) if self.causes else "no cause shows in the images"
+        return (f"view {name}: unreliable: {100 * self.figures['confident']:.0f} % of its pixels are confident; "
+                f"{causes}")
+
+
+def median_gradient(image: torch.Tensor) -> float:
+    """Median magnitude of the grey image's forward differences; ``image`` (H, W, 3) or (3, H, W) in [0, 1]."""
+    grey = (image.permute(2, 0, 1) if image.shape[-1] == 3 else image).float().mean(0)
+    dx, dy = grey[:, 1:] - grey[:, :-1], grey[1:, :] - grey[:-1, :]
+    return float(torch.sqrt(dx[:-1] ** 2 + dy[:, :-1] ** 2).median())
+
+
+def seen_by_sources(depth: torch.Tensor, intrinsic: torch.Tensor, extrinsic: torch.Tensor,
+                    sources: list[tuple[torch.Tensor, torch.Tensor, tuple[int, int]]]) -> float:
+    """The share (0-1) of the reference's pixels with depth that, placed at their depth, fall inside the image and
+    in front of at least one source; ``depth`` (H, W), ``intrinsic`` (3, 3), ``extrinsic`` world -> camera (4, 4),
+    ``sources`` [(K (3, 3), E (4, 4), (H, W))]."""
+    h, w = depth.shape
+    valid = depth > 0
+    if not sources or not bool(valid.any()):
+        return 0.0
+    v, u = torch.nonzero(valid, as_tuple=True)
+    pixels = torch.stack([u, v, torch.ones_like(u)]).double()
+    camera = torch.linalg.solve(intrinsic.double(), pixels) * depth[v, u].double()
+    world = torch.linalg.solve(extrinsic.double(), torch.cat([camera, torch.ones_like(camera[:1])]))
+    seen = torch.zeros(len(u), dtype=torch.bool)
+    for K, E, (sh, sw) in sources:
+        points = (E.double() @ world)[:3]
+        z = points[2]
+        xy = (K.double() @ points)[:2] / z.clamp(min=1e-12)
+        seen |= (z > 0) & (xy[0] >= -0.5) & (xy[0] <= sw - 0.5) & (xy[1] >= -0.5) & (xy[1] <= sh - 0.5)
+    return float(seen.double().mean())
+
+
+def view_figures(image: torch.Tensor, depth: torch.Tensor, confidence: torch.Tensor, threshold: float,
+                 depth_range: tuple[float, float], intrinsic: torch.Tensor, extrinsic: torch.Tensor,
+                 sources: list[tuple[torch.Tensor, torch.Tensor, tuple[int, int]]]) -> dict[str, float]:
+    """``confident``: share of pixels with confidence above ``threshold``; ``texture``: :func:`median_gradient`;
+    ``overlap``: :func:`seen_by_sources`; ``at_range_ends``: share of depths within 1 % of the range's width of
+    either end. ``depth`` and ``confidence`` (H, W) at the image's size, ``depth_range`` (near, far)."""
+    near, far = (float(v) for v in depth_range)
+    margin = 0.01 * (far - near)
+    valid = depth > 0
+    ends = ((depth <= near + margin) | (depth >= far - margin)) & valid
+    return {"confident": float((confidence > threshold).double().mean()),
+            "texture": median_gradient(image),
+            "overlap": seen_by_sources(depth, intrinsic, extrinsic, sources),
+            "at_range_ends": float(ends.double().sum() / valid.double().sum().clamp(min=1))}
+
+
+def judge(figures: dict[str, float], min_confident: float = MIN_CONFIDENT_SHARE) -> Reliability:
+    """Unreliable below ``min_confident`` confident pixels; the causes are those of :data:`CAUSES` that hold."""
+    causes = [text.format(value=figures[name], percent=100 * figures[name])
+              for name, test, text in CAUSES if test(figures[name])]
+    return Reliability(figures, figures["confident"] >= min_confident, causes)
