@@ -58,7 +58,7 @@ def test_a_stopped_run_is_quiet_and_counts_epochs_from_one(compose_config, tmp_p
 
 
 def test_a_full_disk_during_an_evaluation_is_one_line_naming_the_file(compose_config, monkeypatch):
-    from mvsmamba.training.callbacks import predictions
+    from mvsmamba.data import predictions  # the prediction folder's writer
     from mvsmamba.training.errors import run
     from mvsmamba.training.evaluate import evaluate
     from mvsmamba.utils.atomic import atomic_path

@@ -59,7 +59,7 @@ def config_tree(cfg: DictConfig) -> str:
     resolved = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
     scalars = {k: v for k, v in resolved.items() if not isinstance(v, dict)}
     groups = {k: v for k, v in resolved.items() if isinstance(v, dict)}
-    for name, value in (("run", scalars), *groups.items()):  # the top-level values first, then each group
+    for name, value in ([("run", scalars)] if scalars else []) + list(groups.items()):  # top-level values first
         text = OmegaConf.to_yaml(OmegaConf.create(value)).rstrip()
         tree.add(name).add(Syntax(text, "yaml", theme="ansi_dark", background_color="default"))
     console = Console(width=120, force_terminal=False, color_system=None)
