@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mvsmamba.checkpoints import CheckpointError, load_checkpoint_weights, load_network, read_checkpoint
-from mvsmamba.checkpoints.__main__ import main as checkpoints_command
+from mvsmamba.tools.checkpoints import main as checkpoints_command
 from mvsmamba.checkpoints.digest import DIGEST_KEY, content_sha256, stamp
 from mvsmamba.training.evaluate import evaluate
 from mvsmamba.training.fit import train

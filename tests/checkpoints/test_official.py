@@ -21,7 +21,7 @@ from mvsmamba.checkpoints import (
     load_official,
     to_official,
 )
-from mvsmamba.checkpoints.__main__ import main
+from mvsmamba.tools.checkpoints import main
 from mvsmamba.training.module import MVSMambaModule
 from mvsmamba.training.schedulers import warmup_multistep
 

@@ -12,12 +12,12 @@ from mvsmamba.evaluation.dtu import (
     evaluate_scan,
     evaluate_scans,
     load_ground_truth,
-    main,
     scan_number,
 )
 from mvsmamba.evaluation.pointcloud import greedy_downsample
 from mvsmamba.fusion.ply import write_ply, write_sidecar
 from mvsmamba.synthetic.dtu_eval_gt import write_dtu_eval_ground_truth
+from mvsmamba.tools.dtu import main
 
 
 def grid(step=0.5, size=20.0, z=0.0):

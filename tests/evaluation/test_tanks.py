@@ -9,7 +9,8 @@ import pytest
 from helpers.tanks_scenes import CASES, box_grid, rotation, write_case, write_log, write_scene
 
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.evaluation.tanks import TAU, evaluate_scene, main, read_alignment, read_crop
+from mvsmamba.evaluation.tanks import TAU, evaluate_scene, read_alignment, read_crop
+from mvsmamba.tools.tanks import SCENES, main
 from mvsmamba.evaluation.trajectory import align_trajectory, read_log, read_mapping
 from mvsmamba.fusion.ply import read_ply, write_ply
 
@@ -134,6 +135,10 @@ def scene(tmp_path, gt):
 def test_cli(scene, capsys):
     main([str(a) for a in scene])
     assert "F-score 100.00 %" in capsys.readouterr().out
+
+
+def test_the_cli_names_the_scenes_with_a_tau():
+    assert SCENES == tuple(TAU)  # mvsmamba-tanks --help lists them without importing SciPy
 
 
 def test_bad_clouds_and_tau_are_one_line(tmp_path, scene, gt):

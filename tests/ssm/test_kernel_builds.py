@@ -169,9 +169,9 @@ def test_a_read_only_cache_falls_back_to_the_temporary_folder(tmp_path):
 
 def test_the_command_line_helps_without_building_and_runs_without_warnings(tmp_path):
     env = clean_env(tmp_path)
-    helped = python(["-W", "error", "-m", "mvsmamba.ssm.cpu_kernel", "--help"], env)
-    assert helped.returncode == 0 and "usage: python -m mvsmamba.ssm.cpu_kernel" in helped.stdout
+    helped = python(["-W", "error", "-m", "mvsmamba.tools.build_cpu_kernel", "--help"], env)
+    assert helped.returncode == 0 and "usage: mvsmamba-build-cpu-kernel" in helped.stdout
     assert not (tmp_path / "cache").exists()
-    where = python(["-W", "error", "-m", "mvsmamba.ssm.cpu_kernel", "--where"], env)
+    where = python(["-W", "error", "-m", "mvsmamba.tools.build_cpu_kernel", "--where"], env)
     assert where.returncode == 0 and where.stderr == "", where.stderr
     assert Path(where.stdout.strip()).parent == tmp_path / "cache"

@@ -217,7 +217,7 @@ def test_opcheck_the_operators_slow():
 def test_every_program_compiles_for_an_h100_without_spills():
     # no GPU needed: Triton compiles for the architecture and its bundled ptxas reports registers and spills
     env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
-    done = subprocess.run([sys.executable, "-m", "mvsmamba.ssm.triton_kernel", "--arch", "90"], capture_output=True,
+    done = subprocess.run([sys.executable, "-m", "mvsmamba.tools.compile_triton", "--arch", "90"], capture_output=True,
                           text=True, env=env, timeout=600)
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()

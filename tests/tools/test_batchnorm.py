@@ -8,7 +8,7 @@ import torch
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.losses import DepthCrossEntropyLoss
 from mvsmamba.tools.batchnorm import batch_statistics, batchnorm_group, compare_statistics, main
-from mvsmamba.tools.profile import synthetic_batch
+from mvsmamba.tools.profiling import synthetic_batch
 from mvsmamba.training.fit import train
 
 

@@ -1,7 +1,7 @@
 """The speed benchmark and the efficiency profile: quick smoke runs at a tiny size, and the full benchmark (slow)."""
 import pytest
 
-from mvsmamba.tools import bench, profile
+from mvsmamba.tools import bench, profile, profiling, timing
 
 # --system-allocator: keeping freed memory is process-wide, and these run inside the test process
 TINY = ["--height", "64", "--width", "64", "--views", "2", "--repeats", "1", "--warmup", "0", "--system-allocator",
@@ -31,7 +31,7 @@ def test_bench_prints_and_returns_the_ratios(capsys):
 
 
 def test_bench_scan_shapes_follow_the_modules():
-    shapes = bench.scan_shapes(512, 640, 5)
+    shapes = timing.scan_shapes(512, 640, 5)
     assert shapes["dm_per_source"] == (1, 512, 2 * 32 * 40, 4)  # pair of 1/8 features, sub-grid of a quarter
     assert shapes["sdm_all_views"] == (5, 512, 64 * 80, 4)
 
@@ -47,11 +47,11 @@ def test_profile_reports_parameters_memory_and_time(capsys):
 def test_every_variant_builds_as_training_composes_it():
     # variants that extend another through a defaults list (the concatenation ablations) get its settings: the
     # configs are composed by Hydra, not read as plain YAML
-    counts = {path.stem: sum(p.numel() for p in profile.build_net(path.stem).parameters())
-              for path in sorted(profile.AGGREGATION_CONFIGS.glob("*.yaml"))}
+    counts = {path.stem: sum(p.numel() for p in profiling.build_net(path.stem).parameters())
+              for path in sorted(profiling.AGGREGATION_CONFIGS.glob("*.yaml"))}
     assert len(counts) >= 20
     assert counts["dm_sdm"] == counts["concat_reference_static"] == 1_310_652 and counts["none"] == 983_228
-    dm = profile.build_net("concat_reference_static").feature.aggregation.dm["0"]
+    dm = profiling.build_net("concat_reference_static").feature.aggregation.dm["0"]
     assert dm.dynamic is False and dm.reference_first is True
 
 
@@ -71,35 +71,35 @@ def test_autocast_steps_run_the_mixers_in_half_precision_and_stay_finite(monkeyp
 
     scan = mamba.selective_scan
     monkeypatch.setattr(mamba, "selective_scan", spy)
-    batch = profile.synthetic_batch(1, 2, 64, 64)
+    batch = profiling.synthetic_batch(1, 2, 64, 64)
     # three steps each: fp16's loss scale skips its first two (inf gradients at the initial scale), as Lightning's does
     for precision, dtype, steps in (("bf16", torch.bfloat16, 3), ("fp16", torch.float16, 3)):
         torch.manual_seed(0)
-        net = profile.build_net("dm_sdm")
+        net = profiling.build_net("dm_sdm")
         seen.clear()
         before = [p.detach().clone() for p in net.parameters()]
-        train = profile.training_step(net, batch, precision)
+        train = profiling.training_step(net, batch, precision)
         losses = [train() for _ in range(steps)]
         assert all(torch.isfinite(loss) for loss in losses), (precision, losses)
         assert all(torch.isfinite(p).all() for p in net.parameters())
         assert any(not torch.equal(a, b) for a, b in zip(before, net.parameters()))  # Adam moved them
-        depth = profile.inference_step(net, batch, precision)()
+        depth = profiling.inference_step(net, batch, precision)()
         assert torch.isfinite(depth).all() and depth.shape == (1, 64, 64)
         assert seen and set(seen) == {dtype}, (precision, seen)
     with pytest.raises(ValueError, match="bf16"):
-        profile.inference_step(net, batch, "fp8")()
+        profiling.inference_step(net, batch, "fp8")()
 
 
 def test_overrides_reach_the_network_as_on_the_training_command_line():
-    mixers = [m for m in profile.build_net("dm_sdm", ["aggregation.scan_backend=chunked"]).modules()
+    mixers = [m for m in profiling.build_net("dm_sdm", ["aggregation.scan_backend=chunked"]).modules()
               if type(m).__name__ == "Mamba"]
     assert mixers and {m.scan_backend for m in mixers} == {"chunked"}
-    assert {m.scan_backend for m in profile.build_net("dm_sdm").modules() if type(m).__name__ == "Mamba"} == {"auto"}
+    assert {m.scan_backend for m in profiling.build_net("dm_sdm").modules() if type(m).__name__ == "Mamba"} == {"auto"}
 
 
 def test_profile_lists_the_configs_on_a_bad_name():
     with pytest.raises(ValueError, match="dm_sdm"):
-        profile.build_net("no_such_variant")
+        profiling.build_net("no_such_variant")
 
 
 @pytest.mark.slow
@@ -114,3 +114,7 @@ def test_full_benchmark_meets_the_targets():
     for shape in ("dm_per_source", "sdm_all_views"):
         assert result["scan"][shape]["speedup_over_loop"] >= 20
         assert result["scan"][shape]["over_bandwidth_estimate"] <= 3
+
+
+def test_the_front_doors_name_the_precisions_and_modes_the_measurements_know():
+    assert profile.PRECISIONS == tuple(profiling.AUTOCAST) and set(profile.ENTRY_POINTS) == set(profiling.MODES)

@@ -1,24 +1,22 @@
 """Every command-line tool: its help names the command users type, documents every option with its default, takes
 Hydra overrides the same way (--override KEY=VALUE), and --help never does the tool's work."""
 import argparse
+import importlib
 import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 
-from mvsmamba.checkpoints import __main__ as checkpoints_cli
 from mvsmamba.ssm import cpu_kernel
-from mvsmamba.ssm.cpu_kernel import __main__ as kernel_cli
-from mvsmamba.tools import batchnorm, bench, export_pretrained, fuse, profile, report, soak
+from mvsmamba.tools import bench, memory_soak, soak
 
-TOOLS = {"python -m mvsmamba.tools.bench": bench.main, "python -m mvsmamba.tools.profile": profile.main,
-         "python -m mvsmamba.tools.soak": soak.main, "python -m mvsmamba.tools.report": report.main,
-         "python -m mvsmamba.tools.fuse": fuse.main, "python -m mvsmamba.ssm.cpu_kernel": kernel_cli.main,
-         "python -m mvsmamba.checkpoints": checkpoints_cli.main,
-         "python -m mvsmamba.tools.export_pretrained": export_pretrained.main,
-         "python -m mvsmamba.tools.batchnorm": batchnorm.main}
+#: console script -> the main(argv) of its module (train and eval: the tests below)
+TOOLS = {name: importlib.import_module(target.partition(":")[0]).main
+         for name, target in tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())
+         ["project"]["scripts"].items() if name not in ("mvsmamba-train", "mvsmamba-eval")}
 
 
 def help_text(main, capsys) -> str:
@@ -63,8 +61,7 @@ def test_help_names_the_command_and_explains_every_option(command, capsys, monke
             assert shows_default, f"{command} {name} does not show its default {action.default!r}"
 
 
-@pytest.mark.parametrize("command", ["python -m mvsmamba.tools.bench", "python -m mvsmamba.tools.profile",
-                                     "python -m mvsmamba.tools.soak"])
+@pytest.mark.parametrize("command", ["mvsmamba-bench", "mvsmamba-profile", "mvsmamba-soak"])
 def test_every_tool_that_composes_a_config_takes_override(command, capsys):
     text = help_text(TOOLS[command], capsys)
     assert "--override KEY=VALUE" in text and "repeatable" in text
@@ -78,7 +75,7 @@ def test_defaults_are_shown(capsys):
 
 def test_soak_takes_overrides_as_options(monkeypatch):
     seen = {}
-    monkeypatch.setattr(soak, "soak", lambda steps, every, overrides: seen.update(
+    monkeypatch.setattr(memory_soak, "soak", lambda steps, every, overrides: seen.update(
         steps=steps, overrides=overrides) or {"samples": []})
     soak.main(["--steps", "3", "--override", "aggregation=none", "--override", "data.batch_size=1"])
     assert seen == {"steps": 3, "overrides": ["aggregation=none", "data.batch_size=1"]}

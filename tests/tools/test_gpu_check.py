@@ -7,7 +7,7 @@ import sys
 import pytest
 import torch
 
-from mvsmamba.tools import gpu_check
+from mvsmamba.tools import device_checks, gpu_check
 
 
 def numbers(tree, path=""):
@@ -65,12 +65,12 @@ def test_every_backend_is_timed_on_a_scan_shape_of_the_network_and_agrees(report
 
 
 def test_a_step_past_the_time_budget_is_skipped_and_says_so(monkeypatch):
-    monkeypatch.setattr(gpu_check, "build_net", lambda name: torch.nn.Identity())
-    report = gpu_check.run_check(tiny=True, pytest_gpu=False, budget_s=-1.0)
+    monkeypatch.setattr(device_checks, "build_net", lambda name: torch.nn.Identity())
+    report = device_checks.run_check(tiny=True, pytest_gpu=False, budget_s=-1.0)
     for step in ("table1", "scan_backends", "training_step", "bf16_agreement", "pytest_gpu"):
         assert report[step] == {"status": "skipped (the time budget of -1 s was spent)"}
 
 
 def test_without_pytest_the_gpu_tests_are_recorded_as_not_run(monkeypatch):
     monkeypatch.setitem(sys.modules, "pytest", None)  # `import pytest` raises ImportError
-    assert gpu_check.check_pytest_gpu(True) == {"status": "not run (pytest is not installed)"}
+    assert device_checks.check_pytest_gpu(True) == {"status": "not run (pytest is not installed)"}

@@ -1,7 +1,7 @@
 """The soak command: memory sampled over a training run; flat after warm-up (the 2,000-step soak is marked slow)."""
 import pytest
 
-from mvsmamba.tools.soak import soak, summarise
+from mvsmamba.tools.memory_soak import soak, summarise
 
 
 def test_summary_measures_growth_and_slope_after_warmup():

@@ -17,7 +17,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     parser.add_argument("--dataset-dir", required=True, help='the official "SampleSet/MVS Data" folder')
     parser.add_argument("--scans", nargs="+", required=True, help="scan numbers or names (1 4 9 or scan1 ...)")
     parser.add_argument("--output", default=None, help="CSV path (default: PRED_DIR/dtu_eval.csv)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random downsampling order")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random downsampling order (default 0)")
     args = parser.parse_args(argv)
     from mvsmamba.evaluation.dtu import _markdown, evaluate_scans  # start-up time: --help runs without SciPy, torch
 
