@@ -95,7 +95,7 @@ def check_resumable(path: str | Path, net: nn.Module, network: Mapping[str, dict
     kind, description = checkpoint_kind(checkpoint)
     what = "ckpt_path" if needs_training_state else "init_from"
     if kind != "native":
-        hint = (" (the authors' release: convert it with python -m mvsmamba.checkpoints convert)"
+        hint = (" (the authors' release: convert it with mvsmamba-checkpoints convert)"
                 if kind == "official" else "")
         raise CheckpointError(f"{what}={path} cannot be used: it is {description}{hint}")
     recorded = network_of(checkpoint)

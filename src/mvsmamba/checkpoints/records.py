@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 from typing import Any, Mapping, Sequence
 
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mvsmamba.checkpoints.files import CheckpointError
@@ -33,8 +33,6 @@ RECORD_KEY = "mvsmamba"
 FORMAT_VERSION = 2
 #: the parts of a network record, and where each lives in a composed train/eval config
 PARTS = {"aggregation": "aggregation", "loss": "loss", "net": "model.net"}
-#: keys of a network part that may differ from the record: the same computation, another implementation
-INTERCHANGEABLE = {"aggregation": ("scan_backend",), "loss": (), "net": ()}
 #: the top-level choices a record keeps, for messages
 CHOICES = ("aggregation", "loss", "data", "model")
 
@@ -120,8 +118,32 @@ def build_network(network: Mapping[str, dict], scan_backend: str | None = None):
     return instantiate({**network["net"], "aggregation": aggregation})
 
 
+def interchangeable(part: str, node: Mapping[str, Any]) -> tuple[str, ...]:
+    """The keys of a network part that may differ from the record (the same computation, another implementation:
+    the scan backend): what the aggregation class declares (``INTERCHANGEABLE_OPTIONS``); none for the others."""
+    target = node.get("_target_") if part == "aggregation" and isinstance(node, Mapping) else None
+    if not isinstance(target, str):
+        return ()
+    try:
+        return tuple(getattr(get_class(target), "INTERCHANGEABLE_OPTIONS", ()))
+    except Exception:  # noqa: BLE001 - a class that no longer exists: nothing is interchangeable
+        return ()
+
+
 def _without(node: Mapping[str, Any], part: str) -> dict:
-    return {k: v for k, v in node.items() if k not in INTERCHANGEABLE[part]}
+    return {k: v for k, v in node.items() if k not in interchangeable(part, node)}
+
+
+def fusion_threshold(record: Mapping[str, Any] | None, n_views: int) -> tuple[float, int] | None:
+    """The ranking-confidence threshold the checkpoint's record holds for fusing maps of ``n_views`` views, and
+    the view count it was calibrated at (the largest at most ``n_views``, else the smallest), or None where the
+    record holds none (``record["fusion"]["thresholds"]``, written by ``mvsmamba-fusion-thresholds``)."""
+    thresholds = ((record or {}).get("fusion") or {}).get("thresholds") or {}
+    counts = sorted(int(v) for v in thresholds)
+    if not counts:
+        return None
+    views = max((v for v in counts if v <= int(n_views)), default=counts[0])
+    return float(thresholds[str(views)]), views
 
 
 def override_key(override: str) -> str | None:
@@ -161,7 +183,7 @@ def contradictions(cfg: DictConfig, network: Mapping[str, dict], overrides: Sequ
         if located is None:
             continue
         part, inner = located
-        if inner.split(".")[0] in INTERCHANGEABLE[part]:
+        if inner.split(".")[0] in interchangeable(part, composed[part]):
             continue
         ours, theirs = _lookup(composed[part], inner), _lookup(network[part], inner)
         if inner == "" or isinstance(ours, Mapping):
@@ -187,7 +209,7 @@ def apply_to_config(cfg: DictConfig, network: Mapping[str, dict], overrides: Seq
     composed = network_config(cfg)
     with open_dict(cfg):
         for part, where in PARTS.items():
-            kept = {k: composed[part][k] for k in INTERCHANGEABLE[part] if k in composed[part]}
+            kept = {k: composed[part][k] for k in interchangeable(part, network[part]) if k in composed[part]}
             value = {**network[part], **kept}
             if part == "net":
                 for key, item in value.items():

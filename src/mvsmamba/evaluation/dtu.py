@@ -9,12 +9,11 @@ predicted points inside the observation mask (cell round((p - BB_min) / Res)) to
 mean distance from the stl points above the plane to the predicted points inside BB_min - 60 ... BB_max + 120;
 distances >= 20 mm are discarded on both sides; overall = (acc + comp) / 2.
 
-CLI: ``python -m mvsmamba.evaluation.dtu --pred-dir out/ --dataset-dir "SampleSet/MVS Data" --scans 1 4 9``
+Command line: ``mvsmamba-dtu --pred-dir out/ --dataset-dir "SampleSet/MVS Data" --scans 1 4 9`` (:mod:`mvsmamba.tools.dtu`)
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import time
 from collections.abc import Sequence
@@ -174,7 +173,7 @@ def _fusion_label(fusion: dict | None) -> str:
     return " ".join(f"{k}={v}" for k, v in ordered.items() if v is not None)
 
 
-def _markdown(rows: list[dict]) -> str:
+def markdown_table(rows: list[dict]) -> str:
     lines = ["| scan | acc (mm) | comp (mm) | overall (mm) | points | fusion |", "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['scan']} | {r['acc']:.4f} | {r['comp']:.4f} | {r['overall']:.4f} | {r['points']} | "
@@ -205,24 +204,5 @@ def evaluate_scans(pred: PathLike, dataset_dir: PathLike, scans: Sequence[int | 
         writer = csv.DictWriter(f, fieldnames=["scan", "acc", "comp", "overall", "points", "seconds", "fusion", "ply"])
         writer.writeheader()
         writer.writerows(rows)
-    output.with_suffix(".md").write_text(_markdown(rows))
+    output.with_suffix(".md").write_text(markdown_table(rows))
     return rows
-
-
-def main(argv: Sequence[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(prog="python -m mvsmamba.evaluation.dtu",
-                                     description="DTU point-cloud evaluation (official protocol, mm)")
-    parser.add_argument("--pred-dir", required=True,
-                        help="folder of predictions (mvsnet001_l3.ply, scan1.ply, ...) or a pattern with {scan}")
-    parser.add_argument("--dataset-dir", required=True, help='the official "SampleSet/MVS Data" folder')
-    parser.add_argument("--scans", nargs="+", required=True, help="scan numbers or names (1 4 9 or scan1 ...)")
-    parser.add_argument("--output", default=None, help="CSV path (default: PRED_DIR/dtu_eval.csv)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random downsampling order")
-    args = parser.parse_args(argv)
-    rows = evaluate_scans(args.pred_dir, args.dataset_dir, args.scans, args.output, args.seed)
-    print(_markdown(rows), end="")
-    return rows
-
-
-if __name__ == "__main__":
-    main()

@@ -19,10 +19,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     parser.add_argument("--output", default=None, help="CSV path (default: PRED_DIR/dtu_eval.csv)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random downsampling order (default 0)")
     args = parser.parse_args(argv)
-    from mvsmamba.evaluation.dtu import _markdown, evaluate_scans  # start-up time: --help runs without SciPy, torch
+    from mvsmamba.evaluation.dtu import markdown_table, evaluate_scans  # start-up time: --help runs without SciPy, torch
 
     rows = evaluate_scans(args.pred_dir, args.dataset_dir, args.scans, args.output, args.seed)
-    print(_markdown(rows), end="")
+    print(markdown_table(rows), end="")
     return rows
 
 

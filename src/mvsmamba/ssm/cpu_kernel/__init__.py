@@ -3,7 +3,7 @@
 
 The sources have a plain C interface (no torch headers), so ``g++`` compiles them in a few seconds. The library is
 cached in :func:`cache_dir` under a name keyed by the sources, the flags and the CPU (not by where the compiler is:
-a library built ahead with ``python -m mvsmamba.ssm.cpu_kernel`` loads on a machine without one). Beside it, a
+a library built ahead with ``mvsmamba-build-cpu-kernel`` loads on a machine without one). Beside it, a
 record of its size and SHA-256 written at build time: a library whose bytes do not match its record is never loaded
 (a truncated file would kill the process with SIGBUS) but rebuilt. Without a usable kernel the callers fall back to
 pure PyTorch, several times slower; that is warned about once per process (:class:`KernelUnavailableWarning`),
@@ -192,7 +192,7 @@ def build(force: bool = False) -> Path:
 def _fix_for(reason: str) -> str:
     if "no C++ compiler" in reason:
         return ("install g++ (or set CXX), or build it ahead on a machine like this one with "
-                "`python -m mvsmamba.ssm.cpu_kernel` and copy the cache folder")
+                "`mvsmamba-build-cpu-kernel` and copy the cache folder")
     if "compiling" in reason:
         return "see the compiler's message; MVSMAMBA_KERNEL_FLAGS adds flags (e.g. -mno-avx512f)"
     return f"check {cache_dir()} (MVSMAMBA_KERNEL_CACHE chooses another folder)"

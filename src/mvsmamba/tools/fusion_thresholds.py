@@ -1,0 +1,119 @@
+"""The ranking-confidence thresholds that suit a checkpoint for photo fusion, one per number of views, written into
+the checkpoint's record so that they travel with it: ``python -m mvsmamba.tools.fusion_thresholds CKPT --write``.
+
+The ranking confidence (:func:`mvsmamba.models.confidence.ranking_confidence`) is lower with fewer views, so one
+threshold cannot serve a stereo pair and a multi-view set. The threshold at :data:`REFERENCE_VIEWS` views is the
+chosen one (:data:`REFERENCE_THRESHOLD`, docs/confidence.md); at V views it is the confidence quantile that keeps
+the share of pixels the reference keeps at its views, measured per checkpoint on the held-out *validation* scenes
+of data=synthetic_transfer (never the test scenes, never real calibrated photographs). Fusion configs whose
+``confidence_threshold`` is ``checkpoint`` read them (``fusion=colmap``, ``photos``, ``synthetic_transfer``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+#: the views and threshold the others are matched to: chosen on photographed scenes at 5 views (docs/confidence.md)
+REFERENCE_VIEWS = 5
+REFERENCE_THRESHOLD = 0.5
+#: the held-out validation scenes of data=synthetic_transfer (the test scenes are heldout_0012-0035)
+VALIDATION_SCENES = tuple(f"heldout_{i:04d}" for i in range(12))
+
+
+def ranking_values(net, batches: Iterable[tuple[str, Mapping[str, Any]]]):
+    """The ranking confidence of every valid pixel (1-D float64 tensor) over ``batches`` ((scene, batch) pairs)."""
+    import torch
+
+    from mvsmamba.models.confidence import CONFIDENCES
+
+    values = []
+    for _, batch in batches:
+        with torch.no_grad():
+            outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
+        values.append(CONFIDENCES["ranking"](outputs)[batch["mask"]["stage4"] > 0.5].double())
+    return torch.cat(values)
+
+
+def calibrate(values_by_views: Mapping[int, Any], reference_views: int = REFERENCE_VIEWS,
+              reference_threshold: float = REFERENCE_THRESHOLD) -> dict[str, Any]:
+    """{"thresholds": {"V": t}, "kept": share (0-1)}: per view count V the threshold above which the share of pixels
+    lies that ``reference_threshold`` keeps at ``reference_views``; ``values_by_views`` {V: 1-D tensor}."""
+    import torch
+
+    kept = float((values_by_views[reference_views] > reference_threshold).double().mean())
+    thresholds = {str(reference_views): reference_threshold}
+    for views, values in sorted(values_by_views.items()):
+        if views != reference_views:
+            thresholds[str(views)] = round(float(torch.quantile(values.float(), 1.0 - kept)), 4)
+    return {"thresholds": dict(sorted(thresholds.items(), key=lambda item: int(item[0]))), "kept": round(kept, 4)}
+
+
+def write_into(path: Path, fusion: Mapping[str, Any]) -> None:
+    """Put ``fusion`` into the native checkpoint's record (``record["fusion"]``), its content digest renewed, the
+    file replaced atomically."""
+    import torch
+
+    from mvsmamba.checkpoints import RECORD_KEY, CheckpointError, read_checkpoint
+    from mvsmamba.checkpoints.digest import stamp
+
+    checkpoint = read_checkpoint(path, allow_pickle=True)
+    if not isinstance(checkpoint.get(RECORD_KEY), dict):
+        raise CheckpointError(f"{path}: not a native checkpoint with a record")
+    checkpoint[RECORD_KEY]["fusion"] = dict(fusion)
+    tmp = Path(f"{path}.tmp")
+    torch.save(stamp(checkpoint), tmp)
+    tmp.replace(path)
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(prog="mvsmamba-fusion-thresholds", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("checkpoint", type=Path, help="a native checkpoint (a run's last.ckpt)")
+    parser.add_argument("--views", type=int, nargs="+", default=[2, 3, 4, 5], help="view counts to calibrate")
+    parser.add_argument("--scenes", type=int, default=len(VALIDATION_SCENES), help="the first N validation scenes")
+    parser.add_argument("--camera-clearance", type=float, default=None,
+                        help="the generator's camera_clearance; None: the one the checkpoint's data options record")
+    parser.add_argument("--data-dir", type=Path, default=Path("data/synthetic_transfer"),
+                        help="where data=synthetic_transfer keeps its scenes (generated there when missing)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--write", action="store_true", help="write the thresholds into the checkpoint's record")
+    args = parser.parse_args(argv)
+    if REFERENCE_VIEWS not in args.views:
+        parser.error(f"--views must include the reference, {REFERENCE_VIEWS}")
+
+    # below the parsing: --help stays free of torch (start-up time)
+    import torch
+
+    from mvsmamba.checkpoints import RECORD_KEY, load_network, read_checkpoint
+    from mvsmamba.checkpoints.records import recorded_data
+    from mvsmamba.tools.confidence import heldout_batches
+
+    torch.set_num_threads(args.threads)
+    record = read_checkpoint(args.checkpoint, allow_pickle=True).get(RECORD_KEY) or {}
+    clearance = args.camera_clearance
+    if clearance is None:
+        clearance = float(((recorded_data(record)[1].get("generator") or {}).get("camera_clearance")) or 0.0)
+    net = load_network(args.checkpoint).eval()
+    scenes = VALIDATION_SCENES[:args.scenes]
+    values = {v: ranking_values(net, heldout_batches(args.data_dir, scenes, v, camera_clearance=clearance))
+              for v in args.views}
+    fusion = {"confidence": "ranking", **calibrate(values),
+              "calibration": {"scenes": f"{scenes[0]}..{scenes[-1]}", "camera_clearance": clearance,
+                              "reference": {"views": REFERENCE_VIEWS, "threshold": REFERENCE_THRESHOLD},
+                              "medians": {str(v): round(float(values[v].median()), 4) for v in sorted(values)}}}
+    print(json.dumps(fusion, indent=1))
+    if args.write:
+        write_into(args.checkpoint, fusion)
+        print(f"written into {args.checkpoint}'s record")
+    return fusion
+
+
+def cli() -> int:
+    main()
+    return 0
+
+
+if __name__ == "__main__":
+    main()
