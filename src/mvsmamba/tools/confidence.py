@@ -16,15 +16,16 @@ TEST_SCENES = tuple(f"heldout_{i:04d}" for i in range(12, 36))
 IMAGE_SIZES = ((128, 192), (192, 128), (128, 256), (128, 128))
 
 
-def heldout_batches(parent: Path, scenes: Sequence[str], n_views: int = 5):
+def heldout_batches(parent: Path, scenes: Sequence[str], n_views: int = 5, camera_clearance: float = 0.0):
     """Yield (scene, batch of one sample) for every reference view of ``scenes`` (generated under ``parent`` as
-    data=synthetic_transfer does, reused when there)."""
+    data=synthetic_transfer does, reused when there; ``camera_clearance`` the generator's: 0, the version-1
+    scenes)."""
     from torch.utils.data import default_collate
 
     from mvsmamba.data.blendedmvs import BlendedMVSDataset
     from mvsmamba.synthetic.transfer import SyntheticTransfer
 
-    folder = SyntheticTransfer(IMAGE_SIZES)(parent, list(scenes))
+    folder = SyntheticTransfer(IMAGE_SIZES, camera_clearance=camera_clearance)(parent, list(scenes))
     dataset = BlendedMVSDataset(folder, list(scenes), split="test", n_views=n_views, image_size="per_scene")
     for index in range(len(dataset)):
         sample = dataset[index]
