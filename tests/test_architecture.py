@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "mvsmamba"
 #: room -> the rooms and frameworks it may import ("*": anything); frameworks in <angle brackets>
 ALLOWED = {
     "ssm": set(),
-    "models": {"ssm"},
+    "models": {"ssm", "utils"},
     "metrics": set(),
     "utils": {"<omegaconf>"},
     "runs": {"ssm", "utils", "<hydra>", "<omegaconf>", "<lightning>"},

@@ -84,7 +84,7 @@ def test_soak_takes_overrides_as_options(monkeypatch):
 
 
 #: --help composes the config and prints it; what runs the task (torch, Lightning: 8 s of imports) is not needed
-HELP_FREE_OF = ("torch", "lightning", "mvsmamba.training.tasks")
+HELP_FREE_OF = ("torch", "lightning", "mvsmamba.training.fit", "mvsmamba.training.evaluate")
 
 
 @pytest.mark.parametrize("script", ["train", "eval"])

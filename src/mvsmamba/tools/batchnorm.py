@@ -133,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with initialize_config_dir(config_dir=str(AGGREGATION_CONFIGS.parent), version_base="1.3"):
         config = compose(config_name="train", overrides=args.override, return_hydra_config=True)
+    # start-up time: the command's --help loads none of this
     from hydra.core.hydra_config import HydraConfig
 
     HydraConfig().set_config(config)

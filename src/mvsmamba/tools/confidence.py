@@ -20,6 +20,7 @@ def heldout_batches(parent: Path, scenes: Sequence[str], n_views: int = 5, camer
     """Yield (scene, batch of one sample) for every reference view of ``scenes`` (generated under ``parent`` as
     data=synthetic_transfer does, reused when there; ``camera_clearance`` the generator's: 0, the version-1
     scenes)."""
+    # start-up time: the command's --help loads none of this
     from torch.utils.data import default_collate
 
     from mvsmamba.data.blendedmvs import BlendedMVSDataset
@@ -36,6 +37,7 @@ def measure(net, batches, names: Sequence[str], thresholds: Sequence[float] = ()
     """Per confidence name: the pooled sparsification figures (:class:`SparsificationMetric`), and per threshold
     the share of valid pixels whose confidence exceeds it (``kept``, %) and of those the share within 1 % of depth
     (``within_1pct``, %)."""
+    # start-up time: the command's --help loads none of this
     import torch
 
     from mvsmamba.metrics.sparsification import SparsificationMetric, relative_error
@@ -74,6 +76,7 @@ def fusion_figures(fusion, views: Mapping[int, Any], pairs: Sequence[tuple[int, 
     depth sets the distance), ``coverage`` (%) the share of the surface with a fused point within it; ``points``.
     ``views`` {id: FusionView}, ``pairs`` [(reference, [sources])], ``depths_gt`` {id: (H, W) tensor, 0 =
     unknown}."""
+    # start-up time: the command's --help loads none of this
     import numpy as np
     import torch
     from scipy.spatial import cKDTree
@@ -127,10 +130,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     names = args.confidences or list(CONFIDENCES)
     torch.set_num_threads(args.threads)
     if args.checkpoint == "pretrained":
+        # start-up time: the command's --help loads none of this
         from mvsmamba.pretrained import load
 
         net = load(check=False)
     else:
+        # start-up time: the command's --help loads none of this
         from mvsmamba.checkpoints import load_network
 
         net = load_network(args.checkpoint).eval()

@@ -203,6 +203,7 @@ def check_scan_backends(device: torch.device, settings: dict, nets: dict, tiny: 
 
 
 def check_training_step(device: torch.device, settings: dict, nets: dict) -> dict[str, Any]:
+    # only this check needs it: the device check runs where Lightning, OpenCV and SciPy are absent
     from mvsmamba.models.losses import DepthCrossEntropyLoss
 
     height, width, views, batch_size = settings["train"]
@@ -230,6 +231,7 @@ def check_training_step(device: torch.device, settings: dict, nets: dict) -> dic
 def check_bf16(device: torch.device, settings: dict) -> dict[str, Any]:
     """The shipped pretrained network (trained weights: an untrained one's depth is noise under any precision) on
     the textured plane at the Table 1 setting, under bf16 autocast against float32."""
+    # only this check needs it: the device check runs where Lightning, OpenCV and SciPy are absent
     from mvsmamba.pretrained import load
 
     height, width, views = settings["table1"]
@@ -275,6 +277,7 @@ def device_record(device: torch.device) -> dict[str, Any]:
     record = {"type": device.type, "torch": torch.__version__, "python": platform.python_version(),
               "cuda": torch.version.cuda, "triton": None, "triton_interpreted": None}
     try:
+        # optional dependency
         import triton
 
         record.update(triton=triton.__version__, triton_interpreted=triton_kernel.interpreted())

@@ -53,6 +53,7 @@ def _origin(results: dict, path: Path) -> dict[str, Any]:
 
 def slim_checkpoint(path: Path) -> dict[str, Any]:
     """The parts of a training checkpoint that rebuild and load the network (no optimizer, loops or callbacks)."""
+    # start-up time: the command's --help loads none of this
     from mvsmamba.checkpoints import RECORD_KEY, CheckpointError, read_checkpoint
     from mvsmamba.checkpoints.files import checkpoint_kind
 
@@ -69,6 +70,7 @@ def export(run_dir: Path, output: Path | None = None, checkpoint: str = "last",
            baselines: Sequence[tuple[str, Path]] = ()) -> dict[str, Any]:
     """Write the checkpoint and sidecar of ``run_dir`` into ``output`` (None: the package's pretrained folder);
     returns the sidecar."""
+    # start-up time: the command's --help loads none of this
     import torch
 
     from mvsmamba.checkpoints import load_network

@@ -28,6 +28,7 @@ def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = No
     """The fusion ``fusion=<name>`` builds (by its ``_target_``), exactly as eval.py builds it, with ``overrides``
     (``KEY=VALUE`` of the config's settings; ValueError for an unknown key); a per-scene config takes ``scene``
     (``scene: auto``: the scan folder's name)."""
+    # start-up time: the command's --help loads none of this
     from hydra.errors import ConfigCompositionException
     import hydra
     from hydra import compose, initialize_config_dir
@@ -58,6 +59,7 @@ def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = No
 
 def _settings(name: str, conf_dir: Path) -> dict:
     """The settings of ``fusion=<name>`` as composed, without overrides."""
+    # start-up time: the command's --help loads none of this
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf

@@ -24,6 +24,7 @@ VALIDATION_SCENES = tuple(f"heldout_{i:04d}" for i in range(12))
 
 def ranking_values(net, batches: Iterable[tuple[str, Mapping[str, Any]]]):
     """The ranking confidence of every valid pixel (1-D float64 tensor) over ``batches`` ((scene, batch) pairs)."""
+    # start-up time: the command's --help loads none of this
     import torch
 
     from mvsmamba.models.confidence import CONFIDENCES
@@ -40,6 +41,7 @@ def calibrate(values_by_views: Mapping[int, Any], reference_views: int = REFEREN
               reference_threshold: float = REFERENCE_THRESHOLD) -> dict[str, Any]:
     """{"thresholds": {"V": t}, "kept": share (0-1)}: per view count V the threshold above which the share of pixels
     lies that ``reference_threshold`` keeps at ``reference_views``; ``values_by_views`` {V: 1-D tensor}."""
+    # start-up time: the command's --help loads none of this
     import torch
 
     kept = float((values_by_views[reference_views] > reference_threshold).double().mean())
@@ -53,6 +55,7 @@ def calibrate(values_by_views: Mapping[int, Any], reference_views: int = REFEREN
 def write_into(path: Path, fusion: Mapping[str, Any]) -> None:
     """Put ``fusion`` into the native checkpoint's record (``record["fusion"]``), its content digest renewed, the
     file replaced atomically."""
+    # start-up time: the command's --help loads none of this
     import torch
 
     from mvsmamba.checkpoints import RECORD_KEY, CheckpointError, read_checkpoint

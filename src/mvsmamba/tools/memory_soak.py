@@ -11,7 +11,16 @@ from pathlib import Path
 from typing import Sequence
 
 import lightning as L
+import numpy as np
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import Callback
+from omegaconf import open_dict
+
+import mvsmamba.utils.resolvers  # noqa: F401  (config resolvers)
+from mvsmamba.training.fit import build
+from mvsmamba.utils import host_memory
 
 __all__ = ["DEFAULT_OVERRIDES", "MemorySampler", "resident_mb", "soak", "summarise"]
 
@@ -28,7 +37,7 @@ def resident_mb() -> float:
         with open("/proc/self/statm") as f:
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
     except OSError:
-        import psutil
+        import psutil  # optional dependency: only where /proc is missing
 
         return psutil.Process().memory_info().rss / 2**20
 
@@ -53,8 +62,6 @@ class MemorySampler(Callback):
 def summarise(samples: list[tuple[int, float, float]], warmup_fraction: float = 0.25) -> dict[str, float]:
     """Memory after warm-up vs at the end, the least-squares slope (MiB per 1000 steps) over the post-warm-up samples,
     and the time per step."""
-    import numpy as np
-
     steps, seconds, rss = (np.array(column, dtype=np.float64) for column in zip(*samples))
     after = steps >= warmup_fraction * steps[-1]
     slope = float(np.polyfit(steps[after], rss[after], 1)[0] * 1000) if after.sum() >= 2 else 0.0
@@ -67,15 +74,6 @@ def summarise(samples: list[tuple[int, float, float]], warmup_fraction: float = 
 def soak(steps: int = 2000, every: int = 50, overrides: Sequence[str] = (), workdir: str | Path | None = None) -> dict:
     """Train ``steps`` steps (validation every epoch, checkpoints, CSV logging) and return :func:`summarise`'s
     figures plus the samples."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.core.hydra_config import HydraConfig
-    from omegaconf import open_dict
-
-    import mvsmamba.utils.resolvers  # noqa: F401  (config resolvers)
-    from mvsmamba.utils import host_memory
-    from mvsmamba.training.tasks import build
-
     workdir = Path(workdir or tempfile.mkdtemp(prefix="mvsmamba-soak-"))
     conf = Path(__file__).resolve().parents[3] / "conf"
     GlobalHydra.instance().clear()

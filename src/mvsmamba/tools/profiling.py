@@ -19,8 +19,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.utils import instantiate
+from torch.utils.data import default_collate
 
+from mvsmamba.data.sample import make_sample
 from mvsmamba.models import MVSMambaNet
+from mvsmamba.models.losses import DepthCrossEntropyLoss
 from mvsmamba.tools.profile import AGGREGATION_CONFIGS, PRECISIONS, retains_freed_memory
 from mvsmamba.training.callbacks.efficiency import peak_memory_gb
 
@@ -32,10 +38,6 @@ def build_net(aggregation: str = "dm_sdm", overrides: Sequence[str] = ()) -> MVS
     """The network of ``python src/train.py aggregation=<aggregation> <overrides>``: the training config composed by
     Hydra (so variants that extend another through a defaults list get its settings too) and its ``model.net`` built.
     ``overrides``: more Hydra overrides, e.g. ``aggregation.scan_backend=chunked``."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.utils import instantiate
-
     path = AGGREGATION_CONFIGS / f"{aggregation}.yaml"
     if not path.exists():
         known = sorted(p.stem for p in AGGREGATION_CONFIGS.glob("*.yaml"))
@@ -54,9 +56,6 @@ def synthetic_batch(batch: int = 1, views: int = 5, height: int = 512, width: in
     """Random images seen by rectified cameras 20 mm apart along x, with the per-stage cameras, depth range (mm) and
     a ground-truth depth plane and mask per stage: the inputs and targets of one training/test batch, made of
     samples of the data sets' own contract (:func:`~mvsmamba.data.sample.make_sample`)."""
-    from torch.utils.data import default_collate
-
-    from mvsmamba.data.sample import make_sample
 
     generator = torch.Generator().manual_seed(0)
     K = np.array([[1.2 * width, 0, width / 2], [0, 1.2 * width, height / 2], [0, 0, 1.0]])
@@ -101,8 +100,6 @@ def inference_step(net: MVSMambaNet, batch: dict, precision: str = "32") -> Call
 def training_step(net: MVSMambaNet, batch: dict, precision: str = "32") -> Callable[[], torch.Tensor]:
     """One training step: forward (autocast to ``precision``), the paper's cross-entropy loss, backward, Adam (lr
     1e-3); float16 scales the loss as Lightning's "16-mixed" does. The step returns the loss."""
-    from mvsmamba.models.losses import DepthCrossEntropyLoss
-
     net.train()
     loss_fn = DepthCrossEntropyLoss()
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)

@@ -61,6 +61,7 @@ def _pair_inputs(sample: dict, j: int):
 def compare(net, folders: dict[str, Path], scenes: Sequence[str]) -> dict[str, Any]:
     """Per scene and pooled: each method's :func:`coverage_metrics`, SGBM's coverage (% of the ground truth's
     pixels) and the pairs used."""
+    # start-up time: the command's --help loads none of this
     import torch
     from torch.utils.data import default_collate
 
@@ -109,6 +110,7 @@ def _figures(arrays: dict[str, np.ndarray], coverage_metrics) -> dict[str, Any]:
 
 def _scene_folders(parent: Path, scenes: Sequence[str], clearance: float, rig: str | None) -> dict[str, Path]:
     """The folder of each scene whose rig is ``rig`` (generated as data=synthetic_transfer does, reused)."""
+    # start-up time: the command's --help loads none of this
     from mvsmamba.synthetic.transfer import SyntheticTransfer, make_transfer_scene
 
     generator = SyntheticTransfer(IMAGE_SIZES, camera_clearance=clearance)
@@ -172,10 +174,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.time()
     try:
         if args.checkpoint == "pretrained":
+            # start-up time: the command's --help loads none of this
             from mvsmamba.pretrained import load
 
             net = load()
         else:
+            # start-up time: the command's --help loads none of this
             from mvsmamba.checkpoints import load_network
 
             net = load_network(args.checkpoint).eval()
