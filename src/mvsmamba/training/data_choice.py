@@ -76,7 +76,12 @@ def choose_data(cfg: DictConfig, record: dict, origin: str) -> str:
     if missing:
         raise MVSDataError(missing_value_message(cfg, missing[0]))
     if (cfg.get("extras") or {}).get("print_config"):  # the tree printed at the start showed the default data
-        tree = config_tree(OmegaConf.masked_copy(cfg, ["data", "fusion"]))
+        # resolved inside the whole config: their values may name others (paths.data_dir)
+        part = {key: OmegaConf.to_container(cfg[key], resolve=True, throw_on_missing=False) for key in ("data", "fusion")}
+        tree = config_tree(OmegaConf.create(part))
         print(f"data and fusion, as evaluated:\n{tree}", end="", flush=True)
-        (Path(cfg.paths.output_dir) / "config_tree.log").write_text(config_tree(cfg))
+        kept_tree = Path(cfg.paths.output_dir) / "config_tree.log"
+        if kept_tree.is_file():  # the start kept the tree with the default data: keep the evaluated one
+            run_config = OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])
+            kept_tree.write_text(config_tree(run_config))
     return f"{choice} ({source})"
