@@ -22,6 +22,9 @@ from mvsmamba.utils.stages import STAGES
 
 #: the summed expected deviation (fraction of depth) at which :func:`ranking_confidence` is 0.5
 DEVIATION_SCALE = 0.1
+#: the view count and ranking-confidence threshold chosen for fusing photographs (docs/confidence.md): the reference
+#: that the thresholds at other view counts are calibrated to (``mvsmamba-fusion-thresholds``)
+RANKING_REFERENCE = (5, 0.5)
 
 
 def _full_size(volume: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:

@@ -24,10 +24,11 @@ def fusion_options(conf_dir: Path = CONF_DIR) -> list[str]:
 
 
 def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = None, conf_dir: Path = CONF_DIR,
-                 overrides: Sequence[str] = ()) -> Any:
+                 overrides: Sequence[str] = (), checkpoint_threshold: float | None = None) -> Any:
     """The fusion ``fusion=<name>`` builds (by its ``_target_``), exactly as eval.py builds it, with ``overrides``
     (``KEY=VALUE`` of the config's settings; ValueError for an unknown key); a per-scene config takes ``scene``
-    (``scene: auto``: the scan folder's name)."""
+    (``scene: auto``: the scan folder's name). A ``confidence_threshold: checkpoint`` becomes
+    ``checkpoint_threshold`` (None: the reference, 0.5 at 5 views)."""
     # start-up time: the command's --help loads none of this
     from hydra.errors import ConfigCompositionException
     import hydra
@@ -48,6 +49,10 @@ def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = No
         raise ValueError(f"fusion={name} has {what}; its settings: {', '.join(keys)}") from None
     finally:
         GlobalHydra.instance().clear()
+    if node.get("confidence_threshold") == "checkpoint":
+        from mvsmamba.models.confidence import RANKING_REFERENCE  # start-up time: after the arguments
+
+        node.confidence_threshold = RANKING_REFERENCE[1] if checkpoint_threshold is None else checkpoint_threshold
     if "scene" not in node:
         if scene is not None:
             raise ValueError(f"fusion={name} has no per-scene settings; --scene is for dynamic_tanks and tanks")
@@ -86,6 +91,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
                         help="change a setting of the fusion config (repeatable), e.g. confidence_threshold=0.3, "
                              "min_sources=3, confidence=ranking; the settings are listed above")
+    parser.add_argument("--checkpoint", default=None,
+                        help="for a fusion whose confidence_threshold is 'checkpoint' (colmap, photos): the "
+                             "checkpoint, or 'pretrained', whose record holds the threshold per view count; none: "
+                             "the reference, 0.5 at 5 views")
+    parser.add_argument("--views", type=int, default=None,
+                        help="the views each map was predicted with; none: what the prediction folder's "
+                             "producer.json records")
     parser.add_argument("--device", default="auto",
                         help="where the geometric checks run: cpu, cuda, or auto (cuda where there is one)")
     args = parser.parse_args(argv)
@@ -96,8 +108,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
     from mvsmamba.fusion import fuse_scan
 
+    threshold = None
+    if args.checkpoint is not None:
+        threshold = _checkpoint_threshold(args.checkpoint, args.views, args.scan_dir, parser)
     try:
-        fusion = build_fusion(args.fusion, args.scene, args.scan_dir, overrides=args.override)
+        fusion = build_fusion(args.fusion, args.scene, args.scan_dir, overrides=args.override,
+                              checkpoint_threshold=threshold)
     except (ValueError, InstantiationException) as error:
         parser.error(str(error.__cause__ or error))
     device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
@@ -105,6 +121,32 @@ def main(argv: Sequence[str] | None = None) -> dict:
     print(f"{record['ply']}: {record['points']} points from {record['reference_views']} views "
           f"({record['fusion']['method']} fusion, {record['seconds']} s)")
     return record
+
+
+def _checkpoint_threshold(checkpoint: str, views: int | None, scan_dir: Path, parser) -> float | None:
+    """The threshold ``checkpoint``'s record holds for ``views`` (None: the prediction folder's producer record)."""
+    # start-up time: the command's --help loads none of this
+    import json
+
+    from mvsmamba.checkpoints import RECORD_KEY, read_checkpoint
+    from mvsmamba.checkpoints.records import fusion_threshold
+    from mvsmamba.data.predictions import PRODUCER_FILE
+    from mvsmamba.pretrained import checkpoint_path
+
+    if views is None:
+        producer_file = Path(scan_dir).parent / PRODUCER_FILE
+        try:
+            data = json.loads(producer_file.read_text())["producer"]["data"]
+            views = int(data.get("eval_n_views") or data["n_views"])
+        except (OSError, KeyError, TypeError, ValueError):
+            parser.error(f"--views: {producer_file} records no view count; give --views N")
+    path = checkpoint_path() if checkpoint == "pretrained" else Path(checkpoint)
+    found = fusion_threshold(read_checkpoint(path, allow_pickle=True).get(RECORD_KEY), views)
+    if found is None:
+        print(f"{path} records no fusion thresholds: the reference, 0.5 at 5 views")
+        return None
+    print(f"confidence threshold {found[0]:g} for {views} views, from {path}'s record")
+    return found[0]
 
 
 def cli() -> int:

@@ -2,8 +2,9 @@
 the checkpoint's record so that they travel with it: ``python -m mvsmamba.tools.fusion_thresholds CKPT --write``.
 
 The ranking confidence (:func:`mvsmamba.models.confidence.ranking_confidence`) is lower with fewer views, so one
-threshold cannot serve a stereo pair and a multi-view set. The threshold at :data:`REFERENCE_VIEWS` views is the
-chosen one (:data:`REFERENCE_THRESHOLD`, docs/confidence.md); at V views it is the confidence quantile that keeps
+threshold cannot serve a stereo pair and a multi-view set. The threshold at the reference view count is the chosen
+one (:data:`mvsmamba.models.confidence.RANKING_REFERENCE`: 0.5 at 5 views, docs/confidence.md); at V views it is
+the confidence quantile that keeps
 the share of pixels the reference keeps at its views, measured per checkpoint on the held-out *validation* scenes
 of data=synthetic_transfer (never the test scenes, never real calibrated photographs). Fusion configs whose
 ``confidence_threshold`` is ``checkpoint`` read them (``fusion=colmap``, ``photos``, ``synthetic_transfer``).
@@ -15,9 +16,6 @@ import json
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-#: the views and threshold the others are matched to: chosen on photographed scenes at 5 views (docs/confidence.md)
-REFERENCE_VIEWS = 5
-REFERENCE_THRESHOLD = 0.5
 #: the held-out validation scenes of data=synthetic_transfer (the test scenes are heldout_0012-0035)
 VALIDATION_SCENES = tuple(f"heldout_{i:04d}" for i in range(12))
 
@@ -37,12 +35,16 @@ def ranking_values(net, batches: Iterable[tuple[str, Mapping[str, Any]]]):
     return torch.cat(values)
 
 
-def calibrate(values_by_views: Mapping[int, Any], reference_views: int = REFERENCE_VIEWS,
-              reference_threshold: float = REFERENCE_THRESHOLD) -> dict[str, Any]:
+def calibrate(values_by_views: Mapping[int, Any], reference: tuple[int, float] | None = None) -> dict[str, Any]:
     """{"thresholds": {"V": t}, "kept": share (0-1)}: per view count V the threshold above which the share of pixels
-    lies that ``reference_threshold`` keeps at ``reference_views``; ``values_by_views`` {V: 1-D tensor}."""
+    lies that the reference threshold keeps at the reference views (``reference`` (views, threshold); None:
+    ``RANKING_REFERENCE``); ``values_by_views`` {V: 1-D tensor}."""
     # start-up time: the command's --help loads none of this
     import torch
+
+    from mvsmamba.models.confidence import RANKING_REFERENCE
+
+    reference_views, reference_threshold = reference or RANKING_REFERENCE
 
     kept = float((values_by_views[reference_views] > reference_threshold).double().mean())
     thresholds = {str(reference_views): reference_threshold}
@@ -83,14 +85,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--write", action="store_true", help="write the thresholds into the checkpoint's record")
     args = parser.parse_args(argv)
-    if REFERENCE_VIEWS not in args.views:
-        parser.error(f"--views must include the reference, {REFERENCE_VIEWS}")
 
-    # below the parsing: --help stays free of torch (start-up time)
+    # start-up time: the command's --help loads none of this
     import torch
 
     from mvsmamba.checkpoints import RECORD_KEY, load_network, read_checkpoint
     from mvsmamba.checkpoints.records import recorded_data
+    from mvsmamba.models.confidence import RANKING_REFERENCE
+
+    if RANKING_REFERENCE[0] not in args.views:
+        parser.error(f"--views must include the reference, {RANKING_REFERENCE[0]}")
     from mvsmamba.tools.confidence import heldout_batches
 
     torch.set_num_threads(args.threads)
@@ -104,7 +108,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
               for v in args.views}
     fusion = {"confidence": "ranking", **calibrate(values),
               "calibration": {"scenes": f"{scenes[0]}..{scenes[-1]}", "camera_clearance": clearance,
-                              "reference": {"views": REFERENCE_VIEWS, "threshold": REFERENCE_THRESHOLD},
+                              "reference": {"views": RANKING_REFERENCE[0], "threshold": RANKING_REFERENCE[1]},
                               "medians": {str(v): round(float(values[v].median()), 4) for v in sorted(values)}}}
     print(json.dumps(fusion, indent=1))
     if args.write:

@@ -31,7 +31,7 @@ from mvsmamba.training.callbacks.predictions import PredictionWriter
 from mvsmamba.training.data_choice import choose_data
 from mvsmamba.training.fit import build, shipped_checkpoint, start_run
 from mvsmamba.training.loggers import log_point_cloud
-from mvsmamba.training.point_clouds import fuse_predictions, point_cloud_metrics
+from mvsmamba.training.point_clouds import fuse_predictions, point_cloud_metrics, resolve_fusion_threshold
 from mvsmamba.training.tables import callback_results, print_metrics, print_scene_metrics
 from mvsmamba.utils.locks import FolderBusyError, acquire
 
@@ -99,7 +99,10 @@ def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions:
     overwrite = bool(cfg.eval.get("overwrite", False))
     producer = claim_output_dir(predictions, _producer(cfg, model), overwrite)
     png = bool(cfg.eval.get("png", True))
-    trainer.callbacks.append(PredictionWriter(predictions, png=png, producer=producer, thresholds=thresholds))
+    ranking = cfg.get("fusion") is not None and cfg.fusion.get("confidence") == "ranking"
+    writer = PredictionWriter(predictions, png=png, producer=producer, thresholds=thresholds,
+                              reliability_threshold=float(cfg.fusion.confidence_threshold) if ranking else None)
+    trainer.callbacks.append(writer)
     for callback in trainer.callbacks:  # the per-scene figures come from the views' records, reused ones included
         if isinstance(callback, DepthMetricsCallback):
             callback.per_scene = False
@@ -148,6 +151,9 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     output_dir = Path(cfg.eval.get("output_dir") or cfg.paths.output_dir)
     record: dict[str, Any] = {"checkpoint": ckpt_path, "ckpt_format": cfg.get("ckpt_format", "native"),
                               "data": data}
+    chosen = resolve_fusion_threshold(cfg, (checkpoint or {}).get(RECORD_KEY), str(ckpt_path) if ckpt_path else None)
+    if chosen is not None:
+        record["fusion_threshold"] = chosen
     if cfg.eval.get("adapt", {}).get("steps", 0) > 0:  # to the test scenes' own images, no labels (docs/pretrained.md)
         record["adaptation"] = adapt_for_evaluation(model, datamodule, cfg.eval.adapt, cfg.get("seed", 0))
     thresholds = next((c.thresholds for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), (1, 2, 4))
@@ -165,6 +171,9 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
                                "eval.output_dir") from None
         with contextlib.closing(lock):
             results, scans, scenes = _write_predictions(cfg, datamodule, model, trainer, predictions, thresholds)
+        writer = next(c for c in trainer.callbacks if isinstance(c, PredictionWriter))
+        if writer.unreliable:
+            record["unreliable_views"] = writer.unreliable
         print_metrics(results, "depth metrics")
         record["predictions"] = str(predictions)
         if cfg.eval.get("fuse", True):

@@ -8,17 +8,48 @@ from typing import Any
 
 import hydra
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, open_dict
 from rich.progress import track
 
+from mvsmamba.checkpoints.records import fusion_threshold
 from mvsmamba.data.io import read_pair_file
 from mvsmamba.data.predictions import PAIR_FILE
 from mvsmamba.evaluation.dtu import evaluate_scans
 from mvsmamba.evaluation.tanks import evaluate_scene
 from mvsmamba.fusion import fuse_scan
 from mvsmamba.fusion.consistency import ConsistencyFusion
+from mvsmamba.models.confidence import RANKING_REFERENCE
 
 log = logging.getLogger(__name__)
+
+
+#: the value of ``fusion.confidence_threshold`` that asks for the checkpoint's own threshold at the run's view count
+FROM_CHECKPOINT = "checkpoint"
+
+
+def resolve_fusion_threshold(cfg: DictConfig, record: dict | None, origin: str | None) -> dict | None:
+    """Put the number into ``fusion.confidence_threshold: checkpoint`` (the photo fusions): the threshold the
+    checkpoint's record holds for the evaluation's view count (:func:`~mvsmamba.checkpoints.records.fusion_threshold`),
+    else the reference, 0.5 (chosen at 5 views), with a line saying so. Returns what was chosen and from where,
+    for results.json; None where the fusion names its own number."""
+    if cfg.get("fusion") is None or cfg.fusion.get("confidence_threshold") != FROM_CHECKPOINT:
+        return None
+    views = int(cfg.data.get("eval_n_views") or cfg.data.get("n_views"))
+    found = fusion_threshold(record, views)
+    if found is not None:
+        threshold, calibrated = found
+        chosen = {"threshold": threshold, "views": views, "from": f"{origin} (calibrated at {calibrated} views)"}
+        log.info("fusion: ranking confidence above %.3g for %d views, from %s's record", threshold, views, origin)
+    else:
+        reference_views, threshold = RANKING_REFERENCE
+        chosen = {"threshold": threshold, "views": views, "from": f"the reference ({reference_views} views)"}
+        log.warning("fusion: %s records no fusion thresholds; confidence above %.2g, chosen at %d views (at %d views "
+                    "it may keep too little: `mvsmamba-fusion-thresholds <checkpoint> --write` calibrates them, or "
+                    "give fusion.confidence_threshold=...)", origin or "the network", threshold, reference_views,
+                    views)
+    with open_dict(cfg):
+        cfg.fusion.confidence_threshold = threshold
+    return chosen
 
 
 def _fusion_for(cfg: DictConfig, scan: str) -> Any:

@@ -14,11 +14,13 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import lightning as L
+import torch
 from lightning.pytorch.callbacks import Callback
 
 from mvsmamba.data.colmap import photo_stem
 from mvsmamba.data.io import Camera
 from mvsmamba.data.predictions import write_view, write_view_record, write_view_stems
+from mvsmamba.evaluation.view_reliability import judge, view_figures
 from mvsmamba.metrics import view_sums
 
 log = logging.getLogger(__name__)
@@ -32,14 +34,19 @@ class PredictionWriter(Callback):
     produces the maps (:func:`claim_output_dir`). thresholds: the precision thresholds of the per-view sums.
     ``written``: {scan: set of reference ids} written by this run; ``seconds``: the test loop's wall time. Views
     named after photos log a line each (``depth 3/10: IMG_5``), for the log file where no progress bar shows.
+    reliability_threshold: the ranking-confidence threshold fusion will apply; with it, every view with few
+    pixels above it is named in a warning with its cause (:mod:`mvsmamba.evaluation.view_reliability`) and kept in
+    ``unreliable`` {view: {"line", "figures"}}.
     """
 
     def __init__(self, output_dir: str | Path, png: bool = True, producer: str = "",
-                 thresholds: Sequence[float] = (1.0, 2.0, 4.0)):
+                 thresholds: Sequence[float] = (1.0, 2.0, 4.0), reliability_threshold: float | None = None):
         self.output_dir = Path(output_dir)
         self.png = bool(png)
         self.producer = producer
         self.thresholds = tuple(thresholds)
+        self.reliability_threshold = reliability_threshold
+        self.unreliable: dict[str, dict] = {}
         self.written: dict[str, set[int]] = {}
         self.seconds: float | None = None
         self._start = 0.0
@@ -48,7 +55,7 @@ class PredictionWriter(Callback):
         return self.output_dir / scan
 
     def on_test_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self.written, self._start = {}, time.perf_counter()
+        self.written, self.unreliable, self._start = {}, {}, time.perf_counter()
 
     def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self.seconds = time.perf_counter() - self._start
@@ -77,6 +84,9 @@ class PredictionWriter(Callback):
             paths = write_view(scan_dir, ref, view_depth, view_stages,
                                Camera(extrinsics[i], intrinsics[i], lo, (hi - lo) / 192, 192, hi),
                                images[i, :h, :w], ranking[i, :h, :w] if ranking is not None else None)
+            if self.reliability_threshold is not None and ranking is not None:
+                name = batch["image_name"][i] if "image_name" in batch else f"{scan}/{ref:08d}"
+                self._judge(name, batch, i, images[i, :h, :w], view_depth, ranking[i, :h, :w], (lo, hi))
             if self.png:
                 from mvsmamba.visualization import depth_to_rgb, save_confidence_png  # matplotlib: for PNGs only
                 from mvsmamba.visualization.colormaps import save_png  # matplotlib: for PNGs only
@@ -90,6 +100,18 @@ class PredictionWriter(Callback):
                                  self.thresholds)
             write_view_record(scan_dir, ref, self.producer, sums)
             self.written.setdefault(scan, set()).add(ref)
+
+    def _judge(self, name: str, batch: dict, i: int, image, depth, confidence, depth_range) -> None:
+        projections = batch["proj_matrices"]["stage4"][i].double().cpu()  # (V, 2, 4, 4)
+        size = tuple(batch["imgs"].shape[-2:])
+        sources = [(projections[v, 1, :3, :3], projections[v, 0], size) for v in range(1, len(projections))]
+        figures = view_figures(torch.from_numpy(image), torch.from_numpy(depth), torch.from_numpy(confidence),
+                               self.reliability_threshold, depth_range, projections[0, 1, :3, :3], projections[0, 0],
+                               sources)
+        verdict = judge(figures)
+        if not verdict.reliable:
+            log.warning(verdict.line(name))
+            self.unreliable[name] = {"line": verdict.line(name), "figures": figures}
 
 
 __all__ = ["PredictionWriter"]
