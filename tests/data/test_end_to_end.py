@@ -76,10 +76,10 @@ def test_eval_writes_maps_fuses_them_and_a_rerun_skips_what_is_written(compose_c
                  "fusion.max_relative_diff=0.5", "fusion.max_dist=20"]
     pytest.importorskip("tensorboard")
     logged = []
-    from mvsmamba.training import loggers
+    from mvsmamba.training import evaluate as evaluation  # where the evaluation calls it
 
-    real = loggers.log_point_cloud
-    monkeypatch.setattr(loggers, "log_point_cloud", lambda *a, **k: logged.append(real(*a, **k)))
+    real = evaluation.log_point_cloud
+    monkeypatch.setattr(evaluation, "log_point_cloud", lambda *a, **k: logged.append(real(*a, **k)))
     evaluate(compose_config("eval", [*overrides, "logger=tensorboard"]))
     assert logged == [1]  # the fused cloud went to TensorBoard as a 3D object
     folder = tmp_path / "eval" / "predictions" / "scan1"
