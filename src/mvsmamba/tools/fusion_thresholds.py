@@ -16,22 +16,22 @@ import json
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
+from mvsmamba.tools.confidence import heldout_batches
+
 #: the held-out validation scenes of data=synthetic_transfer (the test scenes are heldout_0012-0035)
 VALIDATION_SCENES = tuple(f"heldout_{i:04d}" for i in range(12))
 
 
 def ranking_values(net, batches: Iterable[tuple[str, Mapping[str, Any]]]):
-    """The ranking confidence of every valid pixel (1-D float64 tensor) over ``batches`` ((scene, batch) pairs)."""
-    # start-up time: the command's --help loads none of this
-    import torch
-
-    from mvsmamba.models.confidence import CONFIDENCES
+    """The ranking confidence the network emits, of every valid pixel (1-D float64 tensor), over ``batches``
+    ((scene, batch) pairs)."""
+    import torch  # start-up time: the command's --help loads none of this
 
     values = []
     for _, batch in batches:
         with torch.no_grad():
             outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
-        values.append(CONFIDENCES["ranking"](outputs)[batch["mask"]["stage4"] > 0.5].double())
+        values.append(outputs["ranking_confidence"][batch["mask"]["stage4"] > 0.5].double())
     return torch.cat(values)
 
 
@@ -95,7 +95,6 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     if RANKING_REFERENCE[0] not in args.views:
         parser.error(f"--views must include the reference, {RANKING_REFERENCE[0]}")
-    from mvsmamba.tools.confidence import heldout_batches
 
     torch.set_num_threads(args.threads)
     record = read_checkpoint(args.checkpoint, allow_pickle=True).get(RECORD_KEY) or {}
