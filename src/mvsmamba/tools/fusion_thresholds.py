@@ -75,7 +75,8 @@ def write_into(path: Path, fusion: Mapping[str, Any]) -> None:
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="mvsmamba-fusion-thresholds", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("checkpoint", type=Path, help="a native checkpoint (a run's last.ckpt)")
+    parser.add_argument("checkpoint", help="a native checkpoint (a run's last.ckpt), or 'pretrained': the shipped "
+                                           "one, whose sidecar then records the new size and SHA-256")
     parser.add_argument("--views", type=int, nargs="+", default=[2, 3, 4, 5], help="view counts to calibrate")
     parser.add_argument("--scenes", type=int, default=len(VALIDATION_SCENES), help="the first N validation scenes")
     parser.add_argument("--camera-clearance", type=float, default=None,
@@ -97,6 +98,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         parser.error(f"--views must include the reference, {RANKING_REFERENCE[0]}")
 
     torch.set_num_threads(args.threads)
+    shipped = args.checkpoint == "pretrained"
+    if shipped:
+        from mvsmamba.pretrained import recorded_checkpoint  # start-up time, as above
+
+        args.checkpoint = recorded_checkpoint()  # checked against its sidecar first
+    args.checkpoint = Path(args.checkpoint)
     record = read_checkpoint(args.checkpoint, allow_pickle=True).get(RECORD_KEY) or {}
     clearance = args.camera_clearance
     if clearance is None:
@@ -113,6 +120,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if args.write:
         write_into(args.checkpoint, fusion)
         print(f"written into {args.checkpoint}'s record")
+        if shipped:
+            _renew_sidecar(args.checkpoint, fusion)
+
+
+def _renew_sidecar(path: Path, fusion: Mapping[str, Any]) -> None:
+    """The shipped checkpoint's sidecar after its record changed: its size, SHA-256 and the fusion thresholds."""
+    # start-up time, as above
+    from mvsmamba.pretrained import sidecar, sidecar_path
+    from mvsmamba.utils.digest import file_sha256
+
+    record = sidecar(path.parent)
+    record.update({"bytes": path.stat().st_size, "sha256": file_sha256(path), "fusion": dict(fusion)})
+    sidecar_path(path.parent).write_text(json.dumps(record, indent=1) + "\n")
+    print(f"renewed {sidecar_path(path.parent).name}")
     return fusion
 
 
