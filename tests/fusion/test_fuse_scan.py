@@ -15,6 +15,7 @@ from mvsmamba.fusion import (
 )
 from mvsmamba.fusion.dynamic import tanks_dynamic_fusion
 from mvsmamba.tools.fuse import build_fusion, fusion_options, main
+from mvsmamba.training.point_clouds import resolve_fusion_threshold
 
 from .conftest import N_VIEWS
 
@@ -96,7 +97,9 @@ def test_the_cli_offers_every_fusion_option_and_builds_it_as_eval_does(compose_c
     options = fusion_options()
     assert "dynamic_dtu" in options and "eth3d" in options and "dynamic_tanks" in options and "standard" in options
     for name in options:
-        node = compose_config("eval", [f"fusion={name}"]).fusion
+        cfg = compose_config("eval", [f"fusion={name}"])
+        resolve_fusion_threshold(cfg, None, None)  # a threshold "checkpoint": no record gives the reference
+        node = cfg.fusion
         scene = "Horse" if node.get("scene") == "auto" else None  # eval.py gives each scan's folder name
         expected = hydra.utils.instantiate(node, **({"scene": scene} if scene else {}))
         built = build_fusion(name, scene)
