@@ -81,10 +81,8 @@ def test_a_metric_the_run_did_not_measure_is_an_error(entry_point, tmp_path):
 
 
 def test_a_sweep_without_tags_is_warned_about(compose_config, monkeypatch, caplog):
-    import mvsmamba.runs
-
     cfg = compose_config("train", ["debug=tiny", "extras.print_config=false"])
-    monkeypatch.setattr(mvsmamba.runs, "launch_mode", lambda: "MULTIRUN")
+    monkeypatch.setattr(extras, "launch_mode", lambda: "MULTIRUN")  # where the extras read it
     with caplog.at_level(logging.WARNING):
         extras.apply(cfg)
     assert any("this sweep has no tags" in r.getMessage() for r in caplog.records)
@@ -95,9 +93,9 @@ def test_a_sweep_without_tags_is_warned_about(compose_config, monkeypatch, caplo
 
 
 def test_wandb_runs_are_named_by_what_defines_them_grouped_by_sweep_and_tagged(compose_config, monkeypatch):
-    import mvsmamba.runs
     from hydra.core.hydra_config import HydraConfig
 
+    from mvsmamba.training import loggers
     from mvsmamba.training.loggers import run_labels
 
     compose_config("train", ["aggregation=dm", "seed=3", "logger=wandb", "hydra/launcher=parallel",
@@ -105,7 +103,7 @@ def test_wandb_runs_are_named_by_what_defines_them_grouped_by_sweep_and_tagged(c
     labels = run_labels("ablation_components")
     assert labels["name"] == "aggregation=dm seed=3"
     assert labels["group"] == "ablation_components" and labels["tags"] == ["ablation_components", "aggregation=dm"]
-    monkeypatch.setattr(mvsmamba.runs, "launch_mode", lambda: "MULTIRUN")
+    monkeypatch.setattr(loggers, "launch_mode", lambda: "MULTIRUN")  # where the loggers read it
     labels = run_labels("ablation_components")
     assert labels["group"] == f"ablation_components/{HydraConfig.get().sweep.dir.split('/')[-1]}"
 
