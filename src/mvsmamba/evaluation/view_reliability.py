@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from mvsmamba.fusion.consistency import backproject
+
 #: below this share of confident pixels (0-1) a view is unreliable
 MIN_CONFIDENT_SHARE = 0.10
 #: the causes a line names: (figure, test on the figure, what the line says); figures are shares (0-1) or the
@@ -50,15 +52,12 @@ def seen_by_sources(depth: torch.Tensor, intrinsic: torch.Tensor, extrinsic: tor
     """The share (0-1) of the reference's pixels with depth that, placed at their depth, fall inside the image and
     in front of at least one source; ``depth`` (H, W), ``intrinsic`` (3, 3), ``extrinsic`` world -> camera (4, 4),
     ``sources`` [(K (3, 3), E (4, 4), (H, W))]."""
-    h, w = depth.shape
     valid = depth > 0
     if not sources or not bool(valid.any()):
         return 0.0
-    v, u = torch.nonzero(valid, as_tuple=True)
-    pixels = torch.stack([u, v, torch.ones_like(u)]).double()
-    camera = torch.linalg.solve(intrinsic.double(), pixels) * depth[v, u].double()
-    world = torch.linalg.solve(extrinsic.double(), torch.cat([camera, torch.ones_like(camera[:1])]))
-    seen = torch.zeros(len(u), dtype=torch.bool)
+    points = backproject(depth.double(), intrinsic.double(), extrinsic.double())[valid].T  # (3, P)
+    world = torch.cat([points, torch.ones_like(points[:1])])
+    seen = torch.zeros(world.shape[1], dtype=torch.bool)
     for K, E, (sh, sw) in sources:
         points = (E.double() @ world)[:3]
         z = points[2]

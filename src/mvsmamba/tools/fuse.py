@@ -49,7 +49,9 @@ def build_fusion(name: str, scene: str | None = None, scan_dir: Path | None = No
         raise ValueError(f"fusion={name} has {what}; its settings: {', '.join(keys)}") from None
     finally:
         GlobalHydra.instance().clear()
-    if node.get("confidence_threshold") == "checkpoint":
+    from mvsmamba.training.point_clouds import FROM_CHECKPOINT  # start-up time: after the arguments
+
+    if node.get("confidence_threshold") == FROM_CHECKPOINT:
         from mvsmamba.models.confidence import RANKING_REFERENCE  # start-up time: after the arguments
 
         node.confidence_threshold = RANKING_REFERENCE[1] if checkpoint_threshold is None else checkpoint_threshold
