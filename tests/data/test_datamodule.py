@@ -125,6 +125,27 @@ def test_generator_settings_each_have_their_own_folder_and_one_in_use_is_locked(
     wide.teardown("fit")
 
 
+def test_a_second_job_with_the_same_settings_waits_for_the_writing_not_for_the_first_jobs_training(datamodule):
+    import threading
+
+    from mvsmamba.utils.locks import acquire
+
+    first, second = datamodule(), datamodule()
+    writing = acquire(first.root, shared=False)  # the first job is generating the folder
+    waited = threading.Thread(target=second.prepare_data, daemon=True)
+    waited.start()
+    waited.join(1.0)
+    assert waited.is_alive()  # nothing to read yet
+    first.generator(first._generator_parent, scans=["scan1", "scan2"])
+    stamps = [p.stat().st_mtime_ns for p in sorted(first.root.rglob("*"))]
+    writing.close()
+    reading = acquire(first.root, shared=True)  # ... and now trains on it, for hours
+    waited.join(10.0)
+    assert not waited.is_alive()
+    assert [p.stat().st_mtime_ns for p in sorted(first.root.rglob("*"))] == stamps  # read as it is, not rewritten
+    reading.close()
+
+
 @pytest.mark.parametrize("key, value", [("batch_size", 0), ("batch_size", -1), ("eval_batch_size", 0),
                                         ("n_views", 1), ("num_workers", -2)])
 def test_a_nonsensical_size_is_an_error_naming_the_key(datamodule, key, value):

@@ -3,6 +3,7 @@ set on first use and checks every file a run will read before the first step (:m
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -12,7 +13,7 @@ from torch.utils.data import DataLoader, Dataset, default_collate
 from mvsmamba.data.file_checks import check_files, problem_of
 from mvsmamba.data.io import MVSDataError
 from mvsmamba.data.sampling import DatasetWrapper, EpochKeyed, EpochSampler, ResumableDataLoader
-from mvsmamba.utils.locks import acquire, folder_lock
+from mvsmamba.utils.locks import FolderBusyError, acquire, folder_lock
 
 log = logging.getLogger(__name__)
 
@@ -21,6 +22,8 @@ SPLITS = ("train", "val", "test")
 SKIPPABLE_SPLITS = ("train", "val")
 #: broken files named in the data module's record (``file_check``), the rest counted
 RECORDED_PROBLEMS = 20
+#: seconds between tries for a folder that another job holds and has not finished (s)
+WAIT_RETRY_S = 1.0
 
 
 def read_scan_list(scans: Sequence[str] | str | None) -> list[str]:
@@ -155,10 +158,24 @@ class MVSDataModule(L.LightningDataModule):
         return getattr(cls, "LAYOUT", getattr(cls, "__name__", str(cls)))
 
     def prepare_data(self) -> None:
-        if self.generator is not None and not self.generator.is_complete(self.root):
-            with folder_lock(self.root, shared=False):  # jobs with the same settings: one writes, the others wait
-                self.generator(self._generator_parent, scans=list(dict.fromkeys(
-                    s for split in SPLITS for s in self.scans[split])))
+        """Generate the synthetic folder unless it is complete. Jobs with the same settings: one writes, the others
+        wait for its writing to end (a shared lock), not for its training: the writer reads under a shared lock,
+        which a waiting writer's exclusive lock would wait behind until that job ended."""
+        if self.generator is None:
+            return
+        while not self.generator.is_complete(self.root):
+            try:
+                with folder_lock(self.root, shared=False, wait=False):
+                    if not self.generator.is_complete(self.root):
+                        self.generator(self._generator_parent, scans=list(dict.fromkeys(
+                            s for split in SPLITS for s in self.scans[split])))
+                return
+            except FolderBusyError:
+                log.info("%s is being written by another job; waiting for it", self.root)
+                with folder_lock(self.root, shared=True):  # granted once no job writes it
+                    pass
+                if not self.generator.is_complete(self.root):  # a crashed writer's folder, held shared by readers
+                    time.sleep(WAIT_RETRY_S)
 
     def build(self, split: str) -> Dataset:
         """The data set of one split (validated at construction, its files checked)."""
