@@ -26,7 +26,8 @@ def test_a_textured_overlapping_view_inside_its_range_is_reliable_and_names_no_c
     image = torch.rand(H, W, 3, generator=torch.Generator().manual_seed(0))
     depth, confidence = torch.full((H, W), 10.0), torch.full((H, W), 0.8)
     f = figures(image, depth, confidence, [(K, camera(0.3), (H, W))])
-    assert f["texture"] > 0.05 and f["overlap"] > 0.9 and f["at_range_ends"] == 0 and f["confident"] == 1
+    assert f["texture"] > 0.05 and f["overlap"] > 0.9 and f["at_range_ends"] == 0
+    assert f["confident"] == 1 and f["plausible"] == 1
     verdict = judge(f)
     assert verdict.reliable and verdict.causes == []
 
@@ -38,7 +39,7 @@ def test_each_cause_is_named_in_the_line_of_an_unreliable_view():
     verdict = judge(f)
     assert not verdict.reliable
     line = verdict.line("IMG_5")
-    assert line.startswith("view IMG_5: unreliable: 0 % of its pixels are confident; ")
+    assert line.startswith("view IMG_5: unreliable: 0 % of its pixels are plausible; ")
     assert "little texture" in line and "sources see only 0 %" in line and "100 % of its depth lies at the ends" in line
 
 
@@ -53,3 +54,17 @@ def test_a_source_beside_the_reference_sees_the_share_its_frustum_covers():
 def test_the_gradient_reads_channels_first_or_last():
     image = torch.rand(3, H, W, generator=torch.Generator().manual_seed(1))
     assert median_gradient(image) == median_gradient(image.permute(1, 2, 0))
+
+
+def test_plausible_pixels_reach_half_the_fusion_threshold_and_a_cause_alone_makes_a_view_unreliable():
+    image = torch.rand(H, W, 3, generator=torch.Generator().manual_seed(2))
+    depth = torch.full((H, W), 10.0)
+    confidence = torch.full((H, W), 0.3)  # below the threshold 0.5, above half of it
+    f = figures(image, depth, confidence, [(K, camera(0.3), (H, W))])
+    assert f["confident"] == 0 and f["plausible"] == 1
+    assert judge(f).reliable
+    just_below = figures(image, depth, torch.full((H, W), 0.249), [(K, camera(0.3), (H, W))])
+    assert just_below["plausible"] == 0 and not judge(just_below).reliable
+    flat = figures(torch.full((H, W, 3), 0.5), depth, confidence, [(K, camera(0.3), (H, W))])
+    verdict = judge(flat)  # the confidence is fooled by a uniform image; the texture is not
+    assert flat["plausible"] == 1 and not verdict.reliable and verdict.causes[0].startswith("little texture")

@@ -1,10 +1,11 @@
 """Which predicted views not to trust, and why, in one line each: for photographs without ground truth.
 
-A view is unreliable when few of its pixels are confident (the ranking confidence above the fusion's threshold).
-The line then says what the images show of the cause, from three measurements of the view that need no ground
-truth (:data:`CAUSES`): little texture in the reference image, little overlap with its sources (the share of its
-pixels, placed at their predicted depth, that the sources see), and depth piled at the ends of the depth range
-(the scene lies outside the range the cameras gave).
+A view is unreliable when few of its pixels are plausible (the ranking confidence above half the fusion's
+threshold), or when the images show a cause, from three measurements of the view that need no ground truth
+(:data:`CAUSES`): little texture in the reference image, little overlap with its sources (the share of its pixels,
+placed at their predicted depth, that the sources see), and depth piled at the ends of the depth range (the scene
+lies outside the range the cameras gave). The causes stand on their own because the confidence can be fooled: on a
+uniform grey scene the network's ranking confidence is as high as on the textured one (docs/confidence.md).
 """
 from __future__ import annotations
 
@@ -14,8 +15,11 @@ import torch
 
 from mvsmamba.fusion.consistency import backproject
 
-#: below this share of confident pixels (0-1) a view is unreliable
-MIN_CONFIDENT_SHARE = 0.10
+#: below this share of plausible pixels (0-1) a view is unreliable
+MIN_PLAUSIBLE_SHARE = 0.10
+#: a pixel is plausible above this fraction of the fusion threshold: the threshold itself keeps the few most
+#: precise pixels (a good view at 3 views has 3-8 % above it), not the line between right and wrong depth
+PLAUSIBLE_LEVEL = 0.5
 #: the causes a line names: (figure, test on the figure, what the line says); figures are shares (0-1) or the
 #: reference image's median gradient (grey levels 0-1 per pixel)
 CAUSES = (
@@ -36,7 +40,7 @@ class Reliability:
     def line(self, name: str) -> str:
         """'view IMG_5: unreliable: 4 % of its pixels are confident; little texture (...)'."""
         causes = "; ".join(self.causes) if self.causes else "no cause shows in the images"
-        return (f"view {name}: unreliable: {100 * self.figures['confident']:.0f} % of its pixels are confident; "
+        return (f"view {name}: unreliable: {100 * self.figures['plausible']:.0f} % of its pixels are plausible; "
                 f"{causes}")
 
 
@@ -69,7 +73,8 @@ def seen_by_sources(depth: torch.Tensor, intrinsic: torch.Tensor, extrinsic: tor
 def view_figures(image: torch.Tensor, depth: torch.Tensor, confidence: torch.Tensor, threshold: float,
                  depth_range: tuple[float, float], intrinsic: torch.Tensor, extrinsic: torch.Tensor,
                  sources: list[tuple[torch.Tensor, torch.Tensor, tuple[int, int]]]) -> dict[str, float]:
-    """``confident``: share of pixels with confidence above ``threshold``; ``texture``: :func:`median_gradient`;
+    """``confident``: share of pixels with confidence above ``threshold`` (what fusion keeps); ``plausible``: above
+    :data:`PLAUSIBLE_LEVEL` x ``threshold``; ``texture``: :func:`median_gradient`;
     ``overlap``: :func:`seen_by_sources`; ``at_range_ends``: share of depths within 1 % of the range's width of
     either end. ``depth`` and ``confidence`` (H, W) at the image's size, ``depth_range`` (near, far)."""
     near, far = (float(v) for v in depth_range)
@@ -77,13 +82,15 @@ def view_figures(image: torch.Tensor, depth: torch.Tensor, confidence: torch.Ten
     valid = depth > 0
     ends = ((depth <= near + margin) | (depth >= far - margin)) & valid
     return {"confident": float((confidence > threshold).double().mean()),
+            "plausible": float((confidence > PLAUSIBLE_LEVEL * threshold).double().mean()),
             "texture": median_gradient(image),
             "overlap": seen_by_sources(depth, intrinsic, extrinsic, sources),
             "at_range_ends": float(ends.double().sum() / valid.double().sum().clamp(min=1))}
 
 
-def judge(figures: dict[str, float], min_confident: float = MIN_CONFIDENT_SHARE) -> Reliability:
-    """Unreliable below ``min_confident`` confident pixels; the causes are those of :data:`CAUSES` that hold."""
+def judge(figures: dict[str, float], min_plausible: float = MIN_PLAUSIBLE_SHARE) -> Reliability:
+    """Unreliable below ``min_plausible`` plausible pixels or where a cause of :data:`CAUSES` holds; the causes
+    named are those that hold."""
     causes = [text.format(value=figures[name], percent=100 * figures[name])
               for name, test, text in CAUSES if test(figures[name])]
-    return Reliability(figures, figures["confident"] >= min_confident, causes)
+    return Reliability(figures, figures["plausible"] >= min_plausible and not causes, causes)

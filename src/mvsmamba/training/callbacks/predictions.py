@@ -36,7 +36,8 @@ class PredictionWriter(Callback):
     named after photos log a line each (``depth 3/10: IMG_5``), for the log file where no progress bar shows.
     reliability_threshold: the ranking-confidence threshold fusion will apply; with it, every view with few
     pixels above it is named in a warning with its cause (:mod:`mvsmamba.evaluation.view_reliability`) and kept in
-    ``unreliable`` {view: {"line", "figures"}}.
+    ``unreliable`` {"scan/view": {"scan", "line", "figures"}} (view: the photo's name, else the 8-digit id; scenes of
+    one run may hold photos of the same name).
     """
 
     def __init__(self, output_dir: str | Path, png: bool = True, producer: str = "",
@@ -85,8 +86,8 @@ class PredictionWriter(Callback):
                                Camera(extrinsics[i], intrinsics[i], lo, (hi - lo) / 192, 192, hi),
                                images[i, :h, :w], ranking[i, :h, :w] if ranking is not None else None)
             if self.reliability_threshold is not None and ranking is not None:
-                name = batch["image_name"][i] if "image_name" in batch else f"{scan}/{ref:08d}"
-                self._judge(name, batch, i, images[i, :h, :w], view_depth, ranking[i, :h, :w], (lo, hi))
+                name = f"{scan}/{batch['image_name'][i] if 'image_name' in batch else f'{ref:08d}'}"
+                self._judge(name, scan, batch, i, images[i, :h, :w], view_depth, ranking[i, :h, :w], (lo, hi))
             if self.png:
                 from mvsmamba.visualization import depth_to_rgb, save_confidence_png  # matplotlib: for PNGs only
                 from mvsmamba.visualization.colormaps import save_png  # matplotlib: for PNGs only
@@ -101,7 +102,7 @@ class PredictionWriter(Callback):
             write_view_record(scan_dir, ref, self.producer, sums)
             self.written.setdefault(scan, set()).add(ref)
 
-    def _judge(self, name: str, batch: dict, i: int, image, depth, confidence, depth_range) -> None:
+    def _judge(self, name: str, scan: str, batch: dict, i: int, image, depth, confidence, depth_range) -> None:
         projections = batch["proj_matrices"]["stage4"][i].double().cpu()  # (V, 2, 4, 4)
         size = tuple(batch["imgs"].shape[-2:])
         sources = [(projections[v, 1, :3, :3], projections[v, 0], size) for v in range(1, len(projections))]
@@ -111,7 +112,7 @@ class PredictionWriter(Callback):
         verdict = judge(figures)
         if not verdict.reliable:
             log.warning(verdict.line(name))
-            self.unreliable[name] = {"line": verdict.line(name), "figures": figures}
+            self.unreliable[name] = {"scan": scan, "line": verdict.line(name), "figures": figures}
 
 
 __all__ = ["PredictionWriter"]
