@@ -80,3 +80,14 @@ def test_the_shipped_checkpoint_is_evaluated_on_its_transfer_scenes(compose_conf
     assert HydraConfig.get().runtime.choices.data == "synthetic_transfer"
     assert cfg.data.dataset._target_ == "mvsmamba.data.blendedmvs.BlendedMVSDataset"
     assert list(cfg.data.test_scans)[0] == "heldout_0012" and cfg.data.n_views == 5
+
+
+def test_the_view_counts_a_checkpoint_was_trained_with_come_from_its_draw_else_its_first_batch():
+    from mvsmamba.checkpoints.records import trained_view_counts
+
+    drawn = {"choices": {"data": "synthetic_transfer"}, "input": {"n_views": 3, "height": 128, "width": 128},
+             "run": {"experiment": {"data": {"n_views": 5, "train_options": {"source_views": {"min": 1, "max": 4}}}}}}
+    assert trained_view_counts(drawn) == (2, 5)  # not the 3 its first batch happened to draw
+    fixed = {"input": {"n_views": 5, "height": 128, "width": 192}, "run": {"experiment": {"data": {"n_views": 5}}}}
+    assert trained_view_counts(fixed) == (5, 5)
+    assert trained_view_counts({}) is None

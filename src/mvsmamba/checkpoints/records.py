@@ -66,6 +66,17 @@ def recorded_data(record: Mapping[str, Any]) -> tuple[str | None, dict]:
     return choice, with_current_targets(dict(options)) if isinstance(options, Mapping) else {}
 
 
+def trained_view_counts(record: Mapping[str, Any]) -> tuple[int, int] | None:
+    """(fewest, most) views per training sample: the recorded data's ``train_options.source_views`` draw plus the
+    reference, else the views of the first training batch (``input``); None where the record holds neither."""
+    _, options = recorded_data(record)
+    drawn = (options.get("train_options") or {}).get("source_views")
+    if isinstance(drawn, Mapping) and {"min", "max"} <= drawn.keys():
+        return int(drawn["min"]) + 1, int(drawn["max"]) + 1
+    seen = (record.get("input") or {}).get("n_views")
+    return (int(seen), int(seen)) if seen else None
+
+
 def apply_recorded_options(node: DictConfig, options: Mapping[str, Any], kept: Sequence[str],
                            prefix: str = "") -> list[str]:
     """Set in ``node`` (a data config of the recorded group) the recorded ``options`` that differ from it; keys in

@@ -15,7 +15,7 @@ def describe(path: str | Path) -> dict[str, Any]:
     # start-up time: the checkpoints (torch) are imported once a file is read, so that --help runs without them
     from mvsmamba.checkpoints.digest import verify
     from mvsmamba.checkpoints.files import BUFFER_SUFFIXES, checkpoint_kind, is_state_dict, read_checkpoint
-    from mvsmamba.checkpoints.records import RECORD_KEY, describe_network, network_of
+    from mvsmamba.checkpoints.records import RECORD_KEY, describe_network, network_of, trained_view_counts
 
     checkpoint = read_checkpoint(path, allow_pickle=True, verify_digest=False)
     digest = verify(checkpoint, path)
@@ -31,7 +31,9 @@ def describe(path: str | Path) -> dict[str, Any]:
     if network is not None:
         info["network"] = describe_network(network, record.get("choices"))
     if record.get("input"):
-        info["trained on"] = "{n_views} views at {height}x{width}".format(**record["input"])
+        low, high = trained_view_counts(record)
+        views = str(low) if low == high else f"{low}-{high}"
+        info["trained on"] = "{views} views at {height}x{width}".format(views=views, **record["input"])
     run = record.get("run") or {}
     for key in ("output_dir", "fingerprint", "git_commit"):
         if run.get(key):

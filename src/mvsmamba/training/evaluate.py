@@ -19,7 +19,14 @@ from torch.utils.data import Subset
 
 from mvsmamba.checkpoints import CheckpointError, load_checkpoint_weights, read_checkpoint
 from mvsmamba.checkpoints.digest import weights_digest
-from mvsmamba.checkpoints.records import RECORD_KEY, apply_to_config, describe_network, network_config, network_of
+from mvsmamba.checkpoints.records import (
+    RECORD_KEY,
+    apply_to_config,
+    describe_network,
+    network_config,
+    network_of,
+    trained_view_counts,
+)
 from mvsmamba.data import MVSDataError
 from mvsmamba.data.predictions import claim_output_dir, is_written, views_records, write_scan_pairs
 from mvsmamba.metrics import metrics_from_views, scene_metrics
@@ -69,11 +76,13 @@ def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None, str 
     data = choose_data(cfg, record, str(ckpt_path))
     trained = record.get("input") or {}
     eval_views = cfg.data.get("eval_n_views") or cfg.data.get("n_views")
+    counts = trained_view_counts(record)
+    views = (str(counts[0]) if counts[0] == counts[1] else f"{counts[0]}-{counts[1]}") if counts else ""
     log.info("built the network %s records: %s%s", ckpt_path, describe_network(network, record.get("choices")),
-             f", trained on {trained['n_views']} views at {trained['height']}x{trained['width']}" if trained else "")
-    if trained and eval_views and int(eval_views) != int(trained["n_views"]):
-        log.warning("evaluating with %d views; %s was trained with %d", int(eval_views), ckpt_path,
-                    int(trained["n_views"]))
+             f", trained on {views} views at {trained['height']}x{trained['width']}" if trained else "")
+    if counts and eval_views and not counts[0] <= int(eval_views) <= counts[1]:
+        log.warning("evaluating with %d views; %s was trained with %s", int(eval_views), ckpt_path,
+                    counts[0] if counts[0] == counts[1] else f"{counts[0]}-{counts[1]}")
     return ckpt_path, checkpoint, data
 
 
