@@ -1,9 +1,10 @@
 """Records written before classes moved still build, and their runs keep the fingerprint of the same experiment:
-the shipped checkpoint's record names the old paths (mvsmamba.data.synthetic..., losses.CrossEntropyLoss)."""
-import torch
+the record of the first shipped checkpoint (fixtures/record_before_the_moves.json: its network, choices, data and
+run experiment, as written on 2026-12-17) names the old paths (mvsmamba.data.synthetic..., losses.CrossEntropyLoss)."""
+import json
+from pathlib import Path
 
 from mvsmamba.checkpoints.records import build_network, network_of, recorded_data
-from mvsmamba.pretrained import checkpoint_path
 from mvsmamba.runs.identity import MOVED_TARGETS, current_target, fingerprint, with_current_targets
 
 
@@ -21,7 +22,7 @@ def test_an_old_record_keeps_its_fingerprint_and_builds():
     old = {"loss": {"_target_": "mvsmamba.models.losses.CrossEntropyLoss"},
            "data": {"generator": {"_target_": "mvsmamba.data.synthetic.transfer.SyntheticTransfer"}}, "seed": 0}
     assert fingerprint(old) == fingerprint(with_current_targets(old))
-    checkpoint = torch.load(checkpoint_path(), map_location="cpu", weights_only=False)
+    checkpoint = {"mvsmamba": json.loads((Path(__file__).parent / "fixtures" / "record_before_the_moves.json").read_text())}
     raw = checkpoint["mvsmamba"]["network"]["loss"]["_target_"]
     assert raw == "mvsmamba.models.losses.CrossEntropyLoss"  # written before the rename
     network = network_of(checkpoint)

@@ -73,7 +73,7 @@ def export(run_dir: Path, output: Path | None = None, checkpoint: str = "last",
     # start-up time: the command's --help loads none of this
     import torch
 
-    from mvsmamba.checkpoints import load_network
+    from mvsmamba.checkpoints import RECORD_KEY, load_network
     from mvsmamba.checkpoints.digest import stamp
     from mvsmamba.pretrained import FIXED_SAMPLE, FOLDER, NAME, sample_figures, sidecar_path
 
@@ -117,6 +117,13 @@ def export(run_dir: Path, output: Path | None = None, checkpoint: str = "last",
         "baselines": {name: _origin(_json(path), path) for name, path in baselines},
         "fixed_sample": {**FIXED_SAMPLE, "figures": sample_figures(net)},
     }
+    recorded = slim.get(RECORD_KEY) or {}
+    started = (recorded.get("run") or {}).get("initialised_from")
+    if started:  # a recipe that continues another network: whose weights it started from
+        record["training"]["initialised_from"] = started
+    fusion = recorded.get("fusion")
+    if fusion:  # the photo-fusion thresholds the checkpoint carries (mvsmamba-fusion-thresholds), for readers
+        record["fusion"] = fusion
     sidecar_path(output).write_text(json.dumps(record, indent=1) + "\n")
     return record
 
