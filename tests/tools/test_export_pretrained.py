@@ -105,3 +105,22 @@ def test_recipe_trains_on_the_training_setting_and_validates_on_the_held_out_one
     assert not set(cfg.data.val_scans) & set(cfg.data.test_scans)
     assert cfg.callbacks.model_checkpoint.monitor == "val/rel_mae" and cfg.model.net.clamp_to_range is True
     assert max(cfg.model.scheduler.milestone_epochs) < cfg.trainer.max_epochs
+
+
+def test_the_sidecar_carries_the_fusion_thresholds_the_checkpoint_records(pretrained_run, tmp_path):
+    import shutil
+
+    from mvsmamba.checkpoints import load_network
+    from mvsmamba.checkpoints.records import fusion_threshold
+    from mvsmamba.tools.fusion_thresholds import write_into
+
+    _, run = pretrained_run
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    fusion = {"confidence": "ranking", "thresholds": {"2": 0.31, "3": 0.42, "5": 0.5}}
+    write_into(copy / "checkpoints" / "last.ckpt", fusion)
+    record = export_main([str(copy), "--output", str(tmp_path / "package")])
+    assert record["fusion"] == fusion and "initialised_from" not in record["training"]  # trained from scratch
+    shipped = torch.load(tmp_path / "package" / "synthetic_transfer.ckpt", weights_only=False)["mvsmamba"]
+    assert fusion_threshold(shipped, 4) == (0.42, 3)  # the largest calibrated view count at most the run's
+    assert load_network(tmp_path / "package" / "synthetic_transfer.ckpt") is not None
