@@ -1,6 +1,6 @@
 """Records written before classes moved still build, and their runs keep the fingerprint of the same experiment:
 the record of the first shipped checkpoint (fixtures/record_before_the_moves.json: its network, choices, data and
-run experiment, as written on 2026-12-17) names the old paths (mvsmamba.data.synthetic..., losses.CrossEntropyLoss)."""
+run experiment without its scene lists, as written on 2026-12-17) names the old paths (mvsmamba.data.synthetic..., losses.CrossEntropyLoss)."""
 import json
 from pathlib import Path
 

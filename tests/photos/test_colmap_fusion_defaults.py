@@ -10,6 +10,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from helpers.photo_scene import similarity, write_photo_scene
+from helpers.quiet import QUIET_EVAL
 from mvsmamba.data.colmap import read_model
 from mvsmamba.fusion.ply import read_ply
 from mvsmamba.training.evaluate import evaluate
@@ -17,8 +18,6 @@ from mvsmamba.training.evaluate import evaluate
 pytest.importorskip("pycolmap")
 pytestmark = pytest.mark.slow
 
-QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",
-         "extras.print_config=false"]
 
 
 def surface_points(truth) -> np.ndarray:
@@ -43,17 +42,12 @@ def refined_alignment(sfm_centres, true_centres, sparse, surface, rounds: int = 
     return s, R, t
 
 
-def test_the_default_photo_fusion_keeps_most_of_the_surface_and_its_points_lie_on_it(tmp_path):
-    from hydra.core.global_hydra import GlobalHydra
-
-    from conftest import _compose
-
+def test_the_default_photo_fusion_keeps_most_of_the_surface_and_its_points_lie_on_it(tmp_path, composer):
     folder = tmp_path / "photos"
     truth = write_photo_scene(folder, 10, (480, 640))
     overrides = ["data=photos", f"data.root={folder}", "ckpt_path=pretrained", "data.options.max_size=640",
-                 "eval.n_views=5", "fusion=colmap", "cpu_threads=2", *QUIET]
-    evaluate(_compose("eval", overrides, tmp_path))
-    GlobalHydra.instance().clear()
+                 "eval.n_views=5", "fusion=colmap", "cpu_threads=2", *QUIET_EVAL]
+    evaluate(composer("eval", overrides, tmp_path))
     out = tmp_path / "out"
     index = json.loads((out / "index.json").read_text())
     E = {p["name"]: np.array(p["camera"]["world_to_camera"]) for p in index["photos"] if p["status"] == "registered"}

@@ -8,6 +8,7 @@ from PIL import Image
 from scipy.spatial import cKDTree
 
 from helpers.photo_scene import camera_in_truth, similarity, write_photo_scene
+from helpers.quiet import QUIET_EVAL
 from mvsmamba.data.io import read_cam_file, read_pfm
 from mvsmamba.fusion.ply import read_ply
 from mvsmamba.photos.folder import EXIF_ORIENTATION
@@ -15,8 +16,6 @@ from mvsmamba.training.evaluate import evaluate
 
 pytest.importorskip("pycolmap")
 
-QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",
-         "extras.print_config=false"]
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +39,7 @@ def run(tmp_path_factory):
     exif[EXIF_ORIENTATION] = 6
     turned.save(folder / truth.names[4], quality=95, exif=exif)
     overrides = ["data=photos", f"data.root={folder}", "ckpt_path=pretrained", "data.options.max_size=256",
-                 "eval.n_views=3", "data.options.sfm.num_threads=1", "cpu_threads=1", *QUIET]
+                 "eval.n_views=3", "data.options.sfm.num_threads=1", "cpu_threads=1", *QUIET_EVAL]
     evaluate(_compose("eval", overrides, root))
     out = root / "out"
     first = json.loads((out / "index.json").read_text())

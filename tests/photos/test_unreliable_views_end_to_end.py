@@ -8,6 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
+from helpers.quiet import QUIET_EVAL
 from mvsmamba.data.io import Camera, read_image, write_cam_file, write_image
 from mvsmamba.data.predictions import read_view, view_stems
 from mvsmamba.evaluation.view_reliability import PLAUSIBLE_LEVEL
@@ -15,8 +16,6 @@ from mvsmamba.fusion.ply import read_ply
 from mvsmamba.synthetic.colmap_layout import write_colmap_model
 from mvsmamba.training.evaluate import evaluate
 
-QUIET = ["data.num_workers=0", "~callbacks.rich_progress_bar", "trainer.enable_progress_bar=false",
-         "extras.print_config=false"]
 TURN_AROUND = np.diag([-1.0, 1.0, -1.0, 1.0])  # a camera turned 180 degrees about its own y axis
 
 
@@ -51,7 +50,7 @@ def bad_input_run(tmp_path_factory, composer):
     shutil.rmtree(rendering)
     overrides = ["data=colmap", f"data.root={scenes}", "data.test_scans=[good,flat,apart,behind]",
                  "ckpt_path=pretrained", "eval.n_views=3", "fusion=colmap", "fusion.min_sources=1",
-                 "cpu_threads=1", *QUIET]
+                 "cpu_threads=1", *QUIET_EVAL]
     cfg = composer("eval", overrides, root)
     evaluate(cfg)
     return root / "out", info

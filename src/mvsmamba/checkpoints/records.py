@@ -77,6 +77,11 @@ def trained_view_counts(record: Mapping[str, Any]) -> tuple[int, int] | None:
     return (int(seen), int(seen)) if seen else None
 
 
+def describe_view_counts(counts: tuple[int, int]) -> str:
+    """(2, 5) -> "2-5", (5, 5) -> "5": :func:`trained_view_counts` for a log line."""
+    return str(counts[0]) if counts[0] == counts[1] else f"{counts[0]}-{counts[1]}"
+
+
 def apply_recorded_options(node: DictConfig, options: Mapping[str, Any], kept: Sequence[str],
                            prefix: str = "") -> list[str]:
     """Set in ``node`` (a data config of the recorded group) the recorded ``options`` that differ from it; keys in

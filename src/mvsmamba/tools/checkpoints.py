@@ -15,7 +15,13 @@ def describe(path: str | Path) -> dict[str, Any]:
     # start-up time: the checkpoints (torch) are imported once a file is read, so that --help runs without them
     from mvsmamba.checkpoints.digest import verify
     from mvsmamba.checkpoints.files import BUFFER_SUFFIXES, checkpoint_kind, is_state_dict, read_checkpoint
-    from mvsmamba.checkpoints.records import RECORD_KEY, describe_network, network_of, trained_view_counts
+    from mvsmamba.checkpoints.records import (
+        RECORD_KEY,
+        describe_network,
+        describe_view_counts,
+        network_of,
+        trained_view_counts,
+    )
 
     checkpoint = read_checkpoint(path, allow_pickle=True, verify_digest=False)
     digest = verify(checkpoint, path)
@@ -31,8 +37,7 @@ def describe(path: str | Path) -> dict[str, Any]:
     if network is not None:
         info["network"] = describe_network(network, record.get("choices"))
     if record.get("input"):
-        low, high = trained_view_counts(record)
-        views = str(low) if low == high else f"{low}-{high}"
+        views = describe_view_counts(trained_view_counts(record))
         info["trained on"] = "{views} views at {height}x{width}".format(views=views, **record["input"])
     run = record.get("run") or {}
     for key in ("output_dir", "fingerprint", "git_commit"):

@@ -125,15 +125,16 @@ def main(argv: Sequence[str] | None = None) -> dict:
     return record
 
 
-def _checkpoint_threshold(checkpoint: str, views: int | None, scan_dir: Path, parser) -> float | None:
-    """The threshold ``checkpoint``'s record holds for ``views`` (None: the prediction folder's producer record)."""
+def _checkpoint_threshold(checkpoint: str, views: int | None, scan_dir: Path, parser) -> float:
+    """The threshold ``checkpoint``'s record holds for ``views`` (None: the prediction folder's producer record),
+    chosen as eval.py chooses it (:func:`mvsmamba.training.point_clouds.checkpoint_threshold`)."""
     # start-up time: the command's --help loads none of this
     import json
 
     from mvsmamba.checkpoints import RECORD_KEY, read_checkpoint
-    from mvsmamba.checkpoints.records import fusion_threshold
     from mvsmamba.data.predictions import PRODUCER_FILE
     from mvsmamba.pretrained import checkpoint_path
+    from mvsmamba.training.point_clouds import checkpoint_threshold
 
     if views is None:
         producer_file = Path(scan_dir).parent / PRODUCER_FILE
@@ -143,12 +144,9 @@ def _checkpoint_threshold(checkpoint: str, views: int | None, scan_dir: Path, pa
         except (OSError, KeyError, TypeError, ValueError):
             parser.error(f"--views: {producer_file} records no view count; give --views N")
     path = checkpoint_path() if checkpoint == "pretrained" else Path(checkpoint)
-    found = fusion_threshold(read_checkpoint(path, allow_pickle=True).get(RECORD_KEY), views)
-    if found is None:
-        print(f"{path} records no fusion thresholds: the reference, 0.5 at 5 views")
-        return None
-    print(f"confidence threshold {found[0]:g} for {views} views, from {path}'s record")
-    return found[0]
+    chosen = checkpoint_threshold(read_checkpoint(path, allow_pickle=True).get(RECORD_KEY), views, str(path))
+    print(f"confidence threshold {chosen['threshold']:g} for {views} views, from {chosen['from']}")
+    return chosen["threshold"]
 
 
 def cli() -> int:

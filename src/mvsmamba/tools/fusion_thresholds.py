@@ -122,6 +122,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         print(f"written into {args.checkpoint}'s record")
         if shipped:
             _renew_sidecar(args.checkpoint, fusion)
+    return fusion
 
 
 def _renew_sidecar(path: Path, fusion: Mapping[str, Any]) -> None:
@@ -134,7 +135,6 @@ def _renew_sidecar(path: Path, fusion: Mapping[str, Any]) -> None:
     record.update({"bytes": path.stat().st_size, "sha256": file_sha256(path), "fusion": dict(fusion)})
     sidecar_path(path.parent).write_text(json.dumps(record, indent=1) + "\n")
     print(f"renewed {sidecar_path(path.parent).name}")
-    return fusion
 
 
 def cli() -> int:

@@ -23,6 +23,7 @@ from mvsmamba.checkpoints.records import (
     RECORD_KEY,
     apply_to_config,
     describe_network,
+    describe_view_counts,
     network_config,
     network_of,
     trained_view_counts,
@@ -77,12 +78,12 @@ def _load_for_evaluation(cfg: DictConfig) -> tuple[str | None, dict | None, str 
     trained = record.get("input") or {}
     eval_views = cfg.data.get("eval_n_views") or cfg.data.get("n_views")
     counts = trained_view_counts(record)
-    views = (str(counts[0]) if counts[0] == counts[1] else f"{counts[0]}-{counts[1]}") if counts else ""
     log.info("built the network %s records: %s%s", ckpt_path, describe_network(network, record.get("choices")),
-             f", trained on {views} views at {trained['height']}x{trained['width']}" if trained else "")
+             f", trained on {describe_view_counts(counts)} views at {trained['height']}x{trained['width']}"
+             if trained and counts else "")
     if counts and eval_views and not counts[0] <= int(eval_views) <= counts[1]:
         log.warning("evaluating with %d views; %s was trained with %s", int(eval_views), ckpt_path,
-                    counts[0] if counts[0] == counts[1] else f"{counts[0]}-{counts[1]}")
+                    describe_view_counts(counts))
     return ckpt_path, checkpoint, data
 
 

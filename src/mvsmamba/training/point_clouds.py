@@ -27,28 +27,31 @@ log = logging.getLogger(__name__)
 FROM_CHECKPOINT = "checkpoint"
 
 
-def resolve_fusion_threshold(cfg: DictConfig, record: dict | None, origin: str | None) -> dict | None:
-    """Put the number into ``fusion.confidence_threshold: checkpoint`` (the photo fusions): the threshold the
-    checkpoint's record holds for the evaluation's view count (:func:`~mvsmamba.checkpoints.records.fusion_threshold`),
-    else the reference, 0.5 (chosen at 5 views), with a line saying so. Returns what was chosen and from where,
-    for results.json; None where the fusion names its own number."""
-    if cfg.get("fusion") is None or cfg.fusion.get("confidence_threshold") != FROM_CHECKPOINT:
-        return None
-    views = int(cfg.data.get("eval_n_views") or cfg.data.get("n_views"))
+def checkpoint_threshold(record: dict | None, views: int, origin: str | None) -> dict:
+    """{"threshold", "views", "from"}: the threshold the checkpoint's record holds for ``views``
+    (:func:`~mvsmamba.checkpoints.records.fusion_threshold`), else the reference, 0.5 (chosen at 5 views), with a
+    line saying so."""
     found = fusion_threshold(record, views)
     if found is not None:
         threshold, calibrated = found
-        chosen = {"threshold": threshold, "views": views, "from": f"{origin} (calibrated at {calibrated} views)"}
         log.info("fusion: ranking confidence above %.3g for %d views, from %s's record", threshold, views, origin)
-    else:
-        reference_views, threshold = RANKING_REFERENCE
-        chosen = {"threshold": threshold, "views": views, "from": f"the reference ({reference_views} views)"}
-        log.warning("fusion: %s records no fusion thresholds; confidence above %.2g, chosen at %d views (at %d views "
-                    "it may keep too little: `mvsmamba-fusion-thresholds <checkpoint> --write` calibrates them, or "
-                    "give fusion.confidence_threshold=...)", origin or "the network", threshold, reference_views,
-                    views)
+        return {"threshold": threshold, "views": views, "from": f"{origin} (calibrated at {calibrated} views)"}
+    reference_views, threshold = RANKING_REFERENCE
+    log.warning("fusion: %s records no fusion thresholds; confidence above %.2g, chosen at %d views (at %d views "
+                "it may keep too little: `mvsmamba-fusion-thresholds <checkpoint> --write` calibrates them, or "
+                "give fusion.confidence_threshold=...)", origin or "the network", threshold, reference_views, views)
+    return {"threshold": threshold, "views": views, "from": f"the reference ({reference_views} views)"}
+
+
+def resolve_fusion_threshold(cfg: DictConfig, record: dict | None, origin: str | None) -> dict | None:
+    """Put the number into ``fusion.confidence_threshold: checkpoint`` (the photo fusions):
+    :func:`checkpoint_threshold` at the evaluation's view count. Returns what was chosen and from where, for
+    results.json; None where the fusion names its own number."""
+    if cfg.get("fusion") is None or cfg.fusion.get("confidence_threshold") != FROM_CHECKPOINT:
+        return None
+    chosen = checkpoint_threshold(record, int(cfg.data.get("eval_n_views") or cfg.data.get("n_views")), origin)
     with open_dict(cfg):
-        cfg.fusion.confidence_threshold = threshold
+        cfg.fusion.confidence_threshold = chosen["threshold"]
     return chosen
 
 
