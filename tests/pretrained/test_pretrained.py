@@ -45,3 +45,23 @@ def test_the_name_pretrained_means_the_shipped_file_and_says_so_when_there_is_no
     else:
         with pytest.raises(FileNotFoundError, match="ships none; train one with .*experiment=pretrain_synthetic"):
             shipped_checkpoint("pretrained")
+
+
+@shipped
+def test_a_tool_that_rewrites_the_shipped_record_renews_its_sidecar(tmp_path):
+    """After a record change in place (here: the fusion thresholds), the sidecar vouches for the new file again."""
+    import shutil
+
+    from mvsmamba.checkpoints import CheckpointError
+    from mvsmamba.pretrained import checkpoint_path, recorded_checkpoint, renew_sidecar, sidecar, sidecar_path
+    from mvsmamba.tools.fusion_thresholds import write_into
+
+    for path in (checkpoint_path(), sidecar_path()):
+        shutil.copy(path, tmp_path / path.name)
+    fusion = {"confidence": "ranking", "thresholds": {"5": 0.5}, "kept": 0.01}
+    write_into(checkpoint_path(tmp_path), fusion)
+    with pytest.raises(CheckpointError, match="is not the file its sidecar"):
+        recorded_checkpoint(tmp_path)
+    renew_sidecar({"fusion": fusion}, tmp_path)
+    assert recorded_checkpoint(tmp_path) == checkpoint_path(tmp_path)
+    assert sidecar(tmp_path)["fusion"] == fusion and sidecar(tmp_path)["config"] == sidecar()["config"]

@@ -139,4 +139,6 @@ CONFIDENCES: dict[str, Callable[[Mapping], torch.Tensor]] = {
     "deviation_max": lambda outputs: 1 / (1 + torch.stack([expected_deviation(outputs, s) for s in STAGES]).amax(0)
                                           / DEVIATION_SCALE),
     **RANKING_CONFIDENCES,
+    # whatever the network emits as ranking_confidence: a learned head's (mvsmamba.models.confidence_head) included
+    "emitted": lambda outputs: outputs["ranking_confidence"].float(),
 }

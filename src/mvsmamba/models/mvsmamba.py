@@ -9,6 +9,7 @@ from torch import nn
 
 from mvsmamba.models.aggregation.base import FeatureAggregation
 from mvsmamba.models.confidence import RANKING_CONFIDENCES
+from mvsmamba.models.confidence_head import LEARNED_HEAD, LearnedConfidence
 from mvsmamba.models.cost_volume import fused_cost_volume, projection
 from mvsmamba.models.depth_hypotheses import initial_inverse_hypotheses, inverse_range_around, refined_inverse_hypotheses
 from mvsmamba.models.fpn import FeatureNet
@@ -25,7 +26,9 @@ class MVSMambaNet(nn.Module):
     whose estimate is near the far end searches beyond it: harmless at DTU's 2.2x range, up to 6x the far depth at
     a 14x range (the synthetic transfer scenes, sparse-point ranges of real photographs).
     ranking_confidence: which per-pixel confidence the network emits beside the paper's ``photometric_confidence``
-    (:data:`mvsmamba.models.confidence.RANKING_CONFIDENCES`; a record without the key emits "deviation_flatness").
+    (:data:`mvsmamba.models.confidence.RANKING_CONFIDENCES`; a record without the key emits "deviation_flatness"), or
+    "learned_head": a :class:`~mvsmamba.models.confidence_head.LearnedConfidence` whose weights the checkpoint holds
+    (``mvsmamba-fit-confidence`` fits it after training).
     """
 
     def __init__(self, aggregation: FeatureAggregation | Callable[..., FeatureAggregation] | None = None,
@@ -45,10 +48,11 @@ class MVSMambaNet(nn.Module):
         self.groups = tuple(int(g) for g in groups)
         self.attention_temperature = float(attention_temperature)
         self.clamp_to_range = bool(clamp_to_range)
-        if ranking_confidence not in RANKING_CONFIDENCES:
-            raise ValueError(f"ranking_confidence must be one of {sorted(RANKING_CONFIDENCES)}, "
+        if ranking_confidence not in (*RANKING_CONFIDENCES, LEARNED_HEAD):
+            raise ValueError(f"ranking_confidence must be one of {sorted((*RANKING_CONFIDENCES, LEARNED_HEAD))}, "
                              f"got {ranking_confidence!r}")
         self.ranking_confidence = ranking_confidence
+        self.confidence_head = LearnedConfidence() if ranking_confidence == LEARNED_HEAD else None
         self.reg = nn.ModuleList(CostRegularizer(g, regularizer_channels) for g in self.groups)
 
     @staticmethod
@@ -120,5 +124,9 @@ class MVSMambaNet(nn.Module):
         outputs["depth"] = previous["depth"]
         outputs["photometric_confidence"] = previous["photometric_confidence"]
         with torch.no_grad():
-            outputs["ranking_confidence"] = RANKING_CONFIDENCES[self.ranking_confidence](outputs).detach()
+            if self.confidence_head is not None:
+                ranking = self.confidence_head(outputs, imgs, proj_matrices, depth_values)
+            else:
+                ranking = RANKING_CONFIDENCES[self.ranking_confidence](outputs)
+            outputs["ranking_confidence"] = ranking.detach()
         return outputs

@@ -13,7 +13,7 @@ import json
 import math
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import torch
 from torch import nn
@@ -25,8 +25,8 @@ from mvsmamba.data.blendedmvs import BlendedMVSDataset
 from mvsmamba.synthetic.transfer import generate_transfer
 from mvsmamba.utils.digest import file_sha256
 
-__all__ = ["FIXED_SAMPLE", "checkpoint_path", "load", "recorded_checkpoint", "sample_figures", "sidecar",
-           "sidecar_path"]
+__all__ = ["FIXED_SAMPLE", "checkpoint_path", "load", "recorded_checkpoint", "renew_sidecar", "sample_figures",
+           "sidecar", "sidecar_path"]
 
 FOLDER = Path(__file__).resolve().parent
 NAME = "synthetic_transfer"
@@ -56,6 +56,15 @@ def sidecar(folder: str | Path = FOLDER) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: the pretrained checkpoint's record is missing")
     return json.loads(path.read_text())
+
+
+def renew_sidecar(updates: Mapping[str, Any], folder: str | Path = FOLDER) -> Path:
+    """Rewrite the sidecar after a tool changed the shipped checkpoint's record in place: the file's new size and
+    SHA-256, and ``updates`` (top-level keys); returns the sidecar's path."""
+    path, record = checkpoint_path(folder), sidecar(folder)
+    record.update({"bytes": path.stat().st_size, "sha256": file_sha256(path), **updates})
+    sidecar_path(folder).write_text(json.dumps(record, indent=1) + "\n")
+    return sidecar_path(folder)
 
 
 def recorded_checkpoint(folder: str | Path = FOLDER) -> Path:

@@ -121,20 +121,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         write_into(args.checkpoint, fusion)
         print(f"written into {args.checkpoint}'s record")
         if shipped:
-            _renew_sidecar(args.checkpoint, fusion)
+            from mvsmamba.pretrained import renew_sidecar  # start-up time, as above
+
+            print(f"renewed {renew_sidecar({'fusion': dict(fusion)}, args.checkpoint.parent).name}")
     return fusion
-
-
-def _renew_sidecar(path: Path, fusion: Mapping[str, Any]) -> None:
-    """The shipped checkpoint's sidecar after its record changed: its size, SHA-256 and the fusion thresholds."""
-    # start-up time, as above
-    from mvsmamba.pretrained import sidecar, sidecar_path
-    from mvsmamba.utils.digest import file_sha256
-
-    record = sidecar(path.parent)
-    record.update({"bytes": path.stat().st_size, "sha256": file_sha256(path), "fusion": dict(fusion)})
-    sidecar_path(path.parent).write_text(json.dumps(record, indent=1) + "\n")
-    print(f"renewed {sidecar_path(path.parent).name}")
 
 
 def cli() -> int:

@@ -1,0 +1,158 @@
+"""The learned confidence head: its features against plain references, that an unfitted head refuses to run, that
+fitting learns the error, and that a fitted checkpoint rebuilds a network emitting the head's confidence."""
+import pytest
+import torch
+
+from mvsmamba.checkpoints import RECORD_KEY, load_network, read_checkpoint
+from mvsmamba.evaluation.view_reliability import seen_by_sources
+from mvsmamba.models import MVSMambaNet
+from mvsmamba.models.confidence import ranking_confidence
+from mvsmamba.models.confidence_head import (FEATURE_NAMES, LEARNED_HEAD, LearnedConfidence, confidence_features,
+                                             local_gradient, seen_share)
+from mvsmamba.tools.fit_confidence import fit_head, with_head
+
+
+def rig(baseline: float = 0.1, size: int = 64, views: int = 3):
+    """proj_matrices per stage (1, V, 2, 4, 4): cameras side by side along x, looking down +z."""
+    proj = torch.eye(4).repeat(1, views, 2, 1, 1)
+    proj[0, :, 0, 0, 3] = torch.tensor([0.0, baseline, -baseline, 2 * baseline][:views])
+    proj[0, :, 1, :3, :3] = torch.tensor([[40.0, 0, size / 2], [0, 40.0, size / 2], [0, 0, 1]])
+    stages = {}
+    for s, scale in zip(range(1, 5), (0.125, 0.25, 0.5, 1.0)):
+        stages[f"stage{s}"] = proj.clone()
+        stages[f"stage{s}"][:, :, 1, :2] *= scale
+    return stages
+
+
+def test_seen_share_is_the_per_pixel_form_of_the_view_check():
+    depth = torch.full((1, 64, 64), 4.0) + torch.linspace(0, 2, 64)[None, None, :]
+    proj = rig(baseline=1.0, views=2)["stage4"]
+    share = seen_share(depth, proj)
+    sources = [(proj[0, 1, 1, :3, :3], proj[0, 1, 0], (64, 64))]
+    expected = seen_by_sources(depth[0], proj[0, 0, 1, :3, :3], proj[0, 0, 0], sources)
+    assert 0.3 < expected < 0.95  # part of the reference falls outside the shifted source
+    assert float(share.mean()) == pytest.approx(expected, abs=1e-9)
+    turned = proj.clone()
+    turned[0, 1, 0, :3, :3] = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))  # the source faces away
+    assert float(seen_share(depth, turned).max()) == 0.0
+
+
+def test_local_gradient_of_a_ramp_is_its_slope_and_of_a_flat_image_zero():
+    ramp = torch.linspace(0, 0.63, 64).expand(1, 3, 64, 64)
+    gradient = local_gradient(ramp, 7)
+    assert torch.allclose(gradient[0, :, 4:-4], torch.full((64, 56), 0.01), atol=1e-6)
+    assert float(local_gradient(torch.full((1, 3, 32, 32), 0.5), 3).abs().max()) == 0.0
+
+
+def tiny_inputs(seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(1, 3, 3, 64, 64, generator=g), rig(), torch.tensor([[2.0, 10.0]])
+
+
+def test_features_are_one_column_per_name_and_finite():
+    torch.manual_seed(0)
+    net = MVSMambaNet(clamp_to_range=True).eval()  # depth inside the range: its position in [0, 1]
+    imgs, proj, depth_values = tiny_inputs()
+    with torch.no_grad():
+        out = net(imgs, proj, depth_values)
+    table = confidence_features(out, imgs, proj, depth_values)
+    assert table.shape == (1, 64, 64, len(FEATURE_NAMES)) and len(set(FEATURE_NAMES)) == len(FEATURE_NAMES)
+    assert bool(torch.isfinite(table).all())
+    assert torch.all(table[..., FEATURE_NAMES.index("inverse_sources")] == 0.5)
+    position = table[..., FEATURE_NAMES.index("depth_position")]
+    assert float(position.min()) >= -1e-4 and float(position.max()) <= 1 + 1e-4
+
+
+def test_an_unfitted_head_refuses_to_run():
+    torch.manual_seed(0)
+    net = MVSMambaNet(ranking_confidence=LEARNED_HEAD).eval()
+    assert isinstance(net.confidence_head, LearnedConfidence) and not bool(net.confidence_head.fitted)
+    with pytest.raises(RuntimeError, match="not fitted: fit it with `mvsmamba-fit-confidence"):
+        with torch.no_grad():
+            net(*tiny_inputs())
+    assert MVSMambaNet().confidence_head is None  # the default network has no head and no extra weights
+
+
+def test_fitting_learns_which_pixels_are_wrong():
+    g = torch.Generator().manual_seed(0)
+    features = torch.randn(20000, len(FEATURE_NAMES), generator=g)
+    errors = torch.exp(2.0 * features[:, 0] - features[:, 5] + 0.1 * torch.randn(20000, generator=g))
+    head = LearnedConfidence()
+    fit = fit_head(head, features, errors, steps=300, batch_size=1024, seed=0)
+    assert fit["last_loss"] < 0.5 * fit["first_loss"] and fit["loss"] < 0.3
+    with torch.no_grad():
+        predicted = head.log_error(features)
+    ranks = torch.stack([predicted.argsort().argsort(), errors.argsort().argsort()]).double()
+    assert float(torch.corrcoef(ranks)[0, 1]) > 0.95
+    again = LearnedConfidence()
+    fit_head(again, features, errors, steps=300, batch_size=1024, seed=0)
+    assert all(torch.equal(a, b) for a, b in zip(head.state_dict().values(), again.state_dict().values()))
+    with pytest.raises(ValueError, match="no pixels"):
+        fit_head(LearnedConfidence(), features[:0], errors[:0])
+
+
+def test_a_fitted_checkpoint_rebuilds_a_network_emitting_the_heads_confidence(tmp_path):
+    from mvsmamba.pretrained import recorded_checkpoint
+
+    checkpoint = read_checkpoint(recorded_checkpoint(), allow_pickle=True)
+    if checkpoint[RECORD_KEY]["network"]["net"].get("ranking_confidence") == LEARNED_HEAD:
+        checkpoint = {**checkpoint, "state_dict": {k: v for k, v in checkpoint["state_dict"].items()
+                                                   if not k.startswith("net.confidence_head.")}}
+    g = torch.Generator().manual_seed(1)
+    features = torch.randn(4000, len(FEATURE_NAMES), generator=g)
+    head = LearnedConfidence()
+    fit = fit_head(head, features, features[:, 0].exp(), steps=20, batch_size=256)
+    fusion = {"confidence": "ranking", "thresholds": {"5": 0.5}, "kept": 0.3}
+    path = tmp_path / "fitted.ckpt"
+    torch.save(with_head(checkpoint, head, {**fit, "scenes": "train_0400..train_0401"}, fusion), path)
+
+    net = load_network(path)
+    assert net.ranking_confidence == LEARNED_HEAD and bool(net.confidence_head.fitted)
+    assert all(torch.equal(a, b) for a, b in zip(net.confidence_head.state_dict().values(),
+                                                  head.state_dict().values()))
+    record = read_checkpoint(path, allow_pickle=True)[RECORD_KEY]
+    assert record["confidence_head"]["scenes"] == "train_0400..train_0401" and record["fusion"] == fusion
+    imgs, proj, depth_values = tiny_inputs()
+    with torch.no_grad():
+        out = net(imgs, proj, depth_values)
+        learned = 1 / (1 + head.log_error(confidence_features(out, imgs, proj, depth_values)).expm1().clamp_min(0))
+        expected = ranking_confidence(out) ** 0.5 * learned ** 0.5
+    assert torch.allclose(out["ranking_confidence"], expected, rtol=1e-6, atol=1e-7)
+    assert float(out["ranking_confidence"].min()) > 0 and float(out["ranking_confidence"].max()) <= 1
+
+
+def test_the_command_fits_calibrates_and_writes_a_checkpoint_that_says_what_made_it(tmp_path):
+    """One unseen training scene and one validation scene at 2 and 5 views: the whole command, end to end."""
+    from mvsmamba.pretrained import recorded_checkpoint
+    from mvsmamba.tools.fit_confidence import main
+
+    output = tmp_path / "fitted.ckpt"
+    result = main([str(recorded_checkpoint()), "--output", str(output), "--scenes", "1", "--views", "2",
+                   "--pixels-per-view", "500", "--steps", "20", "--calibration-views", "2", "5",
+                   "--validation-scenes", "1", "--data-dir", str(tmp_path / "data"), "--threads", "2"])
+    record = read_checkpoint(output, allow_pickle=True)[RECORD_KEY]
+    assert record["network"]["net"]["ranking_confidence"] == LEARNED_HEAD
+    fit = record["confidence_head"]
+    assert fit["scenes"] == "train_0400..train_0400" and fit["views"] == [2] and fit["pixels"] == 8 * 500
+    assert fit["features"] == list(FEATURE_NAMES) and fit["blend"] == 0.5
+    fusion = record["fusion"]
+    assert fusion == result["fusion"] and set(fusion["thresholds"]) == {"2", "5"}
+    assert fusion["calibration"]["reference"]["kept_as"] == "deviation_flatness > 0.5"
+    assert all(0 <= t <= 1 for t in fusion["thresholds"].values()) and 0 <= fusion["kept"] <= 1
+    assert load_network(output).ranking_confidence == LEARNED_HEAD
+
+
+@pytest.mark.parametrize("argv", [["pretrained"], ["x.ckpt"], ["x.ckpt", "--write"],
+                                  ["pretrained", "--write", "--output", "y.ckpt"]])
+def test_the_command_takes_an_output_or_replaces_the_shipped_checkpoint_nothing_else(argv, capsys):
+    from mvsmamba.tools.fit_confidence import main
+
+    with pytest.raises(SystemExit):
+        main(argv)
+    assert "give --output FITTED.ckpt, or 'pretrained --write'" in capsys.readouterr().err
+
+
+def test_the_head_is_small():
+    """29 features, two hidden layers of 32, one output: (29 + 1) x 32 + (32 + 1) x 32 + 33 = 2,049 weights."""
+    assert len(FEATURE_NAMES) == 29
+    assert sum(p.numel() for p in LearnedConfidence().parameters()) == 2049
