@@ -71,6 +71,7 @@ def test_an_unfitted_head_refuses_to_run():
         with torch.no_grad():
             net(*tiny_inputs())
     assert MVSMambaNet().confidence_head is None  # the default network has no head and no extra weights
+    assert not any(p.requires_grad for p in net.confidence_head.parameters())  # no optimiser of the network fits it
 
 
 def test_fitting_learns_which_pixels_are_wrong():
@@ -79,6 +80,7 @@ def test_fitting_learns_which_pixels_are_wrong():
     errors = torch.exp(2.0 * features[:, 0] - features[:, 5] + 0.1 * torch.randn(20000, generator=g))
     head = LearnedConfidence()
     fit = fit_head(head, features, errors, steps=300, batch_size=1024, seed=0)
+    assert not any(p.requires_grad for p in head.parameters())
     assert fit["last_loss"] < 0.5 * fit["first_loss"] and fit["loss"] < 0.3
     with torch.no_grad():
         predicted = head.log_error(features)

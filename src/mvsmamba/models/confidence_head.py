@@ -120,6 +120,8 @@ class LearnedConfidence(nn.Module):
         self.register_buffer("feature_std", torch.ones(features))
         self.register_buffer("fitted", torch.tensor(False))
         self.register_buffer("blend", torch.tensor(float(blend)))
+        # fitted by its own command, never by the network's optimiser (and no unused parameters under DDP)
+        self.mlp.requires_grad_(False)
 
     def log_error(self, features: torch.Tensor) -> torch.Tensor:
         """(...,) predicted log(1 + relative error %) of features (..., F)."""

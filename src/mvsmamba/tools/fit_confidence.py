@@ -85,6 +85,7 @@ def fit_head(head, features, errors, steps: int = 3000, batch_size: int = 8192, 
             if hasattr(layer, "reset_parameters"):
                 torch.manual_seed(seed)
                 layer.reset_parameters()
+    head.mlp.requires_grad_(True)
     optimizer = torch.optim.Adam(head.mlp.parameters(), lr=lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps)
     losses = []
@@ -97,6 +98,7 @@ def fit_head(head, features, errors, steps: int = 3000, batch_size: int = 8192, 
             optimizer.step()
             schedule.step()
             losses.append(float(loss.detach()))
+    head.mlp.requires_grad_(False)
     with torch.no_grad():
         overall = float((head.log_error(features) - target).abs().mean())
         head.fitted.fill_(True)
