@@ -15,7 +15,7 @@ ALLOWED = {
     "runs": {"ssm", "utils", "<hydra>", "<omegaconf>", "<lightning>"},
     "data": {"utils", "<lightning>"},
     "fusion": {"data", "utils"},
-    "evaluation": {"data", "fusion"},
+    "evaluation": {"data", "fusion", "utils"},
     "visualization": {"data", "evaluation", "fusion"},
     "checkpoints": {"models", "runs", "<hydra>", "<omegaconf>"},
     "synthetic": {"data", "evaluation", "fusion", "utils"},

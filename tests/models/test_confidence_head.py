@@ -3,8 +3,8 @@ fitting learns the error, and that a fitted checkpoint rebuilds a network emitti
 import pytest
 import torch
 
+from helpers.network import make_inputs
 from mvsmamba.checkpoints import RECORD_KEY, load_network, read_checkpoint
-from mvsmamba.evaluation.view_reliability import seen_by_sources
 from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.confidence import ranking_confidence
 from mvsmamba.models.confidence_head import (FEATURE_NAMES, LEARNED_HEAD, LearnedConfidence, confidence_features,
@@ -12,28 +12,25 @@ from mvsmamba.models.confidence_head import (FEATURE_NAMES, LEARNED_HEAD, Learne
 from mvsmamba.tools.fit_confidence import fit_head, with_head
 
 
-def rig(baseline: float = 0.1, size: int = 64, views: int = 3):
-    """proj_matrices per stage (1, V, 2, 4, 4): cameras side by side along x, looking down +z."""
-    proj = torch.eye(4).repeat(1, views, 2, 1, 1)
-    proj[0, :, 0, 0, 3] = torch.tensor([0.0, baseline, -baseline, 2 * baseline][:views])
+def side_by_side(baselines, depth: float = 4.0, size: int = 64):
+    """A constant depth map (1, H, W) and full-size proj_matrices (1, V, 2, 4, 4): cameras translated along x by
+    ``baselines`` (the reference at 0), focal 40 px, looking down +z."""
+    proj = torch.eye(4).repeat(1, len(baselines), 2, 1, 1)
+    proj[0, :, 0, 0, 3] = torch.tensor([float(b) for b in baselines])
     proj[0, :, 1, :3, :3] = torch.tensor([[40.0, 0, size / 2], [0, 40.0, size / 2], [0, 0, 1]])
-    stages = {}
-    for s, scale in zip(range(1, 5), (0.125, 0.25, 0.5, 1.0)):
-        stages[f"stage{s}"] = proj.clone()
-        stages[f"stage{s}"][:, :, 1, :2] *= scale
-    return stages
+    return torch.full((1, size, size), depth), proj
 
 
-def test_seen_share_is_the_per_pixel_form_of_the_view_check():
-    depth = torch.full((1, 64, 64), 4.0) + torch.linspace(0, 2, 64)[None, None, :]
-    proj = rig(baseline=1.0, views=2)["stage4"]
-    share = seen_share(depth, proj)
-    sources = [(proj[0, 1, 1, :3, :3], proj[0, 1, 0], (64, 64))]
-    expected = seen_by_sources(depth[0], proj[0, 0, 1, :3, :3], proj[0, 0, 0], sources)
-    assert 0.3 < expected < 0.95  # part of the reference falls outside the shifted source
-    assert float(share.mean()) == pytest.approx(expected, abs=1e-9)
+def test_seen_share_counts_the_sources_whose_image_each_pixel_falls_in():
+    # at depth 4 a source 1 to the side shifts the image by 40 x 1 / 4 = 10 px: columns 0-53 stay inside the
+    # source at +1, columns 10-63 inside the one at -1
+    depth, proj = side_by_side([0.0, 1.0, -1.0])
+    share = seen_share(depth, proj)[0]
+    expected = torch.full((64,), 0.5)
+    expected[10:54] = 1.0
+    assert torch.equal(share, expected.expand(64, 64).to(share.dtype))
     turned = proj.clone()
-    turned[0, 1, 0, :3, :3] = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))  # the source faces away
+    turned[0, 1:, 0, :3, :3] = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))  # the sources face away
     assert float(seen_share(depth, turned).max()) == 0.0
 
 
@@ -44,9 +41,8 @@ def test_local_gradient_of_a_ramp_is_its_slope_and_of_a_flat_image_zero():
     assert float(local_gradient(torch.full((1, 3, 32, 32), 0.5), 3).abs().max()) == 0.0
 
 
-def tiny_inputs(seed: int = 0):
-    g = torch.Generator().manual_seed(seed)
-    return torch.rand(1, 3, 3, 64, 64, generator=g), rig(), torch.tensor([[2.0, 10.0]])
+def tiny_inputs():
+    return make_inputs(views=3, height=64, width=64)
 
 
 def test_features_are_one_column_per_name_and_finite():

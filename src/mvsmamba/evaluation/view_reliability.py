@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from mvsmamba.fusion.consistency import backproject
+from mvsmamba.utils.cameras import sources_seeing
 
 #: below this share of plausible pixels (0-1) a view is unreliable
 MIN_PLAUSIBLE_SHARE = 0.10
@@ -54,20 +54,12 @@ def median_gradient(image: torch.Tensor) -> float:
 def seen_by_sources(depth: torch.Tensor, intrinsic: torch.Tensor, extrinsic: torch.Tensor,
                     sources: list[tuple[torch.Tensor, torch.Tensor, tuple[int, int]]]) -> float:
     """The share (0-1) of the reference's pixels with depth that, placed at their depth, fall inside the image and
-    in front of at least one source; ``depth`` (H, W), ``intrinsic`` (3, 3), ``extrinsic`` world -> camera (4, 4),
-    ``sources`` [(K (3, 3), E (4, 4), (H, W))]."""
+    in front of at least one source (:func:`mvsmamba.utils.cameras.sources_seeing`); ``depth`` (H, W),
+    ``intrinsic`` (3, 3), ``extrinsic`` world -> camera (4, 4), ``sources`` [(K (3, 3), E (4, 4), (H, W))]."""
     valid = depth > 0
     if not sources or not bool(valid.any()):
         return 0.0
-    points = backproject(depth.double(), intrinsic.double(), extrinsic.double())[valid].T  # (3, P)
-    world = torch.cat([points, torch.ones_like(points[:1])])
-    seen = torch.zeros(world.shape[1], dtype=torch.bool)
-    for K, E, (sh, sw) in sources:
-        points = (E.double() @ world)[:3]
-        z = points[2]
-        xy = (K.double() @ points)[:2] / z.clamp(min=1e-12)
-        seen |= (z > 0) & (xy[0] >= -0.5) & (xy[0] <= sw - 0.5) & (xy[1] >= -0.5) & (xy[1] <= sh - 0.5)
-    return float(seen.double().mean())
+    return float((sources_seeing(depth, intrinsic, extrinsic, sources)[valid] > 0).double().mean())
 
 
 def view_figures(image: torch.Tensor, depth: torch.Tensor, confidence: torch.Tensor, threshold: float,

@@ -21,8 +21,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mvsmamba.models.confidence import (_agreement, _entropy_confidence, _inside, expected_deviation,
-                                        last_stage_flatness, ranking_confidence)
+from mvsmamba.models.confidence import (DEVIATION_SCALE, _agreement, _entropy_confidence, _inside,
+                                        expected_deviation, last_stage_flatness)
+from mvsmamba.utils.cameras import sources_seeing
 from mvsmamba.utils.stages import STAGES
 
 #: the ``ranking_confidence`` name of a network that emits the head's confidence (``MVSMambaNet(ranking_confidence=)``)
@@ -51,22 +52,13 @@ FEATURE_NAMES: tuple[str, ...] = (
 def seen_share(depth: torch.Tensor, proj_matrices: torch.Tensor) -> torch.Tensor:
     """(B, H, W) in [0, 1]: the share of the sources in whose image (and in front of which) each reference pixel
     falls, placed at ``depth`` (B, H, W); ``proj_matrices`` (B, V, 2, 4, 4) at full size (extrinsic, intrinsic)."""
-    batch, height, width = depth.shape
+    height, width = depth.shape[-2:]
     views = proj_matrices.shape[1]
-    ys, xs = torch.meshgrid(torch.arange(height, dtype=torch.float64, device=depth.device),
-                            torch.arange(width, dtype=torch.float64, device=depth.device), indexing="ij")
-    pixels = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)])  # (3, HW)
-    proj = proj_matrices.double()
-    camera = torch.linalg.solve(proj[:, 0, 1, :3, :3], pixels.expand(batch, 3, -1)) * depth.double().reshape(batch, 1, -1)
-    world = torch.linalg.solve(proj[:, 0, 0], torch.cat([camera, torch.ones_like(camera[:, :1])], 1))  # (B, 4, HW)
-    count = torch.zeros(batch, height * width, dtype=torch.float64, device=depth.device)
-    for source in range(1, views):
-        points = (proj[:, source, 0] @ world)[:, :3]
-        z = points[:, 2]
-        xy = (proj[:, source, 1, :3, :3] @ points)[:, :2] / z.clamp(min=1e-12)[:, None]
-        count += ((z > 0) & (xy[:, 0] >= -0.5) & (xy[:, 0] <= width - 0.5) & (xy[:, 1] >= -0.5)
-                  & (xy[:, 1] <= height - 0.5)).double()
-    return (count / max(views - 1, 1)).reshape(batch, height, width).to(depth.dtype)
+    shares = []
+    for sample_depth, proj in zip(depth, proj_matrices):
+        sources = [(proj[s, 1, :3, :3], proj[s, 0], (height, width)) for s in range(1, views)]
+        shares.append(sources_seeing(sample_depth, proj[0, 1, :3, :3], proj[0, 0], sources) / max(views - 1, 1))
+    return torch.stack(shares).to(depth.dtype)
 
 
 def local_gradient(image: torch.Tensor, window: int) -> torch.Tensor:
@@ -79,13 +71,14 @@ def local_gradient(image: torch.Tensor, window: int) -> torch.Tensor:
     return F.avg_pool2d(magnitude, window, 1, window // 2, count_include_pad=False)[:, 0]
 
 
-def confidence_features(outputs: Mapping, imgs: torch.Tensor, proj_matrices: Mapping[str, torch.Tensor],
-                        depth_values: torch.Tensor) -> torch.Tensor:
-    """(B, H, W, F) float32, F = len(:data:`FEATURE_NAMES`), in that order: the network's outputs (see
-    :mod:`mvsmamba.models.confidence`) and its inputs, imgs (B, V, 3, H, W), proj_matrices stage1..4, depth_values
-    (B, D)."""
+def _columns(outputs: Mapping, imgs: torch.Tensor, proj_matrices: Mapping[str, torch.Tensor],
+             depth_values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(:func:`confidence_features`, the training-free :func:`~mvsmamba.models.confidence.ranking_confidence`),
+    the stages' deviations and the flatness computed once for both."""
     depth = outputs["depth"].float()
-    deviations = [expected_deviation(outputs, s).clamp(max=MAX_DEVIATION).log1p() for s in STAGES]
+    raw = [expected_deviation(outputs, s) for s in STAGES]
+    flatness = last_stage_flatness(outputs)
+    deviations = [d.clamp(max=MAX_DEVIATION).log1p() for d in raw]
     near, far = depth_values[:, 0].float(), depth_values[:, -1].float()
     position = (depth / near[:, None, None]).clamp_min(1e-12).log() / (far / near).log()[:, None, None]
     columns = [
@@ -94,7 +87,7 @@ def confidence_features(outputs: Mapping, imgs: torch.Tensor, proj_matrices: Map
         *(outputs[s]["photometric_confidence"].float() for s in STAGES),
         *(_inside(outputs, s) for s in STAGES[1:]),
         *(_agreement(outputs, s) for s in STAGES[:3]),
-        last_stage_flatness(outputs),
+        flatness,
         seen_share(depth, proj_matrices[STAGES[-1]]),
         *(local_gradient(imgs[:, 0], w).clamp_min(1e-4).log() for w in TEXTURE_WINDOWS),
         position,
@@ -102,7 +95,16 @@ def confidence_features(outputs: Mapping, imgs: torch.Tensor, proj_matrices: Map
         *(F.avg_pool2d(d[:, None], POOL_WINDOW, 1, POOL_WINDOW // 2, count_include_pad=False)[:, 0]
           for d in deviations),
     ]
-    return torch.stack([c.float() for c in columns], -1)
+    training_free = 1.0 / (1.0 + sum(raw) / DEVIATION_SCALE) * flatness  # deviation_confidence x flatness
+    return torch.stack([c.float() for c in columns], -1), training_free
+
+
+def confidence_features(outputs: Mapping, imgs: torch.Tensor, proj_matrices: Mapping[str, torch.Tensor],
+                        depth_values: torch.Tensor) -> torch.Tensor:
+    """(B, H, W, F) float32, F = len(:data:`FEATURE_NAMES`), in that order: the network's outputs (see
+    :mod:`mvsmamba.models.confidence`) and its inputs, imgs (B, V, 3, H, W), proj_matrices stage1..4, depth_values
+    (B, D)."""
+    return _columns(outputs, imgs, proj_matrices, depth_values)[0]
 
 
 class LearnedConfidence(nn.Module):
@@ -134,10 +136,10 @@ class LearnedConfidence(nn.Module):
         if not bool(self.fitted):
             raise RuntimeError("this network's learned confidence head is not fitted: fit it with "
                                "`mvsmamba-fit-confidence CHECKPOINT --output FITTED.ckpt` (docs/confidence.md)")
-        predicted = self.log_error(confidence_features(outputs, imgs, proj_matrices, depth_values))
-        head = 1.0 / (1.0 + predicted.expm1().clamp_min(0.0) / ERROR_SCALE)
+        features, training_free = _columns(outputs, imgs, proj_matrices, depth_values)
+        head = 1.0 / (1.0 + self.log_error(features).expm1().clamp_min(0.0) / ERROR_SCALE)
         blend = self.blend.to(head.dtype)
-        return ranking_confidence(outputs).clamp_min(0.0) ** (1 - blend) * head ** blend
+        return training_free.clamp_min(0.0) ** (1 - blend) * head ** blend
 
 
 def target_log_error(error: torch.Tensor) -> torch.Tensor:

@@ -121,9 +121,9 @@ def export(run_dir: Path, output: Path | None = None, checkpoint: str = "last",
     started = (recorded.get("run") or {}).get("initialised_from")
     if started:  # a recipe that continues another network: whose weights it started from
         record["training"]["initialised_from"] = started
-    fusion = recorded.get("fusion")
-    if fusion:  # the photo-fusion thresholds the checkpoint carries (mvsmamba-fusion-thresholds), for readers
-        record["fusion"] = fusion
+    # for readers: the photo-fusion thresholds (mvsmamba-fusion-thresholds) and a fitted confidence head's fit
+    # (mvsmamba-fit-confidence) that the checkpoint carries
+    record.update({key: recorded[key] for key in ("fusion", "confidence_head") if recorded.get(key)})
     sidecar_path(output).write_text(json.dumps(record, indent=1) + "\n")
     return record
 

@@ -48,23 +48,6 @@ def collect(net, batches: Iterable[tuple[str, Mapping[str, Any]]], pixels_per_vi
     return torch.cat(features), torch.cat(errors)
 
 
-def emitted_and_training_free(net, batches: Iterable[tuple[str, Mapping[str, Any]]]):
-    """(the ranking confidence ``net`` emits, the training-free one), 1-D float64 tensors over every valid pixel of
-    ``batches``: the fusion thresholds of a head keep the share of pixels the training-free confidence keeps."""
-    import torch  # start-up time, as above
-
-    from mvsmamba.models.confidence import ranking_confidence
-
-    emitted, free = [], []
-    for _, batch in batches:
-        with torch.no_grad():
-            outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
-        valid = batch["mask"]["stage4"] > 0.5
-        emitted.append(outputs["ranking_confidence"][valid].double())
-        free.append(ranking_confidence(outputs)[valid].double())
-    return torch.cat(emitted), torch.cat(free)
-
-
 def fit_head(head, features, errors, steps: int = 3000, batch_size: int = 8192, lr: float = 3e-3,
              seed: int = 0) -> dict[str, float]:
     """Fit ``head`` (a :class:`LearnedConfidence`) in place to the median of log(1 + error %): L1 loss, Adam at
@@ -78,12 +61,12 @@ def fit_head(head, features, errors, steps: int = 3000, batch_size: int = 8192, 
         raise ValueError("no pixels to fit the confidence head to")
     target = target_log_error(errors.float())
     generator = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
+    with torch.no_grad(), torch.random.fork_rng():
         head.feature_mean.copy_(features.mean(0))
         head.feature_std.copy_(features.std(0).clamp_min(1e-6))
+        torch.manual_seed(seed)
         for layer in head.mlp:
             if hasattr(layer, "reset_parameters"):
-                torch.manual_seed(seed)
                 layer.reset_parameters()
     head.mlp.requires_grad_(True)
     optimizer = torch.optim.Adam(head.mlp.parameters(), lr=lr)
@@ -153,11 +136,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     import torch
 
     from mvsmamba.checkpoints import RECORD_KEY, load_network, read_checkpoint
-    from mvsmamba.checkpoints.records import recorded_data
     from mvsmamba.models.confidence import RANKING_REFERENCE
     from mvsmamba.models.confidence_head import FEATURE_NAMES, LEARNED_HEAD, LearnedConfidence
     from mvsmamba.tools.confidence import heldout_batches
-    from mvsmamba.tools.fusion_thresholds import VALIDATION_SCENES, calibrate
+    from mvsmamba.tools.fusion_thresholds import (VALIDATION_SCENES, confidence_values, fusion_record,
+                                                  recorded_clearance)
+    from mvsmamba.utils.atomic import atomic_path
     from mvsmamba.utils.resolvers import scene_names
 
     if RANKING_REFERENCE[0] not in args.calibration_views:
@@ -171,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         source = Path(args.checkpoint)
     checkpoint = read_checkpoint(source, allow_pickle=True)
     record = checkpoint.get(RECORD_KEY) or {}
-    clearance = float(((recorded_data(record)[1].get("generator") or {}).get("camera_clearance")) or 0.0)
+    clearance = recorded_clearance(record)
     net = load_network(source).eval()
     scenes = scene_names("train", args.scenes, FIRST_UNSEEN_TRAIN_SCENE)
     start = time.perf_counter()
@@ -192,32 +176,24 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     print(f"fitted: L1 of log(1 + error %) {fit['first_loss']} -> {fit['last_loss']} ({fit['fit_time_s']} s)")
     net.ranking_confidence, net.confidence_head = LEARNED_HEAD, head
     validation = VALIDATION_SCENES[:max(1, args.validation_scenes)]
-    emitted, training_free = {}, None
-    for views in args.calibration_views:
-        emitted[views], free = emitted_and_training_free(
-            net, heldout_batches(args.data_dir, validation, views, camera_clearance=clearance))
-        if views == RANKING_REFERENCE[0]:
-            training_free = free
+    values = {v: confidence_values(net, heldout_batches(args.data_dir, validation, v, camera_clearance=clearance),
+                                   ("emitted", "deviation_flatness")) for v in args.calibration_views}
     reference_views, reference_threshold = RANKING_REFERENCE
-    kept = float((training_free > reference_threshold).double().mean())
+    kept = float((values[reference_views]["deviation_flatness"] > reference_threshold).double().mean())
+    emitted = {v: found["emitted"] for v, found in values.items()}
     head_threshold = round(float(torch.quantile(emitted[reference_views].float(), 1.0 - kept)), 4)
-    fusion = {"confidence": "ranking", **calibrate(emitted, (reference_views, head_threshold)),
-              "calibration": {"scenes": f"{validation[0]}..{validation[-1]}", "camera_clearance": clearance,
-                              "reference": {"views": reference_views, "threshold": head_threshold,
-                                            "kept_as": f"deviation_flatness > {reference_threshold:g}"},
-                              "medians": {str(v): round(float(emitted[v].median()), 4) for v in sorted(emitted)}}}
+    fusion = fusion_record(emitted, validation, clearance, (reference_views, head_threshold),
+                           kept_as=f"deviation_flatness > {reference_threshold:g}")
     print("fusion thresholds:", json.dumps(fusion["thresholds"]))
     fitted = with_head(checkpoint, head, fit, fusion)
     target = source if shipped else args.output
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(f"{target}.tmp")
-    torch.save(fitted, tmp)
-    tmp.replace(target)
+    with atomic_path(target) as tmp:
+        torch.save(fitted, tmp)
     print(f"wrote {target}")
     if shipped:
         from mvsmamba.pretrained import renew_sidecar  # start-up time, as above
 
-        updates = {"fusion": dict(fusion), "confidence_head": dict(fit), "ranking_confidence": LEARNED_HEAD}
+        updates = {"fusion": dict(fusion), "confidence_head": dict(fit)}
         print(f"renewed {renew_sidecar(updates, target.parent).name}")
     return {"confidence_head": fit, "fusion": fusion, "path": str(target)}
 

@@ -22,17 +22,45 @@ from mvsmamba.tools.confidence import heldout_batches
 VALIDATION_SCENES = tuple(f"heldout_{i:04d}" for i in range(12))
 
 
-def ranking_values(net, batches: Iterable[tuple[str, Mapping[str, Any]]]):
-    """The ranking confidence the network emits, of every valid pixel (1-D float64 tensor), over ``batches``
-    ((scene, batch) pairs)."""
+def confidence_values(net, batches: Iterable[tuple[str, Mapping[str, Any]]],
+                      names: Sequence[str] = ("emitted",)) -> dict[str, Any]:
+    """{name: 1-D float64 tensor}: every valid pixel's value of each confidence of
+    :data:`mvsmamba.models.confidence.CONFIDENCES` named (``emitted``: the ranking confidence the network emits),
+    over ``batches`` ((scene, batch) pairs), one pass of the network per batch."""
     import torch  # start-up time: the command's --help loads none of this
 
-    values = []
+    from mvsmamba.models.confidence import CONFIDENCES
+
+    values = {name: [] for name in names}
     for _, batch in batches:
         with torch.no_grad():
             outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
-        values.append(outputs["ranking_confidence"][batch["mask"]["stage4"] > 0.5].double())
-    return torch.cat(values)
+        valid = batch["mask"]["stage4"] > 0.5
+        for name in names:
+            values[name].append(CONFIDENCES[name](outputs)[valid].double())
+    return {name: torch.cat(parts) for name, parts in values.items()}
+
+
+def recorded_clearance(record: Mapping[str, Any]) -> float:
+    """The generator's ``camera_clearance`` of the data a checkpoint records (0: the version-1 scenes)."""
+    from mvsmamba.checkpoints.records import recorded_data  # start-up time, as above
+
+    return float(((recorded_data(record)[1].get("generator") or {}).get("camera_clearance")) or 0.0)
+
+
+def fusion_record(values_by_views: Mapping[int, Any], scenes: Sequence[str], clearance: float,
+                  reference: tuple[int, float] | None = None, kept_as: str | None = None) -> dict[str, Any]:
+    """What a checkpoint's record keeps as ``fusion``: :func:`calibrate`'s thresholds and kept share, and how they
+    were calibrated (scenes, clearance, reference, the median confidence per view count; ``kept_as``: what the
+    reference threshold's share was matched to, where it was)."""
+    # start-up time: the command's --help loads none of this
+    from mvsmamba.models.confidence import RANKING_REFERENCE
+
+    views, threshold = reference or RANKING_REFERENCE
+    calibration = {"scenes": f"{scenes[0]}..{scenes[-1]}", "camera_clearance": clearance,
+                   "reference": {"views": views, "threshold": threshold, **({"kept_as": kept_as} if kept_as else {})},
+                   "medians": {str(v): round(float(values_by_views[v].median()), 4) for v in sorted(values_by_views)}}
+    return {"confidence": "ranking", **calibrate(values_by_views, (views, threshold)), "calibration": calibration}
 
 
 def calibrate(values_by_views: Mapping[int, Any], reference: tuple[int, float] | None = None) -> dict[str, Any]:
@@ -62,14 +90,14 @@ def write_into(path: Path, fusion: Mapping[str, Any]) -> None:
 
     from mvsmamba.checkpoints import RECORD_KEY, CheckpointError, read_checkpoint
     from mvsmamba.checkpoints.digest import stamp
+    from mvsmamba.utils.atomic import atomic_path
 
     checkpoint = read_checkpoint(path, allow_pickle=True)
     if not isinstance(checkpoint.get(RECORD_KEY), dict):
         raise CheckpointError(f"{path}: not a native checkpoint with a record")
     checkpoint[RECORD_KEY]["fusion"] = dict(fusion)
-    tmp = Path(f"{path}.tmp")
-    torch.save(stamp(checkpoint), tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        torch.save(stamp(checkpoint), tmp)
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -91,7 +119,6 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     import torch
 
     from mvsmamba.checkpoints import RECORD_KEY, load_network, read_checkpoint
-    from mvsmamba.checkpoints.records import recorded_data
     from mvsmamba.models.confidence import RANKING_REFERENCE
 
     if RANKING_REFERENCE[0] not in args.views:
@@ -107,15 +134,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     record = read_checkpoint(args.checkpoint, allow_pickle=True).get(RECORD_KEY) or {}
     clearance = args.camera_clearance
     if clearance is None:
-        clearance = float(((recorded_data(record)[1].get("generator") or {}).get("camera_clearance")) or 0.0)
+        clearance = recorded_clearance(record)
     net = load_network(args.checkpoint).eval()
     scenes = VALIDATION_SCENES[:args.scenes]
-    values = {v: ranking_values(net, heldout_batches(args.data_dir, scenes, v, camera_clearance=clearance))
-              for v in args.views}
-    fusion = {"confidence": "ranking", **calibrate(values),
-              "calibration": {"scenes": f"{scenes[0]}..{scenes[-1]}", "camera_clearance": clearance,
-                              "reference": {"views": RANKING_REFERENCE[0], "threshold": RANKING_REFERENCE[1]},
-                              "medians": {str(v): round(float(values[v].median()), 4) for v in sorted(values)}}}
+    values = {v: confidence_values(net, heldout_batches(args.data_dir, scenes, v, camera_clearance=clearance))
+              ["emitted"] for v in args.views}
+    fusion = fusion_record(values, scenes, clearance)
     print(json.dumps(fusion, indent=1))
     if args.write:
         write_into(args.checkpoint, fusion)
