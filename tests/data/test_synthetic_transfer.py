@@ -175,6 +175,8 @@ def test_a_complete_set_serves_any_of_its_scenes_and_nothing_else(tmp_path):
     generator = SyntheticTransfer(SIZES)
     whole = generator(tmp_path, SCENES[:2])
     assert generator.folder(tmp_path, SCENES[1:2]) == generator.folder(tmp_path, SCENES[:2]) == whole
+    assert generator(tmp_path, SCENES[1:2]) == whole  # served as it is: its manifest keeps both scenes
+    assert json.loads((whole / "synthetic_transfer.json").read_text())["scenes"] == SCENES[:2]
     assert generator.folder(tmp_path, SCENES[1:3]) != whole  # a scene it lacks: a folder of its own
     assert SyntheticTransfer(SIZES, seed=1).folder(tmp_path, SCENES[:1]) != whole  # other parameters
     assert SyntheticTransfer(SIZES, sensor=False).folder(tmp_path, SCENES[:1]) != whole

@@ -3,7 +3,7 @@ network's ranking confidence, and with it the shipped network's depth of a photo
 import pytest
 import torch
 
-from helpers.photo_plane import batch_of, photo_plane, sources_of
+from mvsmamba.synthetic.photo_plane import batch_of, photo_plane, sources_of
 from mvsmamba.tools.fuse import build_fusion
 
 #: the paper's protocols and the data sets that keep them (the equality with the authors' network holds there)

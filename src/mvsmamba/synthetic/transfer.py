@@ -689,5 +689,8 @@ class SyntheticTransfer:
         return (Path(folder) / MANIFEST).is_file()
 
     def __call__(self, parent: str | Path, scans) -> Path:
-        return generate_transfer(self.folder(parent, scans), scans, self.image_sizes, self.n_views, self.n_sources,
+        folder = self.folder(parent, scans)
+        if _holds(_read_json(folder / MANIFEST), self.params(scans)):  # a complete set that holds them all
+            return folder
+        return generate_transfer(folder, scans, self.image_sizes, self.n_views, self.n_sources,
                                  self.seed, self.specular, self.sensor, camera_clearance=self.camera_clearance)

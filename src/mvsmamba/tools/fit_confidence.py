@@ -5,7 +5,9 @@ its sidecar renewed).
 The head (:class:`mvsmamba.models.confidence_head.LearnedConfidence`) learns, per pixel, the network's relative
 depth error from :data:`~mvsmamba.models.confidence_head.FEATURE_NAMES`, on generated scenes of the *training*
 setting that training never drew (``train_0400`` on: training reads ``train_0000``-``0399``), at several view
-counts. The held-out scenes stay for judging it: the fusion thresholds are calibrated on the validation scenes
+counts, and on photographed planes (:func:`mvsmamba.synthetic.photo_plane.plane_batches`: packaged photographs
+that no fusion test textures, tilted other than the tests' planes), whose sub-percent errors are the ones a photo
+fusion sorts. The held-out scenes stay for judging it: the fusion thresholds are calibrated on the validation scenes
 (at every view count, the share of pixels that the training-free confidence keeps above 0.5 at 5 views: the head
 changes which pixels fusion keeps, not how many), the figures in docs/confidence.md come from the test scenes. Never run it
 on real calibrated photographs.
@@ -22,6 +24,12 @@ from typing import Any, Iterable, Mapping, Sequence
 #: the first scene of the training setting that training never reads (conf/data/synthetic_transfer.yaml draws
 #: train_0000 ... train_0399)
 FIRST_UNSEEN_TRAIN_SCENE = 400
+#: the planes' photographs: packaged ones that neither the photographed-plane tests (astronaut, coffee) nor the
+#: COLMAP scene's texture bank (astronaut, chelsea, coffee, camera) use; never a calibrated stereo pair
+PLANE_PHOTOS = ("skimage:coins.png", "skimage:gravel.png", "skimage:grass.png", "skimage:page.png",
+                "skimage:ihc.png", "skimage:retina.jpg", "matplotlib:grace_hopper.jpg")
+#: the planes' tilts (degrees); the tests' planes are tilted by 30
+PLANE_TILTS = (20.0, 40.0)
 
 
 def collect(net, batches: Iterable[tuple[str, Mapping[str, Any]]], pixels_per_view: int, seed: int = 0):
@@ -118,6 +126,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--scenes", type=int, default=24, help="unseen training-setting scenes to fit on")
     parser.add_argument("--views", type=int, nargs="+", default=[2, 3, 5], help="view counts to fit on")
     parser.add_argument("--pixels-per-view", type=int, default=8192, help="pixels drawn from each view")
+    parser.add_argument("--plane-photos", nargs="*", default=list(PLANE_PHOTOS),
+                        help="packaged photographs to fit on as tilted planes (none: synthetic scenes only)")
+    parser.add_argument("--plane-tilts", type=float, nargs="+", default=list(PLANE_TILTS),
+                        help="the planes' tilts, degrees")
+    parser.add_argument("--plane-size", type=int, nargs=2, default=[256, 320], metavar=("H", "W"),
+                        help="the planes' image size")
+    parser.add_argument("--plane-pixels-per-view", type=int, default=4096, help="pixels drawn from each plane view")
     parser.add_argument("--steps", type=int, default=3000, help="optimiser steps")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pixel draw, the batches and the weights")
     parser.add_argument("--calibration-views", type=int, nargs="+", default=[2, 3, 4, 5],
@@ -138,6 +153,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     from mvsmamba.checkpoints import RECORD_KEY, load_network, read_checkpoint
     from mvsmamba.models.confidence import RANKING_REFERENCE
     from mvsmamba.models.confidence_head import FEATURE_NAMES, LEARNED_HEAD, LearnedConfidence
+    from mvsmamba.synthetic.photo_plane import plane_batches
     from mvsmamba.tools.confidence import heldout_batches
     from mvsmamba.tools.fusion_thresholds import (VALIDATION_SCENES, confidence_values, fusion_record,
                                                   recorded_clearance)
@@ -166,10 +182,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         features.append(rows)
         errors.append(error)
         print(f"{views} views: {len(rows):,} pixels, median error {float(error.median()):.2f} %", flush=True)
+    plane_pixels = 0
+    for views in args.views if args.plane_photos else ():
+        rows, error = collect(net, plane_batches(args.plane_photos, views, tuple(args.plane_size), args.plane_tilts),
+                              args.plane_pixels_per_view, seed=args.seed + 100 + views)
+        features.append(rows)
+        errors.append(error)
+        plane_pixels += len(rows)
+        print(f"{views} views, planes: {len(rows):,} pixels, median error {float(error.median()):.2f} %", flush=True)
     head = LearnedConfidence()
     fit = fit_head(head, torch.cat(features), torch.cat(errors), steps=args.steps, seed=args.seed)
+    planes = {"photos": list(args.plane_photos), "tilts": list(args.plane_tilts), "size": list(args.plane_size),
+              "pixels": plane_pixels, "pixels_per_view": args.plane_pixels_per_view} if args.plane_photos else None
     fit.update({"blend": round(float(head.blend), 4), "scenes": f"{scenes[0]}..{scenes[-1]}",
-                "camera_clearance": clearance, "views": list(args.views),
+                "camera_clearance": clearance, "views": list(args.views), "planes": planes,
                 "pixels": int(sum(len(f) for f in features)), "pixels_per_view": args.pixels_per_view,
                 "steps": args.steps, "seed": args.seed, "features": list(FEATURE_NAMES),
                 "fit_time_s": round(time.perf_counter() - start, 1)})

@@ -1,8 +1,11 @@
 """A photograph on a tilted plane seen by a ring of cameras, rendered exactly (ray-plane intersection, 2x2
-supersampled), as the network's batches: a hand-written COLMAP scene without the files. The
-photograph is one that a package ships (never a calibrated stereo pair); depth ranges as colmap2mvsnet sets them
-from the points a view sees ([0.75 x 1st percentile, 1.25 x 99th percentile])."""
+supersampled), as the network's batches: a hand-written COLMAP scene without the files. The photograph is one
+that a package ships (never a calibrated stereo pair); depth ranges as colmap2mvsnet sets them from the points a
+view sees ([0.75 x 1st percentile, 1.25 x 99th percentile]). The tests judge fusion on such planes; the learned
+confidence head (:mod:`mvsmamba.tools.fit_confidence`) fits on planes of other photographs."""
 from __future__ import annotations
+
+from typing import Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -11,6 +14,7 @@ import torch
 from mvsmamba.synthetic.dtu_like import _look_at  # world -> camera of a camera aimed at a point
 from mvsmamba.synthetic.transfer import photo_files
 
+#: the cascade's stage scales of the full-resolution camera
 STAGE_SCALES = {"stage1": 0.125, "stage2": 0.25, "stage3": 0.5, "stage4": 1.0}
 
 
@@ -28,16 +32,18 @@ def photo_plane(photo: str = "skimage:rocket.jpg", n_views: int = 9, size: tuple
     normal = np.array([0.0, np.sin(tilt), -np.cos(tilt)])
     axis_u, axis_v = np.array([1.0, 0, 0]), np.array([0.0, np.cos(tilt), np.sin(tilt)])
     extent = 0.9 * distance  # the photograph's width on the plane (mirrored beyond it)
+    sub = 2  # supersampling
+    ys, xs = np.meshgrid(np.arange(height * sub), np.arange(width * sub), indexing="ij")
+    fine = np.stack([(xs + 0.5) / sub - 0.5, (ys + 0.5) / sub - 0.5, np.ones_like(xs, float)], -1)
+    ys0, xs0 = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    centres_px = np.stack([xs0, ys0, np.ones_like(xs0)], -1).astype(float)
     images, depths, extrinsics, ranges = [], [], [], []
     for i in range(n_views):
         angle = 2 * np.pi * i / n_views
         centre = baseline * distance * np.array([np.cos(angle), np.sin(angle), 0.0])
         E = _look_at(centre, origin)
         R = E[:3, :3]
-        sub = 2  # supersampling
-        ys, xs = np.meshgrid(np.arange(height * sub), np.arange(width * sub), indexing="ij")
-        pix = np.stack([(xs + 0.5) / sub - 0.5, (ys + 0.5) / sub - 0.5, np.ones_like(xs, float)], -1)
-        rays = pix @ np.linalg.inv(K).T @ R                 # world directions of camera rays at z_cam = 1
+        rays = fine @ np.linalg.inv(K).T @ R                 # world directions of camera rays at z_cam = 1
         lam = ((origin - centre) @ normal) / (rays @ normal)  # the ray's camera depth at the plane
         X = centre + lam[..., None] * rays
         u = ((X - origin) @ axis_u / extent + 0.5) * texture.shape[1]
@@ -45,10 +51,7 @@ def photo_plane(photo: str = "skimage:rocket.jpg", n_views: int = 9, size: tuple
         colour = cv2.remap(texture, u.astype(np.float32), v.astype(np.float32), cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REFLECT_101)
         images.append(cv2.resize(colour, (width, height), interpolation=cv2.INTER_AREA).transpose(2, 0, 1))
-        # the true depth at each pixel centre
-        ys0, xs0 = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
-        rays0 = np.stack([xs0, ys0, np.ones_like(xs0)], -1).astype(float) @ np.linalg.inv(K).T @ R
-        depth = ((origin - centre) @ normal) / (rays0 @ normal)
+        depth = ((origin - centre) @ normal) / (centres_px @ np.linalg.inv(K).T @ R @ normal)  # at pixel centres
         depths.append(depth)
         extrinsics.append(E)
         z = np.sort(depth.ravel())
@@ -65,7 +68,8 @@ def sources_of(scene: dict, ref: int, count: int) -> list[int]:
 
 
 def batch_of(scene: dict, views: list[int]) -> dict:
-    """The network's inputs for ``views`` (reference first): imgs (1, V, 3, H, W), proj_matrices, depth_values."""
+    """The network's inputs for ``views`` (reference first): imgs (1, V, 3, H, W), proj_matrices, depth_values
+    (1, 2); and the reference's true depth and mask at full size, ``depth["stage4"]``, ``mask["stage4"]`` (1, H, W)."""
     proj = {}
     for stage, scale in STAGE_SCALES.items():
         m = np.zeros((len(views), 2, 4, 4), np.float32)
@@ -75,5 +79,18 @@ def batch_of(scene: dict, views: list[int]) -> dict:
         m[:, 1, :3, :3] = K
         m[:, 1, 3, 3] = 1
         proj[stage] = torch.from_numpy(m)[None]
+    depth = torch.from_numpy(scene["depths"][views[0]])[None]
     return {"imgs": torch.from_numpy(scene["images"][views])[None], "proj_matrices": proj,
-            "depth_values": torch.tensor(scene["ranges"][views[0]], dtype=torch.float32)[None]}
+            "depth_values": torch.tensor(scene["ranges"][views[0]], dtype=torch.float32)[None],
+            "depth": {"stage4": depth}, "mask": {"stage4": torch.ones_like(depth)}}
+
+
+def plane_batches(photos: Sequence[str], n_views: int, size: tuple[int, int] = (256, 320),
+                  tilts: Sequence[float] = (20.0, 35.0), ring: int = 9) -> Iterator[tuple[str, dict]]:
+    """Yield (name, batch) for every reference of a ``ring``-view plane of each photograph at each tilt (degrees),
+    with its ``n_views - 1`` nearest neighbours as sources."""
+    for photo in photos:
+        for tilt in tilts:
+            scene = photo_plane(photo, n_views=ring, size=size, tilt_degrees=tilt)
+            for ref in range(ring):
+                yield f"{photo}@{tilt:g}", batch_of(scene, [ref] + sources_of(scene, ref, n_views - 1))
