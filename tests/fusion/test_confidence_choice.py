@@ -58,6 +58,16 @@ def photographed_plane():
     return views, pairs, depths, net, scene
 
 
+def shipped_photo_fusion(views: int = 5):
+    """fusion=colmap as eval.py builds it for ``ckpt_path=pretrained`` at ``views``: the threshold its record holds."""
+    from mvsmamba.checkpoints import RECORD_KEY, read_checkpoint
+    from mvsmamba.pretrained import recorded_checkpoint
+    from mvsmamba.training.point_clouds import checkpoint_threshold
+
+    record = read_checkpoint(recorded_checkpoint(), allow_pickle=True)[RECORD_KEY]
+    return build_fusion("colmap", checkpoint_threshold=checkpoint_threshold(record, views, "pretrained")["threshold"])
+
+
 def fused(photographed_plane, fusion):
     from mvsmamba.tools.confidence import fusion_figures
 
@@ -67,8 +77,8 @@ def fused(photographed_plane, fusion):
 
 @pytest.mark.slow  # 9 passes of the shipped network at 256x320 (about 30 s on 2 cores, minutes beside other jobs)
 def test_the_photo_fusion_keeps_most_of_a_photographed_plane(photographed_plane):
-    ours = fused(photographed_plane, build_fusion("colmap"))
-    # measured: 83.6 % of the surface, 98.6 % of the points within 1 % of depth (conf/fusion/colmap.yaml)
+    ours = fused(photographed_plane, shipped_photo_fusion())
+    # measured: 82.6 % of the surface, 99.0 % of the points within 1 % of depth (its head, above 0.576 at 5 views)
     assert ours["coverage"] >= 80.0 and ours["within"] >= 98.0
     paper = fused(photographed_plane, build_fusion("standard"))  # the filter data=colmap had: conf > 0.9
     assert paper["coverage"] < 10.0
@@ -79,7 +89,7 @@ def test_the_ranking_confidence_is_low_where_the_depth_cannot_be_right(photograp
     """No texture, or a depth range that misses the scene: no pixel passes the photo fusion's threshold (measured:
     0 of them, against 45 % of the textured view's)."""
     net, scene = photographed_plane[3:]
-    threshold = build_fusion("colmap").confidence_threshold
+    threshold = shipped_photo_fusion().confidence_threshold
     views = [0] + sources_of(scene, 0, 4)  # as the fixture and eval.n_views: 5
     textured = batch_of(scene, views)
     blank = {**textured, "imgs": torch.full_like(textured["imgs"], 0.5)}

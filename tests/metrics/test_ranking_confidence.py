@@ -45,8 +45,8 @@ def test_a_checkpoint_record_without_the_key_builds_the_default():
 
 @pytest.mark.slow
 def test_on_held_out_scenes_the_most_confident_half_has_a_third_of_the_error(tmp_path):
-    """The shipped network on the first 12 held-out transfer test scenes (96 samples; docs/confidence.md: 0.247 and
-    AUSE 3.66, the paper's 0.972 and 19.4): its ranking confidence's curve falls with the kept fraction and the most
+    """The shipped network on the first 12 held-out transfer test scenes (96 samples; docs/confidence.md: its
+    learned head 0.228 and AUSE 3.05, the training-free 0.247 and 3.66, the paper's 0.972 and 19.4): its ranking confidence's curve falls with the kept fraction and the most
     confident half has at most a third of the error of all; the paper's confidence (the last stage's) does not rank.
     A sample of 3 scenes is not enough: heldout_0012-0014 give 0.355."""
     from mvsmamba.metrics import SparsificationMetric

@@ -124,20 +124,29 @@ def test_the_command_fits_calibrates_and_writes_a_checkpoint_that_says_what_made
     from mvsmamba.pretrained import recorded_checkpoint
     from mvsmamba.tools.fit_confidence import main
 
+    shipped = recorded_checkpoint().read_bytes()
     output = tmp_path / "fitted.ckpt"
-    result = main([str(recorded_checkpoint()), "--output", str(output), "--scenes", "1", "--views", "2",
+    result = main(["pretrained", "--output", str(output), "--scenes", "1", "--views", "2",
                    "--pixels-per-view", "500", "--steps", "20", "--calibration-views", "2", "5",
-                   "--validation-scenes", "1", "--data-dir", str(tmp_path / "data"), "--threads", "2"])
+                   "--validation-scenes", "1", "--data-dir", str(tmp_path / "data"), "--threads", "2",
+                   "--plane-photos", "skimage:gravel.png", "--plane-tilts", "25", "--plane-size", "64", "128",
+                   "--plane-pixels-per-view", "300"])
     record = read_checkpoint(output, allow_pickle=True)[RECORD_KEY]
     assert record["network"]["net"]["ranking_confidence"] == LEARNED_HEAD
     fit = record["confidence_head"]
-    assert fit["scenes"] == "train_0400..train_0400" and fit["views"] == [2] and fit["pixels"] == 8 * 500
+    assert fit["scenes"] == "train_0400..train_0400" and fit["views"] == [2]
+    assert fit["planes"] == {"photos": ["skimage:gravel.png"], "tilts": [25.0], "size": [64, 128], "pixels": 9 * 300,
+                             "pixels_per_view": 300}
+    assert fit["pixels"] == 8 * 500 + 9 * 300  # 8 views of the scene, 9 of the plane's ring
     assert fit["features"] == list(FEATURE_NAMES) and fit["blend"] == 0.5
+    assert fit["made_by"]["command"].startswith("mvsmamba-fit-confidence pretrained --output ")
+    assert {"git_commit", "git_dirty", "torch", "cpu_threads"} <= set(fit["made_by"])
     fusion = record["fusion"]
     assert fusion == result["fusion"] and set(fusion["thresholds"]) == {"2", "5"}
     assert fusion["calibration"]["reference"]["kept_as"] == "deviation_flatness > 0.5"
     assert all(0 <= t <= 1 for t in fusion["thresholds"].values()) and 0 <= fusion["kept"] <= 1
     assert load_network(output).ranking_confidence == LEARNED_HEAD
+    assert recorded_checkpoint().read_bytes() == shipped  # --output: the shipped file stays as it was
 
 
 @pytest.mark.parametrize("argv", [["pretrained"], ["x.ckpt"], ["x.ckpt", "--write"],
@@ -148,6 +157,9 @@ def test_the_command_takes_an_output_or_replaces_the_shipped_checkpoint_nothing_
     with pytest.raises(SystemExit):
         main(argv)
     assert "give --output FITTED.ckpt, or 'pretrained --write'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["pretrained", "--output", "y.ckpt", "--plane-size", "64", "96"])
+    assert "--plane-size 64 96: each side a multiple of 64" in capsys.readouterr().err
 
 
 def test_the_head_is_small():

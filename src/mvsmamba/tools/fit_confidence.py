@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -132,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         help="the planes' tilts, degrees")
     parser.add_argument("--plane-size", type=int, nargs=2, default=[256, 320], metavar=("H", "W"),
                         help="the planes' image size")
-    parser.add_argument("--plane-pixels-per-view", type=int, default=4096, help="pixels drawn from each plane view")
+    parser.add_argument("--plane-pixels-per-view", type=int, default=2048, help="pixels drawn from each plane view")
     parser.add_argument("--steps", type=int, default=3000, help="optimiser steps")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pixel draw, the batches and the weights")
     parser.add_argument("--calibration-views", type=int, nargs="+", default=[2, 3, 4, 5],
@@ -157,12 +158,19 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     from mvsmamba.tools.confidence import heldout_batches
     from mvsmamba.tools.fusion_thresholds import (VALIDATION_SCENES, confidence_values, fusion_record,
                                                   recorded_clearance)
+    from mvsmamba.runs.record import environment
     from mvsmamba.utils.atomic import atomic_path
     from mvsmamba.utils.resolvers import scene_names
+    from mvsmamba.utils.stages import SIZE_MULTIPLE
 
+    if any(side % SIZE_MULTIPLE for side in args.plane_size):
+        parser.error(f"--plane-size {args.plane_size[0]} {args.plane_size[1]}: each side a multiple of {SIZE_MULTIPLE}")
     if RANKING_REFERENCE[0] not in args.calibration_views:
         parser.error(f"--calibration-views must include the reference, {RANKING_REFERENCE[0]}")
     torch.set_num_threads(args.threads)
+    made_by = {"command": " ".join(["mvsmamba-fit-confidence", *(argv if argv is not None else sys.argv[1:])]),
+               **{k: v for k, v in environment().items() if k in ("git_commit", "git_dirty", "torch", "devices",
+                                                                  "cpu_threads")}}
     if shipped:
         from mvsmamba.pretrained import recorded_checkpoint  # start-up time, as above
 
@@ -198,7 +206,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 "camera_clearance": clearance, "views": list(args.views), "planes": planes,
                 "pixels": int(sum(len(f) for f in features)), "pixels_per_view": args.pixels_per_view,
                 "steps": args.steps, "seed": args.seed, "features": list(FEATURE_NAMES),
-                "fit_time_s": round(time.perf_counter() - start, 1)})
+                "fit_time_s": round(time.perf_counter() - start, 1), "made_by": made_by})
     print(f"fitted: L1 of log(1 + error %) {fit['first_loss']} -> {fit['last_loss']} ({fit['fit_time_s']} s)")
     net.ranking_confidence, net.confidence_head = LEARNED_HEAD, head
     validation = VALIDATION_SCENES[:max(1, args.validation_scenes)]
@@ -212,11 +220,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                            kept_as=f"deviation_flatness > {reference_threshold:g}")
     print("fusion thresholds:", json.dumps(fusion["thresholds"]))
     fitted = with_head(checkpoint, head, fit, fusion)
-    target = source if shipped else args.output
+    target = source if args.write else args.output  # 'pretrained --output X' leaves the shipped file alone
     with atomic_path(target) as tmp:
         torch.save(fitted, tmp)
     print(f"wrote {target}")
-    if shipped:
+    if args.write:
         from mvsmamba.pretrained import renew_sidecar  # start-up time, as above
 
         updates = {"fusion": dict(fusion), "confidence_head": dict(fit)}
