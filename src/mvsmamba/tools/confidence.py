@@ -34,9 +34,10 @@ def heldout_batches(parent: Path, scenes: Sequence[str], n_views: int = 5, camer
 
 
 def measure(net, batches, names: Sequence[str], thresholds: Sequence[float] = ()) -> dict[str, Any]:
-    """Per confidence name: the pooled sparsification figures (:class:`SparsificationMetric`), and per threshold
-    the share of valid pixels whose confidence exceeds it (``kept``, %) and of those the share within 1 % of depth
-    (``within_1pct``, %)."""
+    """Per confidence name: the pooled sparsification figures (:class:`SparsificationMetric`), per scene its own
+    (``scenes``: ``ause``, ``top50_over_all``, ``mean_error`` %, ``pixels``: one extreme scene cannot hide in the
+    pool), and per threshold the share of valid pixels whose confidence exceeds it (``kept``, %) and of those the
+    share within 1 % of depth (``within_1pct``, %)."""
     # start-up time: the command's --help loads none of this
     import torch
 
@@ -44,9 +45,10 @@ def measure(net, batches, names: Sequence[str], thresholds: Sequence[float] = ()
     from mvsmamba.models.confidence import CONFIDENCES
 
     metrics = {name: SparsificationMetric() for name in names}
+    per_scene: dict[str, dict[str, SparsificationMetric]] = {name: {} for name in names}
     kept = {name: torch.zeros(len(thresholds), 2, dtype=torch.long) for name in names}
     valid_pixels = 0
-    for _, batch in batches:
+    for scene, batch in batches:
         with torch.no_grad():
             outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
         depth, gt, mask = outputs["depth"], batch["depth"]["stage4"], batch["mask"]["stage4"]
@@ -55,6 +57,7 @@ def measure(net, batches, names: Sequence[str], thresholds: Sequence[float] = ()
         for name in names:
             confidence = CONFIDENCES[name](outputs)
             metrics[name].update(depth, gt, mask, confidence)
+            per_scene[name].setdefault(scene, SparsificationMetric()).update(depth, gt, mask, confidence)
             values = confidence[mask > 0.5]
             for i, t in enumerate(thresholds):
                 above = values > t
@@ -62,6 +65,9 @@ def measure(net, batches, names: Sequence[str], thresholds: Sequence[float] = ()
     results = {}
     for name in names:
         results[name] = metrics[name].compute()
+        results[name]["scenes"] = {scene: {"ause": r["ause"], "top50_over_all": r["top50_over_all"],
+                                           "mean_error": r["curve"][0], "pixels": r["pixels"]}
+                                   for scene, r in ((scene, m.compute()) for scene, m in per_scene[name].items())}
         results[name]["thresholds"] = {f"{t:g}": {"kept": 100.0 * int(k) / max(valid_pixels, 1),
                                                   "within_1pct": 100.0 * int(g) / max(int(k), 1)}
                                        for t, (k, g) in zip(thresholds, kept[name].tolist())}
@@ -146,6 +152,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
                                                                         next(iter(results.values()))["fractions"]))
     for name, r in sorted(results.items(), key=lambda item: item[1]["ause"]):
         print(f"{name:<18} {r['ause']:7.3f} {r['top50_over_all']:7.3f}  " + " ".join(f"{c:6.2f}" for c in r["curve"]))
+        over = sorted(scene for scene, figures in r["scenes"].items() if figures["top50_over_all"] > 1 / 3)
+        print(f"{'':<18} scenes whose most confident half has over a third of their error: {len(over)} of "
+              f"{len(r['scenes'])}{': ' + ', '.join(over) if over else ''}")
         for t, row in r["thresholds"].items():
             print(f"{'':<18} > {t}: keeps {row['kept']:.1f} % of pixels, {row['within_1pct']:.1f} % of them within 1 %")
     oracle = next(iter(results.values()))["oracle"]
