@@ -95,3 +95,16 @@ def test_metrics_at_sgbm_coverage_are_those_of_the_covered_pixels():
     assert figures["prec_1pct"] == pytest.approx(25.0) and figures["prec_2pct"] == pytest.approx(50.0)
     everywhere = coverage_metrics(depth, gt, gt_mask)  # without the restriction pixel 3 (5 %) counts too
     assert everywhere["pixels"] == 5 and everywhere["rel_mae"] == pytest.approx(23.4)
+
+
+def test_the_most_confident_pixels_are_chosen_among_the_mask_only():
+    from mvsmamba.evaluation.stereo_baseline import most_confident
+
+    confidence = np.array([[0.9, 0.1, 0.8], [0.7, 0.95, 0.2]])
+    mask = np.array([[True, True, True], [True, False, True]])
+    assert most_confident(confidence, mask, 2).tolist() == [[True, False, True], [False, False, False]]
+    assert most_confident(confidence, mask, 0).sum() == 0
+    assert most_confident(confidence, mask, 99).tolist() == mask.tolist()  # never outside the mask
+    ties = most_confident(np.full((2, 3), 0.5), mask, 2)
+    assert ties.tolist() == [[True, True, False], [False, False, False]]  # ties: the earlier pixels
+

@@ -174,3 +174,15 @@ def coverage_metrics(depth: np.ndarray, depth_gt: np.ndarray, mask: np.ndarray) 
     return {"mae": float(error.mean()), "rel_mae": float(relative.mean()), "median_rel": float(np.median(relative)),
             "pixels": int(relative.size),
             **{f"prec_{k:g}pct": float(100.0 * (relative <= k).mean()) for k in PRECISION_PCT}}
+
+
+def most_confident(confidence: np.ndarray, mask: np.ndarray, count: int) -> np.ndarray:
+    """Bool array like ``mask``: its ``count`` pixels of the highest ``confidence`` (ties: the earlier pixel), for a
+    method's figures at another's coverage on pixels it chooses itself."""
+    mask = np.asarray(mask, bool)
+    chosen = np.zeros(mask.size, bool)
+    candidates = np.flatnonzero(mask.ravel())
+    order = np.argsort(-np.asarray(confidence, np.float64).ravel()[candidates], kind="stable")
+    chosen[candidates[order[:max(0, int(count))]]] = True
+    return chosen.reshape(mask.shape)
+

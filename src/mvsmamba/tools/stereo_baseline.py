@@ -5,8 +5,8 @@
 For every reference view of each scene whose cameras stand in ``--rig``, the pair is the reference and its best
 source (pair.txt order) whose baseline is mostly horizontal; SGBM matches the pair after rectification
 (:func:`mvsmamba.evaluation.stereo_baseline.stereo_depth`), the network sees the same two views. Both are scored on
-the same pixels: the ground truth's AND SGBM's valid ones ("at SGBM's coverage"); the network also on all of the
-ground truth's. Writes a JSON record (``--out``) with the command, commit, machine and per-scene figures. Never
+the same pixels: the ground truth's AND SGBM's valid ones ("at SGBM's coverage"); the network also on as many of
+its own most confident pixels (its ``ranking_confidence``) per pair as SGBM covers, and on all of the ground truth's. Writes a JSON record (``--out``) with the command, commit, machine and per-scene figures. Never
 run it to tune on real calibrated photographs: they are how transfer is judged.
 """
 from __future__ import annotations
@@ -66,9 +66,9 @@ def compare(net, folders: dict[str, Path], scenes: Sequence[str]) -> dict[str, A
     from torch.utils.data import default_collate
 
     from mvsmamba.data.blendedmvs import BlendedMVSDataset
-    from mvsmamba.evaluation.stereo_baseline import coverage_metrics, stereo_depth
+    from mvsmamba.evaluation.stereo_baseline import coverage_metrics, most_confident, stereo_depth
 
-    pooled: dict[str, list] = {"gt": [], "mask": [], "valid": [], "network": [], "sgbm": []}
+    pooled: dict[str, list] = {"gt": [], "mask": [], "valid": [], "confident": [], "network": [], "sgbm": []}
     per_scene, pairs = {}, []
     for scene in scenes:
         dataset = BlendedMVSDataset(folders[scene], [scene], split="test", n_views=8, image_size="per_scene")
@@ -84,9 +84,12 @@ def compare(net, folders: dict[str, Path], scenes: Sequence[str]) -> dict[str, A
             batch = default_collate([{"imgs": sample["imgs"][views], "depth_values": sample["depth_values"],
                                       "proj_matrices": {k: v[views] for k, v in sample["proj_matrices"].items()}}])
             with torch.no_grad():
-                depth = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])["depth"][0].numpy()
-            for key, value in (("gt", sample["depth"]["stage4"].numpy()), ("mask", sample["mask"]["stage4"].numpy() > 0.5),
-                               ("valid", valid), ("network", depth), ("sgbm", sgbm)):
+                outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
+            depth, mask = outputs["depth"][0].numpy(), sample["mask"]["stage4"].numpy() > 0.5
+            # as many of the network's own most confident pixels as SGBM covers in this pair
+            confident = most_confident(outputs["ranking_confidence"][0].numpy(), mask, int((mask & valid).sum()))
+            for key, value in (("gt", sample["depth"]["stage4"].numpy()), ("mask", mask), ("valid", valid),
+                               ("confident", confident), ("network", depth), ("sgbm", sgbm)):
                 arrays[key].append(value.ravel())
         if not arrays["gt"]:
             continue
@@ -105,6 +108,7 @@ def _figures(arrays: dict[str, np.ndarray], coverage_metrics) -> dict[str, Any]:
     return {"sgbm_coverage_pct": float(100.0 * covered.sum() / max(mask.sum(), 1)),
             "network": coverage_metrics(arrays["network"], arrays["gt"], covered),
             "sgbm": coverage_metrics(arrays["sgbm"], arrays["gt"], covered),
+            "network_confident": coverage_metrics(arrays["network"], arrays["gt"], arrays["confident"]),
             "network_all": coverage_metrics(arrays["network"], arrays["gt"], mask)}
 
 
@@ -128,8 +132,10 @@ def table(figures: dict[str, Any]) -> str:
     pooled = figures["pooled"]
     rows = ["| method | pixels | MAE | rel. MAE (%) | median rel. error (%) | prec 1 % | prec 2 % |",
             "|---|---:|---:|---:|---:|---:|---:|"]
-    names = {"sgbm": "StereoSGBM", "network": "network, at SGBM's coverage", "network_all": "network, all pixels"}
-    for method in ("sgbm", "network", "network_all"):
+    names = {"sgbm": "StereoSGBM", "network": "network, at SGBM's coverage",
+             "network_confident": "network, its most confident pixels, as many as SGBM's",
+             "network_all": "network, all pixels"}
+    for method in names:
         m = pooled[method]
         rows.append(f"| {names[method]} | {m['pixels']:,} | {m['mae']:.2f} | {m['rel_mae']:.2f} | {m['median_rel']:.2f} | "
                     f"{m['prec_1pct']:.2f} | {m['prec_2pct']:.2f} |")
