@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from mvsmamba.evaluation.trajectory import fit_similarities
-from mvsmamba.synthetic.dtu_like import Box, Quad, Scene, _frame, _look_at
+from mvsmamba.synthetic.dtu_like import Box, Quad, Scene, _frame, look_at
 from mvsmamba.synthetic.transfer import transfer_textures
 
 
@@ -52,7 +52,7 @@ def write_photo_scene(folder: Path, n_views: int = 6, size: tuple[int, int] = (1
     extrinsics, names = [], []
     for i in range(n_views):
         a = np.radians(-18 + 36 * i / (n_views - 1))
-        E = _look_at(target + 8.0 * np.array([np.sin(a), -0.08 - 0.05 * np.cos(3 * a), -np.cos(a)]), target)
+        E = look_at(target + 8.0 * np.array([np.sin(a), -0.08 - 0.05 * np.cos(3 * a), -np.cos(a)]), target)
         z, ids, grid = scene.raycast(K, E, h, w)
         albedo, normal = scene.albedo_normal(grid, np.where(np.isfinite(z), z, 0.0), ids)
         rgb = (scene.shade(albedo, normal, 0) * 255).round().astype(np.uint8)

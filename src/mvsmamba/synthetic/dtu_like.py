@@ -81,7 +81,8 @@ def _q64(x):
     return np.round(np.asarray(x) * 64.0) / 64.0
 
 
-def _look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
+def look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """World -> camera (4, 4) of a camera at ``centre`` (3,) aimed at ``target`` (3,), image "down" along world +y."""
     z = target - centre
     z /= np.linalg.norm(z)
     x = np.cross(np.array([0.0, 1.0, 0.0]), z)  # image "down" follows world +y
@@ -110,7 +111,7 @@ def make_cameras(n_views: int, image_size: tuple[int, int], seed: int) -> list[V
                       [0.0, f, (height - 1) / 2 + rng.uniform(-1.5, 1.5)],
                       [0.0, 0.0, 1.0]])
         K[:2] = _q64(K[:2])
-        cams.append(ViewCamera(K, _look_at(centre, target)))
+        cams.append(ViewCamera(K, look_at(centre, target)))
     return cams
 
 

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import torch
 
-from mvsmamba.synthetic.dtu_like import _look_at  # world -> camera of a camera aimed at a point
+from mvsmamba.synthetic.dtu_like import look_at
 from mvsmamba.synthetic.transfer import photo_files
 
 #: the cascade's stage scales of the full-resolution camera
@@ -41,7 +41,7 @@ def photo_plane(photo: str = "skimage:rocket.jpg", n_views: int = 9, size: tuple
     for i in range(n_views):
         angle = 2 * np.pi * i / n_views
         centre = baseline * distance * np.array([np.cos(angle), np.sin(angle), 0.0])
-        E = _look_at(centre, origin)
+        E = look_at(centre, origin)
         R = E[:3, :3]
         rays = fine @ np.linalg.inv(K).T @ R                 # world directions of camera rays at z_cam = 1
         lam = ((origin - centre) @ normal) / (rays @ normal)  # the ray's camera depth at the plane

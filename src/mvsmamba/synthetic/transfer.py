@@ -63,7 +63,7 @@ from mvsmamba.synthetic.dtu_like import (
     _dot,
     _fractal_noise,
     _frame,
-    _look_at,
+    look_at,
     _pattern,
     depth_view_scores,
 )
@@ -289,7 +289,7 @@ def _stereo_pose(rng, i, n_views, baseline, target):
 
 
 def _aimed_pose(rng, centre, target, z_median):
-    E = _look_at(centre, target + rng.normal(0, 0.05 * z_median, 3))
+    E = look_at(centre, target + rng.normal(0, 0.05 * z_median, 3))
     E[:3, :3] = _rotation(rng, 1.5) @ E[:3, :3]
     E[:3, 3] = -E[:3, :3] @ centre
     return E
@@ -498,7 +498,7 @@ class ShadowMap:
         size = cls.SIZE
         f = (size / 2) / np.tan(np.deg2rad(55.0))
         K = np.array([[f, 0.0, (size - 1) / 2], [0.0, f, (size - 1) / 2], [0.0, 0.0, 1.0]])
-        E = _look_at(light, target)
+        E = look_at(light, target)
         depth, _, _ = scene.raycast(K, E, size, size)
         return cls(K, E, depth)
 
