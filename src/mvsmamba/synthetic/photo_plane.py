@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from mvsmamba.synthetic.dtu_like import look_at
-from mvsmamba.synthetic.transfer import photo_files
+from mvsmamba.synthetic.transfer import read_photos
 
 #: the cascade's stage scales of the full-resolution camera
 STAGE_SCALES = {"stage1": 0.125, "stage2": 0.25, "stage3": 0.5, "stage4": 1.0}
@@ -23,8 +23,7 @@ def photo_plane(photo: str = "skimage:rocket.jpg", n_views: int = 9, size: tuple
     """``images`` (V, 3, H, W) in [0, 1], ``depths`` (V, H, W) true depth, ``K`` (3, 3), ``extrinsics`` (V, 4, 4),
     ``ranges`` (V, 2). The plane passes through (0, 0, ``distance``), tilted by ``tilt_degrees`` about x; cameras on
     a ring of radius ``baseline`` x distance, all aimed at that point."""
-    texture = cv2.cvtColor(cv2.imread(str(photo_files([photo])[0]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-    texture = texture.astype(np.float32) / 255.0
+    texture = read_photos((photo,))[0]
     height, width = size
     K = np.array([[1.1 * width, 0, (width - 1) / 2], [0, 1.1 * width, (height - 1) / 2], [0, 0, 1.0]])
     tilt = np.deg2rad(tilt_degrees)

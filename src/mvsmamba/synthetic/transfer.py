@@ -153,7 +153,9 @@ def photo_files(names: Sequence[str]) -> list[Path]:
 
 
 @functools.lru_cache(maxsize=4)
-def _photos(names: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+def read_photos(names: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+    """The allow-listed photographs (a tuple: cached) as float32 (H, W, 3) RGB in [0, 1], transparent parts over
+    mid grey; shared arrays, never to be written to."""
     photos = []
     for path in photo_files(names):
         try:
@@ -227,7 +229,7 @@ def transfer_textures(setting_name: str, seed: int) -> tuple[np.ndarray, ...]:
     half procedural, with a few nearly uniform ones whatever the families."""
     setting = SETTINGS[setting_name]
     rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(setting_name.encode()), 0x7E3]))
-    photos = _photos(setting.photos)
+    photos = read_photos(setting.photos)
     bank = []
     for k in range(N_BANK):
         if k % 2 == 0:
