@@ -118,6 +118,34 @@ def test_the_callback_reports_each_confidence_per_split():
     assert "test" not in callback.sparsification
 
 
+def test_the_callback_ranks_each_test_scene_within_itself():
+    """Scene "sorted" has a confidence that orders its errors, scene "reversed" one that inverts them; each scene's
+    figures are those of its own views alone, over its two batches."""
+    from types import SimpleNamespace
+
+    from mvsmamba.training.callbacks import DepthMetricsCallback
+
+    callback = DepthMetricsCallback()
+    trainer = SimpleNamespace(sanity_checking=False)
+    module = SimpleNamespace(device=torch.device("cpu"), log_dict=lambda *a, **k: None)
+    callback.setup(trainer, module)
+    callback.on_test_epoch_start(trainer, module)
+    views = {}
+    for step, (name, sign, seed) in enumerate([("sorted", -1, 0), ("reversed", 1, 1), ("sorted", -1, 2)]):
+        depth, depth_gt, mask, error = scene(1000, seed)
+        ranking = torch.tensor(distinct_confidence(sign * error)).reshape(1, 1, -1).float()
+        outputs = {"depth": depth.float(), "depth_gt": depth_gt.float(), "mask": mask, "ranking_confidence": ranking}
+        callback.on_test_batch_end(trainer, module, outputs, {"scan": [name]}, step)
+        views.setdefault(name, []).append((depth.float(), depth_gt.float(), mask, ranking))
+    callback.on_test_epoch_end(trainer, module)
+    for name, parts in views.items():
+        alone = sparsification(*(torch.cat(column, dim=-1) for column in zip(*parts)))
+        assert callback.scenes[name]["ranking_ause"] == pytest.approx(alone["ause"], rel=1e-9)
+        assert callback.scenes[name]["ranking_top50_over_all"] == pytest.approx(alone["top50_over_all"], rel=1e-9)
+        assert callback.scenes[name]["views"] == len(parts)
+    assert callback.scenes["sorted"]["ranking_top50_over_all"] < 1 / 3 < callback.scenes["reversed"]["ranking_top50_over_all"]
+
+
 def test_the_panel_shows_the_ranking_confidence_and_the_curves():
     from mvsmamba.visualization import depth_panel
 

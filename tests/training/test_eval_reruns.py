@@ -108,6 +108,7 @@ def test_results_record_each_scene_the_same_whether_maps_are_written_or_not(tmp_
     plain = json.loads((tmp_path / "out" / "results.json").read_text())
     scenes = written["scenes"]["test"]
     assert list(scenes) == ["scan1", "scan2"] and all(s["views"] == 12 for s in scenes.values())
+    assert all(0 < s["ranking_top50_over_all"] and s["ranking_ause"] >= 0 for s in scenes.values())  # within itself
     for scan, values in scenes.items():
         assert values == pytest.approx(plain["scenes"]["test"][scan], rel=1e-5)
     pooled = sum(s["mae"] * s["pixels"] for s in scenes.values()) / sum(s["pixels"] for s in scenes.values())

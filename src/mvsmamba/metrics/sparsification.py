@@ -93,6 +93,21 @@ def relative_error(depth: torch.Tensor, depth_gt: torch.Tensor, mask: torch.Tens
     return 100.0 * (depth - depth_gt)[valid].double().abs() / depth_gt[valid].double().abs().clamp(min=1e-12)
 
 
+def histograms(depth: torch.Tensor, depth_gt: torch.Tensor, mask: torch.Tensor,
+               confidence: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The four float64 states of the valid pixels (mask > 0.5) that :func:`sparsification_from_histograms` reads:
+    pixel count and summed relative error (%) per confidence bin (``CONFIDENCE_BINS``), the same per error bin
+    (``ERROR_BINS``). Sums: the states of two sets of views add up to the states of both."""
+    if not (depth.shape == depth_gt.shape == mask.shape == confidence.shape):
+        raise ValueError(f"depth {tuple(depth.shape)}, depth_gt {tuple(depth_gt.shape)}, mask "
+                         f"{tuple(mask.shape)} and confidence {tuple(confidence.shape)} must have one shape")
+    error = relative_error(depth, depth_gt, mask)
+    by_confidence, by_error = confidence_bin(confidence[mask > 0.5]), error_bin(error)
+    ones = torch.ones_like(error)
+    return (torch.bincount(by_confidence, ones, CONFIDENCE_BINS), torch.bincount(by_confidence, error, CONFIDENCE_BINS),
+            torch.bincount(by_error, ones, ERROR_BINS), torch.bincount(by_error, error, ERROR_BINS))
+
+
 class SparsificationMetric(Metric):
     """The sparsification curve of a confidence over every valid pixel seen (histogram states summed across
     processes). update(depth, depth_gt, mask, confidence (B, H, W) or (H, W), confidence in [0, 1]); compute() ->
@@ -113,18 +128,12 @@ class SparsificationMetric(Metric):
 
     def update(self, depth: torch.Tensor, depth_gt: torch.Tensor, mask: torch.Tensor,
                confidence: torch.Tensor) -> None:
-        if not (depth.shape == depth_gt.shape == mask.shape == confidence.shape):
-            raise ValueError(f"depth {tuple(depth.shape)}, depth_gt {tuple(depth_gt.shape)}, mask "
-                             f"{tuple(mask.shape)} and confidence {tuple(confidence.shape)} must have one shape")
-        error = relative_error(depth, depth_gt, mask)
-        kept = confidence[mask > 0.5]
-        by_confidence, by_error = confidence_bin(kept), error_bin(error)
-        ones = torch.ones_like(error)
+        counts, errors, error_counts, error_totals = histograms(depth, depth_gt, mask, confidence)
         # out of place: Lightning's evaluation loops run in inference mode, other hooks do not
-        self.confidence_count = self.confidence_count + torch.bincount(by_confidence, ones, CONFIDENCE_BINS)
-        self.confidence_error = self.confidence_error + torch.bincount(by_confidence, error, CONFIDENCE_BINS)
-        self.error_count = self.error_count + torch.bincount(by_error, ones, ERROR_BINS)
-        self.error_total = self.error_total + torch.bincount(by_error, error, ERROR_BINS)
+        self.confidence_count = self.confidence_count + counts
+        self.confidence_error = self.confidence_error + errors
+        self.error_count = self.error_count + error_counts
+        self.error_total = self.error_total + error_totals
 
     def compute(self) -> dict[str, Any]:
         return sparsification_from_histograms(self.confidence_count, self.confidence_error, self.error_count,

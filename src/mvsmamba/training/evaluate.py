@@ -35,6 +35,7 @@ from mvsmamba.photos.report import after_evaluation
 from mvsmamba.runs.results import write_results
 from mvsmamba.training.adaptation import adapt_for_evaluation
 from mvsmamba.training.callbacks import DepthMetricsCallback, EfficiencyCallback
+from mvsmamba.training.callbacks.metrics import with_scene_ranking
 from mvsmamba.training.callbacks.predictions import PredictionWriter
 from mvsmamba.training.data_choice import choose_data
 from mvsmamba.training.fit import build, shipped_checkpoint, start_run
@@ -136,6 +137,8 @@ def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions:
     results = {"test": view_metrics} if view_metrics else {}
     absent = set(missing)
     scenes = scene_metrics(zip((scan for scan, ref in keys if (scan, ref) not in absent), records), thresholds)
+    ranked = next((c.scene_ranking for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), {})
+    scenes = with_scene_ranking(scenes, ranked if keep else {})
     scans = list(dict.fromkeys(scan for scan, _ in keys))
     for scan in scans:
         write_scan_pairs(predictions / scan, dataset.scan_pairs(scan), producer)
