@@ -108,6 +108,12 @@ def histograms(depth: torch.Tensor, depth_gt: torch.Tensor, mask: torch.Tensor,
             torch.bincount(by_error, ones, ERROR_BINS), torch.bincount(by_error, error, ERROR_BINS))
 
 
+def add_histograms(total: tuple[torch.Tensor, ...] | None,
+                   states: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
+    """``total`` + ``states`` (:func:`histograms`; ``total`` None: nothing yet)."""
+    return tuple(states) if total is None else tuple(a + b for a, b in zip(total, states))
+
+
 class SparsificationMetric(Metric):
     """The sparsification curve of a confidence over every valid pixel seen (histogram states summed across
     processes). update(depth, depth_gt, mask, confidence (B, H, W) or (H, W), confidence in [0, 1]); compute() ->
@@ -148,5 +154,5 @@ def sparsification(depth: torch.Tensor, depth_gt: torch.Tensor, mask: torch.Tens
     return metric.compute()
 
 
-__all__ = ["CONFIDENCE_BINS", "ERROR_BINS", "FRACTIONS", "SparsificationMetric", "confidence_bin", "error_bin",
-           "relative_error", "sparsification", "sparsification_from_histograms"]
+__all__ = ["CONFIDENCE_BINS", "ERROR_BINS", "FRACTIONS", "SparsificationMetric", "add_histograms", "confidence_bin",
+           "error_bin", "histograms", "relative_error", "sparsification", "sparsification_from_histograms"]

@@ -9,9 +9,8 @@ share of sources that see the pixel at its depth, the reference image's local gr
 depth lies in the range and 1 / the number of sources. It predicts the median of log(1 + error %), turns it into
 ``c = 1 / (1 + predicted error / ERROR_SCALE)`` (0.5 where it expects the depth 1 % off) and emits the geometric
 blend ``ranking_confidence ** (1 - w) x c ** w`` with the training-free
-:func:`~mvsmamba.models.confidence.ranking_confidence` (``w`` = :data:`BLEND`): fitted on synthetic scenes, the head
-ranks their gross errors better, while the training-free flatness keeps the sub-percent precision on photographs
-that fusion needs (docs/confidence.md, "The learned head").
+:func:`~mvsmamba.models.confidence.ranking_confidence` (``w`` = :data:`BLEND`, chosen on the validation scenes;
+the blend against the head alone and the training-free confidence: docs/confidence.md, "The learned head").
 """
 from __future__ import annotations
 

@@ -26,6 +26,7 @@ def photo_plane(photo: str = "skimage:rocket.jpg", n_views: int = 9, size: tuple
     texture = read_photos((photo,))[0]
     height, width = size
     K = np.array([[1.1 * width, 0, (width - 1) / 2], [0, 1.1 * width, (height - 1) / 2], [0, 0, 1.0]])
+    K_inv = np.linalg.inv(K)
     tilt = np.deg2rad(tilt_degrees)
     origin = np.array([0.0, 0.0, distance])
     normal = np.array([0.0, np.sin(tilt), -np.cos(tilt)])
@@ -42,7 +43,7 @@ def photo_plane(photo: str = "skimage:rocket.jpg", n_views: int = 9, size: tuple
         centre = baseline * distance * np.array([np.cos(angle), np.sin(angle), 0.0])
         E = look_at(centre, origin)
         R = E[:3, :3]
-        rays = fine @ np.linalg.inv(K).T @ R                 # world directions of camera rays at z_cam = 1
+        rays = fine @ K_inv.T @ R                 # world directions of camera rays at z_cam = 1
         lam = ((origin - centre) @ normal) / (rays @ normal)  # the ray's camera depth at the plane
         X = centre + lam[..., None] * rays
         u = ((X - origin) @ axis_u / extent + 0.5) * texture.shape[1]
@@ -50,7 +51,7 @@ def photo_plane(photo: str = "skimage:rocket.jpg", n_views: int = 9, size: tuple
         colour = cv2.remap(texture, u.astype(np.float32), v.astype(np.float32), cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REFLECT_101)
         images.append(cv2.resize(colour, (width, height), interpolation=cv2.INTER_AREA).transpose(2, 0, 1))
-        depth = ((origin - centre) @ normal) / (centres_px @ np.linalg.inv(K).T @ R @ normal)  # at pixel centres
+        depth = ((origin - centre) @ normal) / (centres_px @ K_inv.T @ R @ normal)  # at pixel centres
         depths.append(depth)
         extrinsics.append(E)
         z = np.sort(depth.ravel())
@@ -84,8 +85,8 @@ def batch_of(scene: dict, views: list[int]) -> dict:
             "depth": {"stage4": depth}, "mask": {"stage4": torch.ones_like(depth)}}
 
 
-def plane_batches(photos: Sequence[str], n_views: int, size: tuple[int, int] = (256, 320),
-                  tilts: Sequence[float] = (20.0, 35.0), ring: int = 9) -> Iterator[tuple[str, dict]]:
+def plane_batches(photos: Sequence[str], n_views: int, size: tuple[int, int], tilts: Sequence[float],
+                  ring: int = 9) -> Iterator[tuple[str, dict]]:
     """Yield (name, batch) for every reference of a ``ring``-view plane of each photograph at each tilt (degrees),
     with its ``n_views - 1`` nearest neighbours as sources."""
     for photo in photos:

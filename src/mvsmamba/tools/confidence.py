@@ -34,18 +34,20 @@ def heldout_batches(parent: Path, scenes: Sequence[str], n_views: int = 5, camer
 
 
 def measure(net, batches, names: Sequence[str], thresholds: Sequence[float] = ()) -> dict[str, Any]:
-    """Per confidence name: the pooled sparsification figures (:class:`SparsificationMetric`), per scene its own
-    (``scenes``: ``ause``, ``top50_over_all``, ``mean_error`` %, ``pixels``: one extreme scene cannot hide in the
-    pool), and per threshold the share of valid pixels whose confidence exceeds it (``kept``, %) and of those the
+    """Per confidence name: the pooled sparsification figures (as :class:`SparsificationMetric` gives them), per
+    scene its own (``scenes``: ``ause``, ``top50_over_all``, ``mean_error`` %, ``pixels``: one extreme scene cannot
+    hide in the pool), and per threshold the share of valid pixels whose confidence exceeds it (``kept``, %) and of those the
     share within 1 % of depth (``within_1pct``, %)."""
     # start-up time: the command's --help loads none of this
     import torch
 
-    from mvsmamba.metrics.sparsification import SparsificationMetric, relative_error
+    from mvsmamba.metrics.sparsification import (add_histograms, histograms, relative_error,
+                                                 sparsification_from_histograms)
     from mvsmamba.models.confidence import CONFIDENCES
 
-    metrics = {name: SparsificationMetric() for name in names}
-    per_scene: dict[str, dict[str, SparsificationMetric]] = {name: {} for name in names}
+    nothing = histograms(*(torch.zeros(0),) * 4)  # the states of no pixel
+    pooled = {name: nothing for name in names}  # histogram states, summed
+    per_scene: dict[str, dict[str, Any]] = {name: {} for name in names}
     kept = {name: torch.zeros(len(thresholds), 2, dtype=torch.long) for name in names}
     valid_pixels = 0
     for scene, batch in batches:
@@ -56,18 +58,20 @@ def measure(net, batches, names: Sequence[str], thresholds: Sequence[float] = ()
         valid_pixels += int(good.numel())
         for name in names:
             confidence = CONFIDENCES[name](outputs)
-            metrics[name].update(depth, gt, mask, confidence)
-            per_scene[name].setdefault(scene, SparsificationMetric()).update(depth, gt, mask, confidence)
+            states = histograms(depth, gt, mask, confidence)  # once, for the pool and the scene
+            pooled[name] = add_histograms(pooled[name], states)
+            per_scene[name][scene] = add_histograms(per_scene[name].get(scene), states)
             values = confidence[mask > 0.5]
             for i, t in enumerate(thresholds):
                 above = values > t
                 kept[name][i] += torch.stack([above.sum(), (above & good).sum()])
     results = {}
     for name in names:
-        results[name] = metrics[name].compute()
+        results[name] = sparsification_from_histograms(*pooled[name])
         results[name]["scenes"] = {scene: {"ause": r["ause"], "top50_over_all": r["top50_over_all"],
                                            "mean_error": r["curve"][0], "pixels": r["pixels"]}
-                                   for scene, r in ((scene, m.compute()) for scene, m in per_scene[name].items())}
+                                   for scene, r in ((scene, sparsification_from_histograms(*states))
+                                                    for scene, states in per_scene[name].items())}
         results[name]["thresholds"] = {f"{t:g}": {"kept": 100.0 * int(k) / max(valid_pixels, 1),
                                                   "within_1pct": 100.0 * int(g) / max(int(k), 1)}
                                        for t, (k, g) in zip(thresholds, kept[name].tolist())}

@@ -156,9 +156,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     from mvsmamba.models.confidence_head import FEATURE_NAMES, LEARNED_HEAD, LearnedConfidence
     from mvsmamba.synthetic.photo_plane import plane_batches
     from mvsmamba.tools.confidence import heldout_batches
+    from mvsmamba.runs.record import environment
     from mvsmamba.tools.fusion_thresholds import (VALIDATION_SCENES, confidence_values, fusion_record,
                                                   recorded_clearance)
-    from mvsmamba.runs.record import environment
     from mvsmamba.utils.atomic import atomic_path
     from mvsmamba.utils.resolvers import scene_names
     from mvsmamba.utils.stages import SIZE_MULTIPLE
@@ -180,28 +180,28 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     checkpoint = read_checkpoint(source, allow_pickle=True)
     record = checkpoint.get(RECORD_KEY) or {}
     clearance = recorded_clearance(record)
-    net = load_network(source).eval()
+    net = load_network(checkpoint)
     scenes = scene_names("train", args.scenes, FIRST_UNSEEN_TRAIN_SCENE)
+    # what the head learns from: (label, batches at V views, pixels per view, seed offset of the pixel draw)
+    sources = [("scenes", lambda v: heldout_batches(args.data_dir, scenes, v, camera_clearance=clearance),
+                args.pixels_per_view, 0)]
+    if args.plane_photos:
+        sources.append(("planes", lambda v: plane_batches(args.plane_photos, v, tuple(args.plane_size),
+                                                          args.plane_tilts), args.plane_pixels_per_view, 100))
     start = time.perf_counter()
-    features, errors = [], []
-    for views in args.views:
-        rows, error = collect(net, heldout_batches(args.data_dir, scenes, views, camera_clearance=clearance),
-                              args.pixels_per_view, seed=args.seed + views)
-        features.append(rows)
-        errors.append(error)
-        print(f"{views} views: {len(rows):,} pixels, median error {float(error.median()):.2f} %", flush=True)
-    plane_pixels = 0
-    for views in args.views if args.plane_photos else ():
-        rows, error = collect(net, plane_batches(args.plane_photos, views, tuple(args.plane_size), args.plane_tilts),
-                              args.plane_pixels_per_view, seed=args.seed + 100 + views)
-        features.append(rows)
-        errors.append(error)
-        plane_pixels += len(rows)
-        print(f"{views} views, planes: {len(rows):,} pixels, median error {float(error.median()):.2f} %", flush=True)
+    features, errors, pixels = [], [], {}
+    for label, batches, per_view, offset in sources:
+        for views in args.views:
+            rows, error = collect(net, batches(views), per_view, seed=args.seed + offset + views)
+            features.append(rows)
+            errors.append(error)
+            pixels[label] = pixels.get(label, 0) + len(rows)
+            print(f"{views} views, {label}: {len(rows):,} pixels, median error {float(error.median()):.2f} %",
+                  flush=True)
     head = LearnedConfidence()
     fit = fit_head(head, torch.cat(features), torch.cat(errors), steps=args.steps, seed=args.seed)
     planes = {"photos": list(args.plane_photos), "tilts": list(args.plane_tilts), "size": list(args.plane_size),
-              "pixels": plane_pixels, "pixels_per_view": args.plane_pixels_per_view} if args.plane_photos else None
+              "pixels": pixels["planes"], "pixels_per_view": args.plane_pixels_per_view} if args.plane_photos else None
     fit.update({"blend": round(float(head.blend), 4), "scenes": f"{scenes[0]}..{scenes[-1]}",
                 "camera_clearance": clearance, "views": list(args.views), "planes": planes,
                 "pixels": int(sum(len(f) for f in features)), "pixels_per_view": args.pixels_per_view,

@@ -131,11 +131,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
         args.checkpoint = recorded_checkpoint()  # checked against its sidecar first
     args.checkpoint = Path(args.checkpoint)
-    record = read_checkpoint(args.checkpoint, allow_pickle=True).get(RECORD_KEY) or {}
+    checkpoint = read_checkpoint(args.checkpoint, allow_pickle=True)
     clearance = args.camera_clearance
     if clearance is None:
-        clearance = recorded_clearance(record)
-    net = load_network(args.checkpoint).eval()
+        clearance = recorded_clearance(checkpoint.get(RECORD_KEY) or {})
+    net = load_network(checkpoint)
     scenes = VALIDATION_SCENES[:args.scenes]
     values = {v: confidence_values(net, heldout_batches(args.data_dir, scenes, v, camera_clearance=clearance))
               ["emitted"] for v in args.views}

@@ -6,8 +6,9 @@ For every reference view of each scene whose cameras stand in ``--rig``, the pai
 source (pair.txt order) whose baseline is mostly horizontal; SGBM matches the pair after rectification
 (:func:`mvsmamba.evaluation.stereo_baseline.stereo_depth`), the network sees the same two views. Both are scored on
 the same pixels: the ground truth's AND SGBM's valid ones ("at SGBM's coverage"); the network also on as many of
-its own most confident pixels (its ``ranking_confidence``) per pair as SGBM covers, and on all of the ground truth's. Writes a JSON record (``--out``) with the command, commit, machine and per-scene figures. Never
-run it to tune on real calibrated photographs: they are how transfer is judged.
+its own most confident pixels (its ``ranking_confidence``) per pair as SGBM covers, and on all of the ground
+truth's. Writes a JSON record (``--out``) with the command, commit, machine and per-scene figures. Never run it to
+tune on real calibrated photographs: they are how transfer is judged.
 """
 from __future__ import annotations
 

@@ -137,8 +137,9 @@ def _write_predictions(cfg: DictConfig, datamodule, model, trainer, predictions:
     results = {"test": view_metrics} if view_metrics else {}
     absent = set(missing)
     scenes = scene_metrics(zip((scan for scan, ref in keys if (scan, ref) not in absent), records), thresholds)
+    # the ranking of the views computed now (a scene with reused views gets none)
     ranked = next((c.scene_ranking for c in trainer.callbacks if isinstance(c, DepthMetricsCallback)), {})
-    scenes = with_scene_ranking(scenes, ranked if keep else {})
+    scenes = with_scene_ranking(scenes, ranked)
     scans = list(dict.fromkeys(scan for scan, _ in keys))
     for scan in scans:
         write_scan_pairs(predictions / scan, dataset.scan_pairs(scan), producer)

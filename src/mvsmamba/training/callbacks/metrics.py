@@ -8,7 +8,7 @@ import lightning as L
 import torch
 
 from mvsmamba.metrics import DepthMetrics, SparsificationMetric, scene_metrics, view_sums
-from mvsmamba.metrics.sparsification import FRACTIONS, histograms, sparsification_from_histograms
+from mvsmamba.metrics.sparsification import FRACTIONS, add_histograms, histograms, sparsification_from_histograms
 
 #: the confidences of a step's outputs whose sparsification is reported: the network's ranking confidence and the
 #: paper's (the last stage's), by output key
@@ -47,7 +47,7 @@ class DepthMetricsCallback(L.Callback):
         self.sparsification: dict[str, dict[str, dict]] = {}
         self.ranked: dict[str, dict[str, SparsificationMetric]] = {}
         self._scene_records: list[tuple[str, dict]] = []
-        self._scene_histograms: dict[str, tuple[int, list[torch.Tensor]]] = {}
+        self._scene_histograms: dict[str, tuple[int, tuple[torch.Tensor, ...] | None]] = {}
         #: {scene: ranking_ause, ranking_top50_over_all, views} of the test views this process's run computed
         self.scene_ranking: dict[str, dict[str, float]] = {}
 
@@ -78,10 +78,9 @@ class DepthMetricsCallback(L.Callback):
         if SCENE_RANKED in outputs:  # kept beside the view records too: those hold no histograms
             confidence = outputs[SCENE_RANKED].detach().cpu()
             for i, scan in enumerate(batch["scan"]):
-                states = histograms(depth[i], depth_gt[i], mask[i], confidence[i])
                 views, known = self._scene_histograms.get(scan, (0, None))
-                self._scene_histograms[scan] = (views + 1, list(states) if known is None else [
-                    a + b for a, b in zip(known, states)])
+                states = histograms(depth[i], depth_gt[i], mask[i], confidence[i])
+                self._scene_histograms[scan] = (views + 1, add_histograms(known, states))
 
     def _collect_scenes(self) -> None:
         records, ranked = self._scene_records, [self._scene_histograms]
@@ -90,12 +89,11 @@ class DepthMetricsCallback(L.Callback):
             torch.distributed.all_gather_object(gathered, (records, self._scene_histograms))
             records = [record for rank, _ in gathered for record in rank]
             ranked = [histograms_of_rank for _, histograms_of_rank in gathered]
-        summed: dict[str, tuple[int, list[torch.Tensor]]] = {}
+        summed: dict[str, tuple[int, tuple[torch.Tensor, ...] | None]] = {}
         for of_rank in ranked:  # a scene's views may be split over processes: its states add up
             for scene, (views, states) in of_rank.items():
-                if scene in summed:
-                    views, states = views + summed[scene][0], [a + b for a, b in zip(summed[scene][1], states)]
-                summed[scene] = (views, states)
+                views_before, total = summed.get(scene, (0, None))
+                summed[scene] = (views_before + views, add_histograms(total, states))
         self.scene_ranking = {}
         for scene, (views, states) in summed.items():
             figures = sparsification_from_histograms(*states, FRACTIONS)
