@@ -41,3 +41,12 @@ image_panels:
 progress_log:
   _target_: mvsmamba.training.callbacks.ProgressLog
   every_n_steps: 50
+# when a fit ends: the learned confidence head, fitted on the validation scenes with the network frozen, so that
+# last.ckpt emits a confidence that ranks its errors (docs/confidence.md); enabled: false keeps the training-free one
+confidence_head:
+  _target_: mvsmamba.training.callbacks.ConfidenceHeadFit
+  views: [2, 3, 5]
+  samples: 64
+  pixels_per_view: 8192
+  steps: 3000
+  enabled: true

@@ -9,3 +9,9 @@ trainer:
   enable_progress_bar: false
 callbacks:
   rich_progress_bar: null
+  # the learned confidence head in about a second: a few validation samples, a short fit
+  confidence_head:
+    views: [2, 3]
+    samples: 2
+    pixels_per_view: 1024
+    steps: 50

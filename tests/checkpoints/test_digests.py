@@ -11,6 +11,7 @@ import torch
 from mvsmamba.checkpoints import CheckpointError, load_checkpoint_weights, load_network, read_checkpoint
 from mvsmamba.tools.checkpoints import main as checkpoints_command
 from mvsmamba.checkpoints.digest import DIGEST_KEY, content_sha256, stamp
+from mvsmamba.models.mvsmamba import depth_parameters
 from mvsmamba.training.evaluate import evaluate
 from mvsmamba.training.fit import train
 
@@ -78,7 +79,7 @@ def test_every_reader_refuses_the_damaged_file_naming_it(damaged, compose_config
 def test_a_copy_keeps_its_digest_and_inspect_shows_it(tiny_run, tmp_path, capsys):
     copy = tmp_path / "renamed.ckpt"
     shutil.copy(tiny_run[2], copy)
-    assert sum(p.numel() for p in load_network(copy).parameters()) == 1_310_652
+    assert depth_parameters(load_network(copy)) == 1_310_652  # its confidence head aside
     assert checkpoints_command(["inspect", str(copy)]) == 0
     sha = torch.load(copy, weights_only=True)["mvsmamba"][DIGEST_KEY]["sha256"]
     assert f"content digest: sha256 {sha[:16]}..., verified" in capsys.readouterr().out

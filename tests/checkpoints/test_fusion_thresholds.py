@@ -5,7 +5,8 @@ import torch
 from mvsmamba.checkpoints import RECORD_KEY, read_checkpoint
 from mvsmamba.checkpoints.digest import stamp
 from mvsmamba.checkpoints.records import fusion_threshold
-from mvsmamba.tools.fusion_thresholds import calibrate, write_into
+from mvsmamba.tools.fusion_thresholds import write_into
+from mvsmamba.training.confidence_fit import calibrate
 
 
 def test_each_view_count_keeps_the_share_the_reference_threshold_keeps_at_five_views():

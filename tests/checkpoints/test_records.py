@@ -13,6 +13,7 @@ from mvsmamba.checkpoints import (
     load_network,
     read_checkpoint,
 )
+from mvsmamba.models.mvsmamba import depth_parameters
 from mvsmamba.runs import experiment_config, fingerprint
 from mvsmamba.training.module import MVSMambaModule
 from mvsmamba.training.evaluate import _load_for_evaluation, evaluate
@@ -31,7 +32,7 @@ def sdm_run(composer, tmp_path_factory):
 
 
 def count(net):
-    return sum(p.numel() for p in net.parameters())
+    return depth_parameters(net)  # a fitted confidence head's weights aside
 
 
 def test_a_checkpoint_records_its_network_its_input_and_its_run(sdm_run):

@@ -9,7 +9,7 @@ from mvsmamba.models import MVSMambaNet
 from mvsmamba.models.confidence import ranking_confidence
 from mvsmamba.models.confidence_head import (FEATURE_NAMES, LEARNED_HEAD, LearnedConfidence, confidence_features,
                                              local_gradient, seen_share)
-from mvsmamba.tools.fit_confidence import fit_head, with_head
+from mvsmamba.training.confidence_fit import fit_head, with_head
 
 
 def side_by_side(baselines, depth: float = 4.0, size: int = 64):

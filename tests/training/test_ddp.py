@@ -50,7 +50,8 @@ def test_two_processes_aggregate_the_metrics_of_one(compose_config, tmp_path, mo
     set_threads(1)
     request.addfinalizer(lambda: set_threads(threads))
     monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
-    datamodule, model, trainer = build(cfg)
+    # the network the run ended with: its last.ckpt emits the confidence head fitted when the fit ended
+    datamodule, model, trainer = build(compose_config("train", [*TINY, "+model.net.ranking_confidence=learned_head"]))
     # our own checkpoint: it holds the Hydra optimizer factories, which a weights-only load refuses
     trainer.test(model, datamodule=datamodule, ckpt_path=str(run_dir / "checkpoints" / "last.ckpt"), weights_only=False)
     callback = next(c for c in trainer.callbacks if isinstance(c, DepthMetricsCallback))

@@ -12,6 +12,7 @@ from mvsmamba.checkpoints.files import (CheckpointError, PathOrDict, check_fits,
                                         strip_prefix)
 from mvsmamba.checkpoints.official import load_official_into, restore_network_switches
 from mvsmamba.checkpoints.records import RECORD_KEY, build_network, describe_network, network_of
+from mvsmamba.models.confidence_head import LEARNED_HEAD
 from mvsmamba.runs.identity import describe_differences, differences
 
 log = logging.getLogger(__name__)
@@ -37,8 +38,21 @@ def _recorded_as(checkpoint: Mapping[str, Any]) -> str:
     return f"a checkpoint of {describe_network(network, checkpoint[RECORD_KEY].get('choices'))}"
 
 
+#: where a network keeps its learned confidence head (fitted after training: mvsmamba.training.confidence_fit)
+HEAD_PREFIX = "confidence_head."
+
+
+def without_head(net: nn.Module, state: Mapping[str, Any], prefix: str = "") -> dict:
+    """``state`` without the learned confidence head's entries (under ``prefix + HEAD_PREFIX``) where ``net`` has
+    none: the head is fitted after training, so a run that resumes or starts from a checkpoint with one trains
+    without it (and fits its own when it ends); a network that has one keeps them."""
+    if getattr(net, "confidence_head", None) is not None:
+        return dict(state)
+    return {k: v for k, v in state.items() if not k.startswith(prefix + HEAD_PREFIX)}
+
+
 def load_native_into(net: nn.Module, checkpoint: Mapping[str, Any], origin: str) -> None:
-    state = native_state_dict(checkpoint, origin)
+    state = without_head(net, native_state_dict(checkpoint, origin))
     check_fits(net, state, [], origin, _recorded_as(checkpoint), target="the configured network")
     net.load_state_dict(state, strict=True)
     restore_network_switches(net, checkpoint)
@@ -101,6 +115,8 @@ def check_resumable(path: str | Path, net: nn.Module, network: Mapping[str, dict
     recorded = network_of(checkpoint)
     if recorded is not None:
         ignore = {"aggregation": ("scan_backend",)}
+        if recorded.get("net", {}).get("ranking_confidence") == LEARNED_HEAD:  # fitted after training: not trained
+            ignore["net"] = ("ranking_confidence",)
         diff = {}
         for part in recorded:
             theirs = {k: v for k, v in recorded[part].items() if k not in ignore.get(part, ())}
@@ -111,8 +127,8 @@ def check_resumable(path: str | Path, net: nn.Module, network: Mapping[str, dict
                 f"{what}={path} holds {describe_network(recorded, checkpoint[RECORD_KEY].get('choices'))}, "
                 f"not the network this run configures ({describe_differences(diff, 'checkpoint')}): resume it with "
                 "the overrides it was trained with (its run folder's .hydra/overrides.yaml)")
-    check_fits(net, native_state_dict(checkpoint, str(path)), [], str(path), _recorded_as(checkpoint),
-               target="the configured network")
+    check_fits(net, without_head(net, native_state_dict(checkpoint, str(path))), [], str(path),
+               _recorded_as(checkpoint), target="the configured network")
     if needs_training_state and "loops" not in checkpoint:
         raise CheckpointError(f"ckpt_path={path} holds weights but no training state (a converted or exported "
                               "checkpoint): evaluate it with eval.py, or start from its weights with init_from=")

@@ -181,6 +181,19 @@ class MVSDataModule(L.LightningDataModule):
         """The data set of one split (validated at construction, its files checked)."""
         return self._build([split])[split]
 
+    def dataset_at(self, split: str, n_views: int) -> Dataset:
+        """The ``split`` (val or test) data set at ``n_views`` views (a reference and ``n_views - 1`` sources),
+        without its file check: the split's own data set, its view count and :attr:`file_check` stay as they
+        are (what fits the confidence head at several view counts reads)."""
+        if split == "train":
+            raise ValueError("dataset_at serves the evaluation splits (val, test), not train")
+        configured = self.eval_n_views
+        self.eval_n_views = int(n_views)
+        try:
+            return self._construct(split)
+        finally:
+            self.eval_n_views = configured
+
     def _construct(self, split: str) -> Dataset:
         if not self.root.exists():
             raise FileNotFoundError(f"data root {self.root} does not exist: data.root must be {self.layout}")

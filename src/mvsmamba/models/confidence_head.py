@@ -70,10 +70,11 @@ def local_gradient(image: torch.Tensor, window: int) -> torch.Tensor:
     return F.avg_pool2d(magnitude, window, 1, window // 2, count_include_pad=False)[:, 0]
 
 
-def _columns(outputs: Mapping, imgs: torch.Tensor, proj_matrices: Mapping[str, torch.Tensor],
+def confidence_columns(outputs: Mapping, imgs: torch.Tensor, proj_matrices: Mapping[str, torch.Tensor],
              depth_values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(:func:`confidence_features`, the training-free :func:`~mvsmamba.models.confidence.ranking_confidence`),
-    the stages' deviations and the flatness computed once for both."""
+    """((B, H, W, F) :func:`confidence_features`, (B, H, W) the training-free
+    :func:`~mvsmamba.models.confidence.ranking_confidence`): the stages' deviations and the flatness computed once
+    for both."""
     depth = outputs["depth"].float()
     raw = [expected_deviation(outputs, s) for s in STAGES]
     flatness = last_stage_flatness(outputs)
@@ -103,13 +104,13 @@ def confidence_features(outputs: Mapping, imgs: torch.Tensor, proj_matrices: Map
     """(B, H, W, F) float32, F = len(:data:`FEATURE_NAMES`), in that order: the network's outputs (see
     :mod:`mvsmamba.models.confidence`) and its inputs, imgs (B, V, 3, H, W), proj_matrices stage1..4, depth_values
     (B, D)."""
-    return _columns(outputs, imgs, proj_matrices, depth_values)[0]
+    return confidence_columns(outputs, imgs, proj_matrices, depth_values)[0]
 
 
 class LearnedConfidence(nn.Module):
     """Per-pixel MLP over :data:`FEATURE_NAMES` (standardised by the fit's mean and spread): ``hidden`` units in
     two layers, one output, the predicted log(1 + relative error %). ``fitted`` stays False until
-    :func:`mvsmamba.tools.fit_confidence.fit_head` has fitted it; an unfitted head refuses to run. ``blend``: the
+    :func:`mvsmamba.training.confidence_fit.fit_head` has fitted it; an unfitted head refuses to run. ``blend``: the
     head's weight against the training-free confidence (kept with the weights)."""
 
     def __init__(self, hidden: int = 32, blend: float = BLEND):
@@ -135,7 +136,11 @@ class LearnedConfidence(nn.Module):
         if not bool(self.fitted):
             raise RuntimeError("this network's learned confidence head is not fitted: fit it with "
                                "`mvsmamba-fit-confidence CHECKPOINT --output FITTED.ckpt` (docs/confidence.md)")
-        features, training_free = _columns(outputs, imgs, proj_matrices, depth_values)
+        return self.blended(*confidence_columns(outputs, imgs, proj_matrices, depth_values))
+
+    def blended(self, features: torch.Tensor, training_free: torch.Tensor) -> torch.Tensor:
+        """(...,) the emitted confidence of features (..., F) whose training-free confidence is ``training_free``
+        (...,): what :meth:`forward` gives, from :func:`confidence_columns`' two parts."""
         head = 1.0 / (1.0 + self.log_error(features).expm1().clamp_min(0.0) / ERROR_SCALE)
         blend = self.blend.to(head.dtype)
         return training_free.clamp_min(0.0) ** (1 - blend) * head ** blend
@@ -146,5 +151,5 @@ def target_log_error(error: torch.Tensor) -> torch.Tensor:
     return error.clamp(max=MAX_ERROR).log1p()
 
 
-__all__ = ["BLEND", "ERROR_SCALE", "FEATURE_NAMES", "LEARNED_HEAD", "LearnedConfidence", "confidence_features",
+__all__ = ["BLEND", "ERROR_SCALE", "FEATURE_NAMES", "LEARNED_HEAD", "LearnedConfidence", "confidence_columns", "confidence_features",
            "local_gradient", "seen_share", "target_log_error"]

@@ -130,3 +130,9 @@ class MVSMambaNet(nn.Module):
                 ranking = RANKING_CONFIDENCES[self.ranking_confidence](outputs)
             outputs["ranking_confidence"] = ranking.detach()
         return outputs
+
+
+def depth_parameters(net: nn.Module) -> int:
+    """The network's parameter count, the paper's figure: a fitted confidence head (``confidence_head``, about 2k
+    weights fitted after training) is not part of the depth network."""
+    return sum(p.numel() for name, p in net.named_parameters() if not name.startswith("confidence_head."))

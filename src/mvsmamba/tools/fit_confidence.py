@@ -15,12 +15,11 @@ on real calibrated photographs.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Sequence
 
 #: the first scene of the training setting that training never reads (conf/data/synthetic_transfer.yaml draws
 #: train_0000 ... train_0399)
@@ -31,90 +30,6 @@ PLANE_PHOTOS = ("skimage:coins.png", "skimage:gravel.png", "skimage:grass.png", 
                 "skimage:ihc.png", "skimage:retina.jpg", "matplotlib:grace_hopper.jpg")
 #: the planes' tilts (degrees); the tests' planes are tilted by 30
 PLANE_TILTS = (20.0, 40.0)
-
-
-def collect(net, batches: Iterable[tuple[str, Mapping[str, Any]]], pixels_per_view: int, seed: int = 0):
-    """(features (N, F) float32, errors (N,) %): the head's features and the network's relative depth error at up
-    to ``pixels_per_view`` valid pixels of every view of ``batches`` ((scene, batch of one sample) pairs), drawn
-    with ``seed``."""
-    import torch  # start-up time: the command's --help loads none of this
-
-    from mvsmamba.models.confidence_head import confidence_features
-
-    generator = torch.Generator().manual_seed(seed)
-    features, errors = [], []
-    for _, batch in batches:
-        with torch.no_grad():
-            outputs = net(batch["imgs"], batch["proj_matrices"], batch["depth_values"])
-            table = confidence_features(outputs, batch["imgs"], batch["proj_matrices"], batch["depth_values"])
-        valid = batch["mask"]["stage4"] > 0.5
-        gt = batch["depth"]["stage4"]
-        error = 100.0 * (outputs["depth"] - gt).abs() / gt.clamp_min(1e-12)
-        rows, error = table[valid], error[valid].float()
-        keep = torch.randperm(len(rows), generator=generator)[:pixels_per_view]
-        features.append(rows[keep])
-        errors.append(error[keep])
-    return torch.cat(features), torch.cat(errors)
-
-
-def fit_head(head, features, errors, steps: int = 3000, batch_size: int = 8192, lr: float = 3e-3,
-             seed: int = 0) -> dict[str, float]:
-    """Fit ``head`` (a :class:`LearnedConfidence`) in place to the median of log(1 + error %): L1 loss, Adam at
-    ``lr`` with a cosine decay, ``steps`` batches of ``batch_size`` rows drawn with ``seed``; its standardisation
-    is the rows' mean and spread. Returns the first and last batches' losses and the loss over all rows."""
-    import torch  # start-up time, as above
-
-    from mvsmamba.models.confidence_head import target_log_error
-
-    if len(features) == 0:
-        raise ValueError("no pixels to fit the confidence head to")
-    target = target_log_error(errors.float())
-    generator = torch.Generator().manual_seed(seed)
-    with torch.no_grad(), torch.random.fork_rng():
-        head.feature_mean.copy_(features.mean(0))
-        head.feature_std.copy_(features.std(0).clamp_min(1e-6))
-        torch.manual_seed(seed)
-        for layer in head.mlp:
-            if hasattr(layer, "reset_parameters"):
-                layer.reset_parameters()
-    head.mlp.requires_grad_(True)
-    optimizer = torch.optim.Adam(head.mlp.parameters(), lr=lr)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps)
-    losses = []
-    with torch.enable_grad():
-        for _ in range(steps):
-            rows = torch.randint(len(features), (batch_size,), generator=generator)
-            loss = (head.log_error(features[rows]) - target[rows]).abs().mean()
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            schedule.step()
-            losses.append(float(loss.detach()))
-    head.mlp.requires_grad_(False)
-    with torch.no_grad():
-        overall = float((head.log_error(features) - target).abs().mean())
-        head.fitted.fill_(True)
-    return {"first_loss": round(losses[0], 4), "last_loss": round(losses[-1], 4), "loss": round(overall, 4)}
-
-
-def with_head(checkpoint: Mapping[str, Any], head, fit: Mapping[str, Any],
-              fusion: Mapping[str, Any] | None) -> dict[str, Any]:
-    """A copy of the native ``checkpoint`` whose network emits ``head``'s confidence: its weights under
-    ``net.confidence_head.``, ``network.net.ranking_confidence`` = "learned_head", the fit in
-    ``record["confidence_head"]``, ``fusion`` (None: none) in ``record["fusion"]``, the content digest renewed."""
-    from mvsmamba.checkpoints import RECORD_KEY  # start-up time, as above
-    from mvsmamba.checkpoints.digest import stamp
-    from mvsmamba.models.confidence_head import LEARNED_HEAD
-
-    state = {k: v for k, v in checkpoint["state_dict"].items() if not k.startswith("net.confidence_head.")}
-    state.update({f"net.confidence_head.{k}": v.detach().clone() for k, v in head.state_dict().items()})
-    record = copy.deepcopy(dict(checkpoint[RECORD_KEY]))
-    record.pop("fusion", None)
-    record["network"]["net"]["ranking_confidence"] = LEARNED_HEAD
-    record["confidence_head"] = dict(fit)
-    if fusion is not None:
-        record["fusion"] = dict(fusion)
-    return stamp({**checkpoint, "state_dict": state, RECORD_KEY: record})
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -157,8 +72,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     from mvsmamba.synthetic.photo_plane import plane_batches
     from mvsmamba.tools.confidence import heldout_batches
     from mvsmamba.runs.record import environment
-    from mvsmamba.tools.fusion_thresholds import (VALIDATION_SCENES, confidence_values, fusion_record,
-                                                  recorded_clearance)
+    from mvsmamba.tools.fusion_thresholds import VALIDATION_SCENES, confidence_values, recorded_clearance
+    from mvsmamba.training.confidence_fit import collect, fit_head, fusion_record, head_reference, with_head
     from mvsmamba.utils.atomic import atomic_path
     from mvsmamba.utils.resolvers import scene_names
     from mvsmamba.utils.stages import SIZE_MULTIPLE
@@ -192,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     features, errors, pixels = [], [], {}
     for label, batches, per_view, offset in sources:
         for views in args.views:
-            rows, error = collect(net, batches(views), per_view, seed=args.seed + offset + views)
+            rows, error, _ = collect(net, batches(views), per_view, seed=args.seed + offset + views)
             features.append(rows)
             errors.append(error)
             pixels[label] = pixels.get(label, 0) + len(rows)
@@ -212,12 +127,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     validation = VALIDATION_SCENES[:max(1, args.validation_scenes)]
     values = {v: confidence_values(net, heldout_batches(args.data_dir, validation, v, camera_clearance=clearance),
                                    ("emitted", "deviation_flatness")) for v in args.calibration_views}
-    reference_views, reference_threshold = RANKING_REFERENCE
-    kept = float((values[reference_views]["deviation_flatness"] > reference_threshold).double().mean())
     emitted = {v: found["emitted"] for v, found in values.items()}
-    head_threshold = round(float(torch.quantile(emitted[reference_views].float(), 1.0 - kept)), 4)
-    fusion = fusion_record(emitted, validation, clearance, (reference_views, head_threshold),
-                           kept_as=f"deviation_flatness > {reference_threshold:g}")
+    reference = head_reference(emitted, {v: found["deviation_flatness"] for v, found in values.items()})
+    fusion = fusion_record(emitted, validation, clearance, reference,
+                           kept_as=f"deviation_flatness > {RANKING_REFERENCE[1]:g}")
     print("fusion thresholds:", json.dumps(fusion["thresholds"]))
     fitted = with_head(checkpoint, head, fit, fusion)
     target = source if args.write else args.output  # 'pretrained --output X' leaves the shipped file alone

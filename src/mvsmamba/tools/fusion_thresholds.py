@@ -48,40 +48,6 @@ def recorded_clearance(record: Mapping[str, Any]) -> float:
     return float(((recorded_data(record)[1].get("generator") or {}).get("camera_clearance")) or 0.0)
 
 
-def fusion_record(values_by_views: Mapping[int, Any], scenes: Sequence[str], clearance: float,
-                  reference: tuple[int, float] | None = None, kept_as: str | None = None) -> dict[str, Any]:
-    """What a checkpoint's record keeps as ``fusion``: :func:`calibrate`'s thresholds and kept share, and how they
-    were calibrated (scenes, clearance, reference, the median confidence per view count; ``kept_as``: what the
-    reference threshold's share was matched to, where it was)."""
-    # start-up time: the command's --help loads none of this
-    from mvsmamba.models.confidence import RANKING_REFERENCE
-
-    views, threshold = reference or RANKING_REFERENCE
-    calibration = {"scenes": f"{scenes[0]}..{scenes[-1]}", "camera_clearance": clearance,
-                   "reference": {"views": views, "threshold": threshold, **({"kept_as": kept_as} if kept_as else {})},
-                   "medians": {str(v): round(float(values_by_views[v].median()), 4) for v in sorted(values_by_views)}}
-    return {"confidence": "ranking", **calibrate(values_by_views, (views, threshold)), "calibration": calibration}
-
-
-def calibrate(values_by_views: Mapping[int, Any], reference: tuple[int, float] | None = None) -> dict[str, Any]:
-    """{"thresholds": {"V": t}, "kept": share (0-1)}: per view count V the threshold above which the share of pixels
-    lies that the reference threshold keeps at the reference views (``reference`` (views, threshold); None:
-    ``RANKING_REFERENCE``); ``values_by_views`` {V: 1-D tensor}."""
-    # start-up time: the command's --help loads none of this
-    import torch
-
-    from mvsmamba.models.confidence import RANKING_REFERENCE
-
-    reference_views, reference_threshold = reference or RANKING_REFERENCE
-
-    kept = float((values_by_views[reference_views] > reference_threshold).double().mean())
-    thresholds = {str(reference_views): reference_threshold}
-    for views, values in sorted(values_by_views.items()):
-        if views != reference_views:
-            thresholds[str(views)] = round(float(torch.quantile(values.float(), 1.0 - kept)), 4)
-    return {"thresholds": dict(sorted(thresholds.items(), key=lambda item: int(item[0]))), "kept": round(kept, 4)}
-
-
 def write_into(path: Path, fusion: Mapping[str, Any]) -> None:
     """Put ``fusion`` into the native checkpoint's record (``record["fusion"]``), its content digest renewed, the
     file replaced atomically."""
@@ -120,6 +86,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     from mvsmamba.checkpoints import RECORD_KEY, load_network, read_checkpoint
     from mvsmamba.models.confidence import RANKING_REFERENCE
+    from mvsmamba.training.confidence_fit import fusion_record
 
     if RANKING_REFERENCE[0] not in args.views:
         parser.error(f"--views must include the reference, {RANKING_REFERENCE[0]}")

@@ -30,6 +30,7 @@ from mvsmamba.checkpoints.records import (
 )
 from mvsmamba.data import MVSDataError
 from mvsmamba.data.predictions import claim_output_dir, is_written, views_records, write_scan_pairs
+from mvsmamba.models.mvsmamba import depth_parameters
 from mvsmamba.metrics import metrics_from_views, scene_metrics
 from mvsmamba.photos.report import after_evaluation
 from mvsmamba.runs.results import write_results
@@ -200,7 +201,7 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
                                                          [s for s, r in fused.items() if r["points"]])
     record.update(after_evaluation(datamodule, trainer, output_dir, record))  # data=photos: index, pictures
     print_scene_metrics(scenes)
-    n_params = sum(p.numel() for p in model.net.parameters())
+    n_params = depth_parameters(model.net)
     write_results(cfg, results, n_params, callback_results(trainer, EfficiencyCallback),
                   cpu_threads=torch.get_num_threads(), scenes={"test": scenes} if scenes else {},
                   sparsification=callback_results(trainer, DepthMetricsCallback, "sparsification"), **record)

@@ -20,6 +20,7 @@ from omegaconf import DictConfig
 from mvsmamba.checkpoints import check_resumable, find_resume_checkpoint, load_checkpoint_weights, read_checkpoint
 from mvsmamba.checkpoints.records import make_record, network_config
 from mvsmamba.data import MVSDataError
+from mvsmamba.models.mvsmamba import depth_parameters
 from mvsmamba.pretrained import recorded_checkpoint
 from mvsmamba.runs import run_record
 from mvsmamba.runs.results import RUN_INFO_FILE, hydra_choices, write_json, write_results
@@ -101,7 +102,7 @@ def train(cfg: DictConfig) -> dict[str, dict[str, float]]:
     run = start_run(cfg)
     ckpt_path = resolve_checkpoint(cfg, run)
     datamodule, model, trainer = build(cfg, run)
-    n_params = sum(p.numel() for p in model.net.parameters())
+    n_params = depth_parameters(model.net)
     log.info("network: %s parameters", f"{n_params:,}")
     starting_point(cfg, model, ckpt_path)
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)

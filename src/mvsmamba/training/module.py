@@ -11,6 +11,7 @@ from hydra.utils import instantiate
 from torch import nn
 
 from mvsmamba.checkpoints import restore_network_switches
+from mvsmamba.checkpoints.native import without_head
 from mvsmamba.checkpoints.records import RECORD_KEY, build_network
 from mvsmamba.models.losses import DepthCrossEntropyLoss
 from mvsmamba.models import STAGES
@@ -94,8 +95,11 @@ class MVSMambaModule(L.LightningModule):
         return loss
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
-        """Re-apply weight-less network switches a checkpoint records (the SDM token layout)."""
+        """Re-apply weight-less network switches a checkpoint records (the SDM token layout); a resumed run trains
+        without the learned confidence head its checkpoint may carry (fitted anew when it ends)."""
         restore_network_switches(self.net, checkpoint)
+        if "state_dict" in checkpoint:
+            checkpoint["state_dict"] = without_head(self.net, checkpoint["state_dict"], prefix="net.")
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         """Every checkpoint records the network and the run that made it (see :attr:`record`)."""
