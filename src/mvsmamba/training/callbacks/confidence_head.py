@@ -45,10 +45,6 @@ class ConfidenceHeadFit(L.Callback):
         self.views = sorted({int(v) for v in views})
         self.samples, self.pixels_per_view, self.steps = int(samples), int(pixels_per_view), int(steps)
         self.seed, self.enabled = int(seed), bool(enabled)
-        #: what the last fit recorded (``record["confidence_head"]``, and ``fusion``), or None
-        self.fitted: dict[str, Any] | None = None
-        #: the checkpoint files the head was written into
-        self.written: list[Path] = []
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         net = getattr(pl_module, "net", None)
@@ -64,7 +60,6 @@ class ConfidenceHeadFit(L.Callback):
         if pl_module.record:
             pl_module.record["network"]["net"]["ranking_confidence"] = LEARNED_HEAD
             pl_module.record.update(confidence_head=found["fit"], fusion=found["fusion"])
-        self.fitted = {"confidence_head": found["fit"], "fusion": found["fusion"]}
         trainer.strategy.barrier()
 
     def _fit(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict[str, Any] | None:
@@ -83,18 +78,17 @@ class ConfidenceHeadFit(L.Callback):
                           "global_step": int(trainer.global_step),
                           **{k: run[k] for k in ("git_commit", "git_dirty", "torch", "devices", "cpu_threads")
                              if k in run}}
-        self.written = self._write(trainer, head, fit, fusion)
+        self._write(trainer, head, fit, fusion)
         return {"state": {k: v.detach().cpu().clone() for k, v in head.state_dict().items()}, "fit": fit,
                 "fusion": fusion}
 
     @staticmethod
-    def _write(trainer: L.Trainer, head: LearnedConfidence, fit: dict, fusion: dict) -> list[Path]:
+    def _write(trainer: L.Trainer, head: LearnedConfidence, fit: dict, fusion: dict) -> None:
         """Rewrite every checkpoint this run's checkpoint callbacks saved of the final weights with the head."""
         paths = set()
         for callback in trainer.checkpoint_callbacks:
             paths.update(p for p in (getattr(callback, "last_model_path", ""), getattr(callback, "best_model_path", ""),
                                      *getattr(callback, "best_k_models", {})) if p)
-        written = []
         for path in sorted(Path(p) for p in paths):
             if not path.is_file():
                 continue
@@ -103,9 +97,7 @@ class ConfidenceHeadFit(L.Callback):
                 continue  # an earlier epoch's weights: the head was fitted to the final ones
             with atomic_path(path) as tmp:
                 torch.save(with_head(checkpoint, head, fit, fusion), tmp)
-            written.append(path)
             log.info("confidence head: written into %s", path)
-        return written
 
 
 def validation_batches(dataset, samples: int, scenes: set[str]) -> Iterator[tuple[str, dict]]:
