@@ -125,20 +125,26 @@ def calibrate(values_by_views: Mapping[int, Any], reference: tuple[int, float] |
     return {"thresholds": dict(sorted(thresholds.items(), key=lambda item: int(item[0]))), "kept": round(kept, 4)}
 
 
-def with_head(checkpoint: Mapping[str, Any], head, fit: Mapping[str, Any],
-              fusion: Mapping[str, Any] | None) -> dict[str, Any]:
-    """A copy of the native ``checkpoint`` whose network emits ``head``'s confidence: its weights under
-    ``net.confidence_head.``, ``network.net.ranking_confidence`` = "learned_head", the fit in
-    ``record["confidence_head"]``, ``fusion`` (None: none) in ``record["fusion"]`` (the network in
-    ``hyper_parameters`` too), the content digest renewed."""
-    state = {k: v for k, v in checkpoint["state_dict"].items() if not k.startswith("net.confidence_head.")}
-    state.update({f"net.confidence_head.{k}": v.detach().cpu().clone() for k, v in head.state_dict().items()})
-    record = copy.deepcopy(dict(checkpoint[RECORD_KEY]))
+def name_head(record: dict[str, Any], fit: Mapping[str, Any], fusion: Mapping[str, Any] | None) -> None:
+    """Edit a network ``record`` in place to say that its network emits a fitted head's confidence:
+    ``network.net.ranking_confidence`` = "learned_head", the fit in ``confidence_head``, ``fusion`` (None: none)."""
     record.pop("fusion", None)
     record["network"]["net"]["ranking_confidence"] = LEARNED_HEAD
     record["confidence_head"] = dict(fit)
     if fusion is not None:
         record["fusion"] = dict(fusion)
+
+
+def with_head(checkpoint: Mapping[str, Any], head, fit: Mapping[str, Any],
+              fusion: Mapping[str, Any] | None) -> dict[str, Any]:
+    """A copy of the native ``checkpoint`` whose network emits ``head``'s confidence: its weights under
+    ``net.confidence_head.``, ``network.net.ranking_confidence`` = "learned_head", the fit in
+    ``record["confidence_head"]``, ``fusion`` (None: none) in ``record["fusion"]`` (the network in
+    ``hyper_parameters`` too; :func:`name_head`), the content digest renewed."""
+    state = {k: v for k, v in checkpoint["state_dict"].items() if not k.startswith("net.confidence_head.")}
+    state.update({f"net.confidence_head.{k}": v.detach().cpu().clone() for k, v in head.state_dict().items()})
+    record = copy.deepcopy(dict(checkpoint[RECORD_KEY]))
+    name_head(record, fit, fusion)
     fitted = {**checkpoint, "state_dict": state, RECORD_KEY: record}
     if isinstance(checkpoint.get("hyper_parameters"), Mapping) and "network" in checkpoint["hyper_parameters"]:
         # what MVSMambaModule.load_from_checkpoint builds the network from
@@ -146,4 +152,4 @@ def with_head(checkpoint: Mapping[str, Any], head, fit: Mapping[str, Any],
     return stamp(fitted)
 
 
-__all__ = ["calibrate", "collect", "fit_head", "fusion_record", "head_reference", "with_head"]
+__all__ = ["calibrate", "collect", "fit_head", "fusion_record", "head_reference", "name_head", "with_head"]

@@ -15,7 +15,8 @@ from mvsmamba.checkpoints import RECORD_KEY, read_checkpoint
 from mvsmamba.data import MVSDataError
 from mvsmamba.models.confidence import RANKING_REFERENCE
 from mvsmamba.models.confidence_head import FEATURE_NAMES, LEARNED_HEAD, LearnedConfidence
-from mvsmamba.training.confidence_fit import collect, fit_head, fusion_record, head_reference, with_head
+from mvsmamba.training.confidence_fit import (collect, fit_head, fusion_record, head_reference, name_head,
+                                              with_head)
 from mvsmamba.utils.atomic import atomic_path
 
 log = logging.getLogger(__name__)
@@ -58,8 +59,7 @@ class ConfidenceHeadFit(L.Callback):
         head.load_state_dict(found["state"])
         net.confidence_head, net.ranking_confidence = head.to(pl_module.device), LEARNED_HEAD
         if pl_module.record:
-            pl_module.record["network"]["net"]["ranking_confidence"] = LEARNED_HEAD
-            pl_module.record.update(confidence_head=found["fit"], fusion=found["fusion"])
+            name_head(pl_module.record, found["fit"], found["fusion"])
         trainer.strategy.barrier()
 
     def _fit(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict[str, Any] | None:
