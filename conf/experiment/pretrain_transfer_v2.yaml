@@ -1,5 +1,5 @@
 # @package _global_
-# The second pretraining recipe for transfer to real photographs (docs/pretrained.md, "The second recipe"):
+# The second pretraining recipe for transfer to real photographs (docs/recipes.md, "The second recipe"):
 # `python src/train.py experiment=pretrain_transfer_v2`; resume with `... ckpt_path=last`. It continues the shipped
 # version-1 network (init_from: pretrained; 8,000 steps, 1 h 42 min) on pretrain_synthetic's scenes plus
 #  * one network for two to many views: each step draws its number of source views, 1-4 (V = 2-5), so the same

@@ -1,5 +1,5 @@
 # @package _global_
-# The fifth pretraining recipe for transfer to real photographs (docs/pretrained.md, "The fifth recipe"):
+# The fifth pretraining recipe for transfer to real photographs (docs/recipes.md, "The fifth recipe"):
 # `python src/train.py experiment=pretrain_transfer_v5`; resume with `... ckpt_path=last`. The first recipe
 # (from an untrained network, 8,000 steps, Adam 1e-3) with the second recipe's two changes from the start:
 #  * a drawn number of source views per batch, 1-4 (V = 2-5), so one network serves a pair and a multi-view set;

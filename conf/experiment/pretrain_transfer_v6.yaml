@@ -1,5 +1,5 @@
 # @package _global_
-# The sixth pretraining recipe for transfer to real photographs (docs/pretrained.md, "The sixth recipe"): the fifth
+# The sixth pretraining recipe for transfer to real photographs (docs/recipes.md, "The sixth recipe"): the fifth
 # recipe's network (view-count draw 1-4 from the start, cameras clear of objects) continued at 5 views only, to win
 # back the pixels within 1 % that fusion keeps. Give the fifth recipe's last checkpoint:
 # `python src/train.py experiment=pretrain_transfer_v6 init_from=<pretrain_transfer_v5 run>/checkpoints/last.ckpt`;
