@@ -24,7 +24,8 @@ train_options:
   depth_scale_range: [0.5, 2.0]
   color_jitter: true
   # source_views: {min: 1, max: 4} draws each training batch's number of source views (experiment=
-  # pretrain_transfer_v2); absent: always n_views - 1, as the shipped network was trained
+  # pretrain_transfer_v5), uniformly or by weights, one per count ({min: 1, max: 4, weights: [1, 1, 1, 3]}: half
+  # the batches at 4); absent: always n_views - 1, as the shipped network was trained
 eval_options: {}
 # 400 scenes x 8 views = 3,200 training samples; an epoch draws this many of them afresh
 train_samples_per_epoch: 400

@@ -68,6 +68,42 @@ def test_the_reader_reads_the_drawn_number_of_sources(layout):
         dataset.set_source_count(5)
 
 
+def test_the_uniform_draw_is_the_plain_integer_draw_of_before():
+    """Runs recorded before ``weights`` existed resume with the counts they drew: one rng.integers per epoch."""
+    sampler = EpochSampler(50, 400, seed=3, view_counts=(1, 4), batch_size=4)
+    plain = np.random.default_rng(np.random.SeedSequence([3, 2, 0x71E5])).integers(1, 5, size=100)
+    assert np.array_equal(sampler.source_counts(2), np.repeat(plain, 4))
+
+
+def test_weights_skew_the_draw_toward_the_counts_they_favour():
+    sampler = EpochSampler(50, 4000, seed=3, view_counts=(1, 4), batch_size=2, view_weights=(0.25, 0.0, 0.0, 0.75))
+    counts = sampler.source_counts(1)[::2]
+    assert set(counts) == {1, 4}  # a zero weight is never drawn
+    assert abs(np.mean(counts == 4) - 0.75) < 0.03
+    assert np.array_equal(counts, EpochSampler(50, 4000, seed=3, view_counts=(1, 4), batch_size=2,
+                                               view_weights=(0.25, 0.0, 0.0, 0.75)).source_counts(1)[::2])
+    resumed = EpochSampler(50, 4000, seed=3, view_counts=(1, 4), batch_size=2, view_weights=(0.25, 0.0, 0.0, 0.75))
+    resumed.set_epoch(1)
+    whole = list(resumed)
+    resumed.resume(1, 2 * 9)
+    assert list(resumed) == whole[18:]
+    with pytest.raises(ValueError, match="one probability per count"):
+        EpochSampler(50, 400, view_counts=(1, 4), view_weights=(0.5, 0.5))
+
+
+def test_the_reader_turns_weights_into_probabilities_and_refuses_bad_ones(layout):
+    def reader(option):
+        return BlendedMVSDataset(layout, SCANS, "train", n_views=5, image_size=SIZE, source_views=option)
+
+    assert reader({"min": 1, "max": 4}).source_view_weights is None
+    assert reader({"min": 1, "max": 4, "weights": [1, 1, 1, 3]}).source_view_weights == (1 / 6, 1 / 6, 1 / 6, 0.5)
+    for bad in ([1, 1, 3], [1, -1, 1, 1], [0, 0, 0, 0], ["a", 1, 1, 1], [1, 1, 1, float("nan")]):
+        with pytest.raises(MVSDataError, match="source_views.weights"):
+            reader({"min": 1, "max": 4, "weights": bad})
+    with pytest.raises(MVSDataError, match="optionally with weights"):
+        reader({"min": 1, "max": 4, "weight": [1, 1, 1, 3]})
+
+
 def test_every_training_batch_has_one_number_of_views(compose_config, layout):
     cfg = compose_config("train", ["data=blendedmvs", f"data.root={layout}", f"data.train_scans=[{SCANS[0]}]",
                                    f"data.val_scans=[{SCANS[0]}]", f"data.test_scans=[{SCANS[0]}]",
@@ -80,6 +116,18 @@ def test_every_training_batch_has_one_number_of_views(compose_config, layout):
     assert len(views) == 3 and all(2 <= v <= 5 for v in views)  # 6 samples, batches of 2 of one V each
     sampler = datamodule._train_loader.sampler
     assert views == [int(s) + 1 for s in sampler.source_counts(sampler.epoch)[::2]]
+    assert sampler.view_weights is None
+
+
+def test_the_data_module_draws_with_the_configured_weights(compose_config, layout):
+    cfg = compose_config("train", ["data=blendedmvs", f"data.root={layout}", f"data.train_scans=[{SCANS[0]}]",
+                                   f"data.val_scans=[{SCANS[0]}]", f"data.test_scans=[{SCANS[0]}]",
+                                   "data.options.image_size=[64,128]", "data.n_views=5", "data.num_workers=0",
+                                   "data.train_options.n_candidates=5", "data.batch_size=1",
+                                   "+data.train_options.source_views={min:1,max:4,weights:[0,1,0,0]}"])
+    datamodule = instantiate(cfg.data)
+    datamodule.setup("fit")
+    assert [batch["imgs"].shape[1] for batch in datamodule.train_dataloader()] == [3] * 6  # 2 sources, every batch
 
 
 def test_the_second_recipe_continues_the_shipped_network_with_the_view_draw_and_clear_cameras(compose_config):

@@ -17,6 +17,7 @@ Mask = valid depth within the reference view's [DEPTH_MIN, DEPTH_MAX].
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,8 +26,8 @@ from torch.utils.data import Dataset
 from mvsmamba.data.file_checks import NeededFile
 from mvsmamba.data.io import MVSDataError, read_cam_file, read_depth_map, read_image, read_pair_file
 from mvsmamba.data.sample import check_image_size, make_sample
-from mvsmamba.data.sampling import source_view_range
-from mvsmamba.data.sampling import SampleRandomness, choose_sources, jitter_colours
+from mvsmamba.data.sampling import (SampleRandomness, choose_sources, jitter_colours, source_view_range,
+                                    source_view_weights)
 
 __all__ = ["BlendedMVSDataset", "blendedmvs_paths", "NORMALISED_DEPTH_MIN"]
 
@@ -55,7 +56,8 @@ class BlendedMVSDataset(Dataset):
     one sample (``sizes_vary`` is true; the data module refuses a larger batch). Randomness is seeded exactly as in
     :class:`DTUTrainDataset`. ``source_views`` ``{min, max}`` (train only): each training batch has its own number
     of sources, min..max of at most ``n_views - 1``, drawn by the data module's sampler (one count per batch; see
-    :class:`~mvsmamba.data.sampling.EpochSampler`), so one network learns stereo pairs and multi-view sets.
+    :class:`~mvsmamba.data.sampling.EpochSampler`), so one network learns stereo pairs and multi-view sets;
+    uniformly, or by ``weights`` (one relative weight per count, e.g. ``[1, 1, 1, 3]`` for half the batches at max).
     """
 
     #: the folder ``root`` must be, for messages
@@ -74,7 +76,7 @@ class BlendedMVSDataset(Dataset):
         color_jitter: bool = False,
         image_size: tuple[int, int] | None = None,
         seed: int = 0,
-        source_views: dict[str, int] | None = None,
+        source_views: dict[str, Any] | None = None,
     ) -> None:
         self.root = Path(root)
         self.scans = list(scans)
@@ -103,6 +105,8 @@ class BlendedMVSDataset(Dataset):
                                f"sources")
         #: (low, high) sources per training batch, which the sampler draws; None: always n_views - 1
         self.source_views = source_view_range(source_views, needed) if self.train else None
+        #: the probabilities of each count of ``source_views`` (its ``weights``); None: uniform
+        self.source_view_weights = source_view_weights(source_views, self.source_views)
         self._source_count = needed
 
         self.cameras: dict[str, dict] = {}

@@ -296,7 +296,8 @@ class MVSDataModule(L.LightningDataModule):
         # the order and every random draw are functions of (seed, epoch): a resumed run continues exactly
         per_epoch = min(int(self.train_samples_per_epoch), len(dataset)) if self.train_samples_per_epoch else None
         sampler = EpochSampler(len(dataset), per_epoch, shuffle=shuffle, seed=self.seed,
-                               view_counts=getattr(dataset, "source_views", None), batch_size=self.batch_size)
+                               view_counts=getattr(dataset, "source_views", None), batch_size=self.batch_size,
+                               view_weights=getattr(dataset, "source_view_weights", None))
         distributed = self.trainer is not None and self.trainer.world_size > 1
         if distributed:  # Lightning shards the sampler across processes (epoch-end resume only)
             return DataLoader(dataset, batch_size=self.batch_size, sampler=sampler, drop_last=True, **common)

@@ -23,10 +23,17 @@ from torchvision.transforms import functional as TF
 from mvsmamba.data.io import MVSDataError
 
 
+SOURCE_VIEW_KEYS = ("min", "max", "weights")
+
+
 def source_view_range(option: Any, most: int) -> tuple[int, int] | None:
-    """The data option ``source_views`` (``{min: 1, max: 4}``, or None) as (low, high) within 1..``most``."""
+    """The data option ``source_views`` (``{min: 1, max: 4}``, optionally ``weights``; or None) as (low, high)
+    within 1..``most``."""
     if option is None:
         return None
+    if hasattr(option, "keys") and set(option.keys()) - set(SOURCE_VIEW_KEYS):
+        raise MVSDataError(f"source_views must be {{min: <int>, max: <int>}}, optionally with weights: a list, one "
+                           f"per count; got the keys {sorted(option.keys())}")
     try:
         low, high = int(option["min"]), int(option["max"])
     except (KeyError, TypeError, ValueError):
@@ -37,15 +44,34 @@ def source_view_range(option: Any, most: int) -> tuple[int, int] | None:
     return low, high
 
 
+def source_view_weights(option: Any, counts: tuple[int, int] | None) -> tuple[float, ...] | None:
+    """The probabilities of drawing low, low + 1, ..., high source views from ``source_views.weights`` (one
+    non-negative relative weight per count of ``counts`` = (low, high)); None: the uniform draw."""
+    weights = None if option is None or counts is None or not hasattr(option, "get") else option.get("weights")
+    if weights is None:
+        return None
+    low, high = counts
+    try:
+        values = np.asarray([float(w) for w in weights], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise MVSDataError(f"source_views.weights must be a list of numbers, got {weights!r}") from None
+    if len(values) != high - low + 1 or not np.all(np.isfinite(values)) or np.any(values < 0) or values.sum() <= 0:
+        raise MVSDataError(f"source_views.weights needs {high - low + 1} non-negative weights, one for each of "
+                           f"{low}..{high} sources, not all zero; got {list(weights)!r}")
+    return tuple(float(v) for v in values / values.sum())
+
+
 class EpochSampler(Sampler):
     """``num_samples`` indices of ``range(size)`` per epoch (all of them when None), shuffled by (seed, epoch) or in
     order, yielded as ``(epoch, index)``. Lightning calls :meth:`set_epoch` at the start of every epoch.
 
-    ``view_counts`` (low, high): keys are ``(epoch, index, sources)`` instead, ``sources`` drawn uniformly from
-    low..high once per ``batch_size`` consecutive samples (:meth:`source_counts`)."""
+    ``view_counts`` (low, high): keys are ``(epoch, index, sources)`` instead, ``sources`` drawn from low..high
+    once per ``batch_size`` consecutive samples (:meth:`source_counts`): uniformly, or with the probabilities
+    ``view_weights`` (one per count)."""
 
     def __init__(self, size: int, num_samples: int | None = None, shuffle: bool = True, seed: int = 0,
-                 view_counts: tuple[int, int] | None = None, batch_size: int = 1):
+                 view_counts: tuple[int, int] | None = None, batch_size: int = 1,
+                 view_weights: Sequence[float] | None = None):
         if size <= 0:
             raise ValueError("EpochSampler needs a non-empty data set")
         self.size = int(size)
@@ -55,6 +81,11 @@ class EpochSampler(Sampler):
         self.view_counts = None if view_counts is None else (int(view_counts[0]), int(view_counts[1]))
         if self.view_counts is not None and not 1 <= self.view_counts[0] <= self.view_counts[1]:
             raise ValueError(f"view_counts must be 1 <= low <= high, got {view_counts}")
+        self.view_weights = None if view_weights is None else np.asarray(view_weights, dtype=np.float64)
+        if self.view_weights is not None and (self.view_counts is None or len(self.view_weights) !=
+                                              self.view_counts[1] - self.view_counts[0] + 1):
+            raise ValueError(f"view_weights needs one probability per count of view_counts {view_counts}, got "
+                             f"{list(view_weights)}")
         self.batch_size = int(batch_size)
         self.epoch = 0
         self._skip = 0
@@ -79,7 +110,11 @@ class EpochSampler(Sampler):
         low, high = self.view_counts
         batches = -(-self.num_samples // self.batch_size)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, epoch, 0x71E5]))
-        return np.repeat(rng.integers(low, high + 1, size=batches), self.batch_size)[:self.num_samples]
+        if self.view_weights is None:  # the uniform draw of before, unchanged: runs recorded with it resume alike
+            drawn = rng.integers(low, high + 1, size=batches)
+        else:
+            drawn = rng.choice(np.arange(low, high + 1), size=batches, p=self.view_weights / self.view_weights.sum())
+        return np.repeat(drawn, self.batch_size)[:self.num_samples]
 
     def __iter__(self) -> Iterator[tuple[int, ...]]:
         epoch, skip = self.epoch, self._skip
