@@ -104,14 +104,20 @@ def test_the_reader_turns_weights_into_probabilities_and_refuses_bad_ones(layout
         reader({"min": 1, "max": 4, "weight": [1, 1, 1, 3]})
 
 
-def test_every_training_batch_has_one_number_of_views(compose_config, layout):
+def drawing_data_module(compose_config, layout, batch_size: int, source_views: str):
+    """The BlendedMVS data module over ``layout``'s scene, 5 views, set up for fitting with ``source_views``."""
     cfg = compose_config("train", ["data=blendedmvs", f"data.root={layout}", f"data.train_scans=[{SCANS[0]}]",
                                    f"data.val_scans=[{SCANS[0]}]", f"data.test_scans=[{SCANS[0]}]",
                                    "data.options.image_size=[64,128]", "data.n_views=5", "data.num_workers=0",
-                                   "data.train_options.n_candidates=5", "data.batch_size=2",
-                                   "+data.train_options.source_views={min:1,max:4}"])
+                                   "data.train_options.n_candidates=5", f"data.batch_size={batch_size}",
+                                   f"+data.train_options.source_views={source_views}"])
     datamodule = instantiate(cfg.data)
     datamodule.setup("fit")
+    return datamodule
+
+
+def test_every_training_batch_has_one_number_of_views(compose_config, layout):
+    datamodule = drawing_data_module(compose_config, layout, 2, "{min:1,max:4}")
     views = [batch["imgs"].shape[1] for batch in datamodule.train_dataloader()]
     assert len(views) == 3 and all(2 <= v <= 5 for v in views)  # 6 samples, batches of 2 of one V each
     sampler = datamodule._train_loader.sampler
@@ -120,13 +126,7 @@ def test_every_training_batch_has_one_number_of_views(compose_config, layout):
 
 
 def test_the_data_module_draws_with_the_configured_weights(compose_config, layout):
-    cfg = compose_config("train", ["data=blendedmvs", f"data.root={layout}", f"data.train_scans=[{SCANS[0]}]",
-                                   f"data.val_scans=[{SCANS[0]}]", f"data.test_scans=[{SCANS[0]}]",
-                                   "data.options.image_size=[64,128]", "data.n_views=5", "data.num_workers=0",
-                                   "data.train_options.n_candidates=5", "data.batch_size=1",
-                                   "+data.train_options.source_views={min:1,max:4,weights:[0,1,0,0]}"])
-    datamodule = instantiate(cfg.data)
-    datamodule.setup("fit")
+    datamodule = drawing_data_module(compose_config, layout, 1, "{min:1,max:4,weights:[0,1,0,0]}")
     assert [batch["imgs"].shape[1] for batch in datamodule.train_dataloader()] == [3] * 6  # 2 sources, every batch
 
 
