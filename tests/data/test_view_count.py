@@ -6,7 +6,7 @@ from hydra.utils import instantiate
 
 from mvsmamba.data.blendedmvs import BlendedMVSDataset
 from mvsmamba.data.io import MVSDataError
-from mvsmamba.data.sampling import EpochKeyed, EpochSampler
+from mvsmamba.data.sampling import EpochKeyed, EpochSampler, source_view_weights
 from mvsmamba.synthetic.blendedmvs_layout import write_blendedmvs_layout
 
 SCANS = ["scene_a"]
@@ -130,18 +130,27 @@ def test_the_data_module_draws_with_the_configured_weights(compose_config, layou
     assert [batch["imgs"].shape[1] for batch in datamodule.train_dataloader()] == [3] * 6  # 2 sources, every batch
 
 
-def test_the_second_recipe_continues_the_shipped_network_with_the_view_draw_and_clear_cameras(compose_config):
+def _flat(cfg, prefix=""):
+    items = {}
+    for key, value in cfg.items():
+        items.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+    return items
+
+
+def _flat_experiment(compose_config, name):
+    """experiment=name's train config as {dotted key: value}, unresolved."""
     from omegaconf import OmegaConf
 
-    def flat(cfg, prefix=""):
-        items = {}
-        for key, value in cfg.items():
-            items.update(flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
-        return items
+    return _flat(OmegaConf.to_container(compose_config("train", [f"experiment={name}"]), resolve=False))
 
-    old, new = (flat(OmegaConf.to_container(compose_config("train", [f"experiment={name}"]), resolve=False))
-                for name in ("pretrain_synthetic", "pretrain_transfer_v2"))
-    changed = {key for key in old.keys() | new.keys() if old.get(key) != new.get(key) and not key.startswith("hydra.")}
+
+def _changed(old, new):
+    return {key for key in old.keys() | new.keys() if old.get(key) != new.get(key) and not key.startswith("hydra.")}
+
+
+def test_the_second_recipe_continues_the_shipped_network_with_the_view_draw_and_clear_cameras(compose_config):
+    old, new = (_flat_experiment(compose_config, name) for name in ("pretrain_synthetic", "pretrain_transfer_v2"))
+    changed = _changed(old, new)
     assert changed == {"task_name", "tags", "init_from", "data.train_options.source_views.min",
                        "data.train_options.source_views.max", "data.generator.camera_clearance", "trainer.max_epochs",
                        "model.optimizer.lr", "model.scheduler.milestone_epochs", "model.scheduler.warmup_iters"}
@@ -149,3 +158,12 @@ def test_the_second_recipe_continues_the_shipped_network_with_the_view_draw_and_
     assert (new["data.train_options.source_views.min"], new["data.train_options.source_views.max"]) == (1, 4)
     assert new["data.generator.camera_clearance"] == 0.5 and new["data.n_views"] == 5
     assert new["trainer.max_epochs"] * new["data.train_samples_per_epoch"] == 4_800
+
+
+def test_the_seventh_recipe_is_the_fifth_with_half_the_batches_at_five_views(compose_config):
+    old, new = (_flat_experiment(compose_config, name) for name in ("pretrain_transfer_v5", "pretrain_transfer_v7"))
+    assert _changed(old, new) == {"task_name", "tags", "data.train_options.source_views.weights"}
+    counts = (new["data.train_options.source_views.min"], new["data.train_options.source_views.max"])
+    assert counts == (1, 4) and new["data.n_views"] == 5
+    assert source_view_weights({"weights": new["data.train_options.source_views.weights"]}, counts) == \
+        (1 / 6, 1 / 6, 1 / 6, 0.5)
