@@ -1,7 +1,12 @@
 """The pretrained network the package ships: small, recorded, and equal to its record."""
+import re
+from pathlib import Path
+
 import pytest
 
 from mvsmamba import pretrained
+
+ROOT = Path(__file__).resolve().parents[2]
 
 shipped = pytest.mark.skipif(not (pretrained.FOLDER / f"{pretrained.NAME}.ckpt").is_file(),
                              reason="no pretrained checkpoint is shipped in this checkout")
@@ -12,7 +17,9 @@ def test_shipped_checkpoint_is_small_and_its_record_complete():
     record = pretrained.sidecar()
     path = pretrained.checkpoint_path()
     assert path.stat().st_size == record["bytes"] <= 6 * 1024 * 1024
-    assert record["command"].startswith("python src/train.py experiment=pretrain_synthetic")
+    # made by a committed pretraining recipe, from a clean commit
+    recipe = re.match(r"python src/train\.py experiment=(pretrain_\w+)", record["command"])
+    assert recipe and (ROOT / "conf" / "experiment" / f"{recipe.group(1)}.yaml").is_file(), record["command"]
     assert record["commit"] and not record["git_dirty"] and record["training"]["fit_time_s"] <= 3 * 3600
     for model in ("pretrained", "quickstart"):
         assert {"rel_mae", "prec_1pct", "prec_2pct"} <= set(record["transfer"][model])
