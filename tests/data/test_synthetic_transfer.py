@@ -180,6 +180,15 @@ def test_a_complete_set_serves_any_of_its_scenes_and_nothing_else(tmp_path):
     assert generator.folder(tmp_path, SCENES[1:3]) != whole  # a scene it lacks: a folder of its own
     assert SyntheticTransfer(SIZES, seed=1).folder(tmp_path, SCENES[:1]) != whole  # other parameters
     assert SyntheticTransfer(SIZES, sensor=False).folder(tmp_path, SCENES[:1]) != whole
+    # a set of cameras kept clear (whose manifest alone records camera_clearance) never serves a version-1
+    # request, nor the other way round, whichever folder the search meets first
+    cleared = tmp_path / f"transfer-{generator.n_views}v-seed{generator.seed}-00000000"
+    cleared.mkdir()
+    manifest = json.loads((whole / "synthetic_transfer.json").read_text())
+    (cleared / "synthetic_transfer.json").write_text(json.dumps({**manifest, "camera_clearance": 0.5}))
+    assert generator.folder(tmp_path, SCENES[1:2]) == whole
+    assert SyntheticTransfer(SIZES, camera_clearance=0.5).folder(tmp_path, SCENES[1:2]) == cleared
+    assert SyntheticTransfer(SIZES, camera_clearance=0.25).folder(tmp_path, SCENES[1:2]) not in (whole, cleared)
     (whole / "synthetic_transfer.json").unlink()  # no manifest: not complete, so not reused
     assert generator.folder(tmp_path, SCENES[1:2]) != whole
 

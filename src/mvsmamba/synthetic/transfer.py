@@ -585,11 +585,18 @@ def _params(scenes, image_sizes, n_views, n_sources, seed, specular, sensor, cam
     return params
 
 
+#: parameters that a manifest records only where they are not their default (version-1 manifests have none)
+OPTIONAL_PARAMS = {"camera_clearance": 0.0}
+
+
 def _holds(manifest: dict | None, params: dict) -> bool:
     """Whether a complete set's manifest has ``params``' parameters and every one of its scenes."""
     if not isinstance(manifest, dict) or not set(params["scenes"]) <= set(manifest.get("scenes", [])):
         return False
     same = all(manifest.get(key) == value for key, value in params.items() if key not in ("scenes", "photos"))
+    # absent from both means the default: a version-1 request must not read a set of cleared cameras
+    same = same and all(manifest.get(key, default) == params.get(key, default)
+                        for key, default in OPTIONAL_PARAMS.items())
     photos = manifest.get("photos") or {}
     return same and all(photos.get(setting) == files for setting, files in params["photos"].items())
 
