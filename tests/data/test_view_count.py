@@ -130,22 +130,18 @@ def test_the_data_module_draws_with_the_configured_weights(compose_config, layou
     assert [batch["imgs"].shape[1] for batch in datamodule.train_dataloader()] == [3] * 6  # 2 sources, every batch
 
 
-def _flat(cfg, prefix=""):
-    items = {}
-    for key, value in cfg.items():
-        items.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
-    return items
-
-
 def _flat_experiment(compose_config, name):
-    """experiment=name's train config as {dotted key: value}, unresolved."""
+    """experiment=name's train config as {dotted key: value}, unresolved, without Hydra's own keys."""
     from omegaconf import OmegaConf
 
-    return _flat(OmegaConf.to_container(compose_config("train", [f"experiment={name}"]), resolve=False))
+    from mvsmamba.runs.identity import leaves
+
+    return leaves(OmegaConf.to_container(compose_config("train", [f"experiment={name}"]), resolve=False),
+                  without=("hydra",))
 
 
 def _changed(old, new):
-    return {key for key in old.keys() | new.keys() if old.get(key) != new.get(key) and not key.startswith("hydra.")}
+    return {key for key in old.keys() | new.keys() if old.get(key) != new.get(key)}
 
 
 def test_the_second_recipe_continues_the_shipped_network_with_the_view_draw_and_clear_cameras(compose_config):
